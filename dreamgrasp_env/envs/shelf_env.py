@@ -1,0 +1,424 @@
+"""The shelf environments: a Panda in front of a shelf compartment, two front RGB cameras, pick-and-place actions.
+
+`ShelfEnv` holds what both tasks share (scene, cameras, observation, action checks, execution);
+`ShelfDeclutterEnv` and `TargetRetrievalEnv` differ in how a scene is sampled and when it ends.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from dreamgrasp_env.envs.executor import BIN_POSITION, BIN_QUAT, PickPlaceExecutor, StepOutcome
+from dreamgrasp_env.envs.blocking import is_retrieval_scene
+from dreamgrasp_env.envs.ground_truth import GroundTruth, instance_truth
+from dreamgrasp_env.envs.scene import (
+    PlacedObject,
+    SceneRejected,
+    build_scene,
+    choose_instances,
+    sample_placements,
+)
+from dreamgrasp_env.objects.library import ObjectLibrary, default_library
+from dreamgrasp_env.sim.bullet import BulletSim
+from dreamgrasp_env.sim.camera import CameraConfig, render
+from dreamgrasp_env.sim.panda import HOME_Q, Panda, PandaKinematics
+from dreamgrasp_env.sim.shelf import Shelf, ShelfConfig, ShelfBox
+
+MAX_OBJECTS = 8
+MAX_DRAWS = 50
+OBS_MODES = ("rgb+masks", "rgb")
+QUAT_NORM_TOL = 0.05
+WORKSPACE_LIMIT = 2.0  # |coordinate| bound of the action Box, metres
+
+
+def default_cameras(image_size: int = 256, baseline: float = 0.36) -> list[CameraConfig]:
+    """Two front cameras looking into the compartment through its open front, `baseline` apart."""
+    target = (0.62, 0.0, 0.27)
+    return [
+        CameraConfig(name, image_size, image_size, 68.0, eye=(0.10, y, 0.50), target=target)
+        for name, y in (("front_left", baseline / 2), ("front_right", -baseline / 2))
+    ]
+
+
+def third_person_camera(width: int = 320, height: int = 240) -> CameraConfig:
+    return CameraConfig("third_person", width, height, 50.0, eye=(-0.35, -1.25, 0.95), target=(0.4, 0.0, 0.3))
+
+
+@dataclass
+class _Side:
+    """The side table where retrieval may put obstacles down (outside the compartment)."""
+
+    box: ShelfBox
+
+
+class ShelfEnv(gym.Env):
+    """Shared machinery of the shelf tasks; subclasses define sampling, reward and termination."""
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
+    task_name = "base"
+    default_num_objects: int | tuple[int, int] = (2, 5)
+    min_objects = 1
+
+    def __init__(
+        self,
+        *,
+        num_objects: int | tuple[int, int] | None = None,
+        image_size: int = 256,
+        obs_mode: str = "rgb+masks",
+        render_mode: str | None = None,
+        max_steps: int | None = None,
+        object_split: str = "train",
+        shelf: ShelfConfig | None = None,
+        cameras: list[CameraConfig] | None = None,
+        library: ObjectLibrary | None = None,
+        **unknown: Any,
+    ) -> None:
+        if unknown:
+            raise ValueError(f"{type(self).__name__}: unknown argument(s) {sorted(unknown)}")
+        self.num_objects_range = self._check_num_objects(num_objects if num_objects is not None else self.default_num_objects)
+        if not isinstance(image_size, int | np.integer) or not 16 <= image_size <= 2048:
+            raise ValueError(f"image_size must be an int in [16, 2048], got {image_size!r}")
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if max_steps is not None and (not isinstance(max_steps, int | np.integer) or max_steps < 1):
+            raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+        self.library = library or default_library()
+        self.object_pool = self.library.names(object_split)
+        self.object_split = object_split
+        self.image_size = int(image_size)
+        self.obs_mode = obs_mode
+        self.render_mode = render_mode
+        self.max_steps_arg = max_steps
+        self.shelf = Shelf(shelf)
+        self.cameras = cameras or default_cameras(self.image_size)
+        if len(self.cameras) != 2:
+            raise ValueError(f"cameras: the observation has two views, got {len(self.cameras)} cameras")
+        self.cameras = [c if (c.width, c.height) == (self.image_size,) * 2 else c.with_size(self.image_size, self.image_size) for c in self.cameras]
+        b = self.shelf.interior_bounds
+        self.side_table = ShelfBox("side_table", (0.38, -0.62, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
+
+        self.sim = BulletSim(gui=render_mode == "human")
+        self.kin = PandaKinematics()
+        self.kin.add_box_obstacles([*self.shelf.boxes, self.side_table])
+        self._bin_q = self.kin.solve_ik(BIN_POSITION, BIN_QUAT, seeds=[HOME_Q], restarts=20).q
+        if self._bin_q is None:  # pragma: no cover - fixed geometry
+            raise RuntimeError("the bin pose is not reachable; check BIN_POSITION")
+        self.objects: dict[int, PlacedObject] = {}
+        self.removed: list[int] = []
+        self.steps = 0
+        self._ended = True
+
+        H = W = self.image_size
+        obs = {
+            "rgb": spaces.Box(0, 255, (2, H, W, 3), np.uint8),
+            "intrinsic_cv": spaces.Box(0.0, 1e5, (2, 3, 3), np.float32),
+            "extrinsic_cv": spaces.Box(-10.0, 10.0, (2, 4, 4), np.float32),
+            "cam2world": spaces.Box(-10.0, 10.0, (2, 4, 4), np.float32),
+            "joint_positions": spaces.Box(
+                self.kin.lower.astype(np.float32), self.kin.upper.astype(np.float32), (9,), np.float32
+            ),
+        }
+        if obs_mode == "rgb+masks":
+            obs["masks"] = spaces.Box(0, MAX_OBJECTS, (2, H, W), np.uint8)
+        self.observation_space = spaces.Dict(obs)
+        pose_low = np.array([-WORKSPACE_LIMIT] * 3 + [-1.0] * 4, dtype=np.float32)
+        self.action_space = spaces.Dict(
+            {
+                "grasp": spaces.Box(pose_low, -pose_low, (7,), np.float32),
+                "place": spaces.Box(pose_low, -pose_low, (7,), np.float32),
+            }
+        )
+
+    # ------------------------------------------------------------------ configuration
+    def _check_num_objects(self, n) -> tuple[int, int]:
+        lo, hi = (n, n) if isinstance(n, int | np.integer) else tuple(n)
+        if not (self.min_objects <= lo <= hi <= MAX_OBJECTS):
+            raise ValueError(
+                f"num_objects must be an int or (min, max) within [{self.min_objects}, {MAX_OBJECTS}], got {n!r}"
+            )
+        return int(lo), int(hi)
+
+    @property
+    def max_steps(self) -> int:
+        return self.max_steps_arg or 2 * len(self.objects or [0]) + 2
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        for draw in range(MAX_DRAWS):
+            self._build_world()
+            n = int(rng.integers(self.num_objects_range[0], self.num_objects_range[1] + 1))
+            try:
+                objects = self._sample_scene(rng, n)
+            except SceneRejected:
+                continue
+            if objects is not None:
+                break
+        else:
+            raise RuntimeError(f"no valid scene in {MAX_DRAWS} draws; fewer objects or a larger shelf would fit")
+        self.objects = {o.instance_id: o for o in objects}
+        self._names.update({o.body: f"object {o.instance_id} ({o.label})" for o in objects})
+        self.removed = []
+        self.steps = 0
+        self._ended = False
+        self._scene_draws = draw + 1
+        return self._observation(), self._reset_info()
+
+    def _build_world(self) -> None:
+        """A fresh world every reset, so the same seed gives bit-identical physics whatever came before."""
+        self.sim.reset()
+        c = self.sim.client
+        self.plane = c.loadURDF("plane.urdf")
+        self._names = dict(self.shelf.build(c))
+        t = self.side_table
+        col = c.createCollisionShape(c.GEOM_BOX, halfExtents=t.half_extents)
+        vis = c.createVisualShape(c.GEOM_BOX, halfExtents=t.half_extents, rgbaColor=(0.55, 0.55, 0.6, 1))
+        self._names[c.createMultiBody(0.0, col, vis, basePosition=t.center)] = "side_table"
+        self.robot = Panda(c)
+        self.executor = PickPlaceExecutor(c, self.robot, self.kin, self.shelf, self._names)
+
+    def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
+        assets = choose_instances(rng, self.library, self.object_pool, n)
+        placements = sample_placements(rng, assets, self.shelf)
+        if placements is None:
+            return None
+        return build_scene(self.sim.client, self.shelf, assets, placements, rng)
+
+    def _reset_info(self) -> dict:
+        return {
+            "labels": {i: o.label for i, o in self.objects.items()},
+            "instances": {i: o.asset.spec.name for i, o in self.objects.items()},
+            "shelf": {**self.shelf.as_dict(), "side_table": {"center": list(self.side_table.center), "half_extents": list(self.side_table.half_extents)}},
+            "scene_draws": self._scene_draws,
+            "max_steps": self.max_steps,
+        }
+
+    # ------------------------------------------------------------------ observation
+    def _observation(self) -> dict[str, np.ndarray]:
+        c = self.sim.client
+        rgbs, masks = [], []
+        body_to_id = {o.body: i for i, o in self.objects.items() if i not in self.removed}
+        for cam in self.cameras:
+            img = render(c, cam)
+            rgbs.append(img.rgb)
+            if self.obs_mode == "rgb+masks":
+                m = np.zeros(img.body_ids.shape, dtype=np.uint8)
+                for body, i in body_to_id.items():
+                    m[img.body_ids == body] = i
+                masks.append(m)
+        obs = {
+            "rgb": np.stack(rgbs),
+            "intrinsic_cv": np.stack([c.intrinsic_cv for c in self.cameras]).astype(np.float32),
+            "extrinsic_cv": np.stack([c.extrinsic_cv for c in self.cameras]).astype(np.float32),
+            "cam2world": np.stack([c.cam2world for c in self.cameras]).astype(np.float32),
+            "joint_positions": np.clip(self.robot.joint_positions(), self.kin.lower, self.kin.upper).astype(np.float32),
+        }
+        if masks:
+            obs["masks"] = np.stack(masks)
+        return obs
+
+    # ------------------------------------------------------------------ ground truth
+    def ground_truth(self) -> GroundTruth:
+        """Objects still in the scene as the simulator knows them (for oracles and metrics only)."""
+        c = self.sim.client
+        return GroundTruth(
+            {
+                i: instance_truth(c, o.body, i, o.label, o.asset.spec.name, o.asset.mesh)
+                for i, o in self.objects.items()
+                if i not in self.removed
+            }
+        )
+
+    # ------------------------------------------------------------------ step
+    @staticmethod
+    def _parse_pose(action: Any, key: str) -> np.ndarray:
+        try:
+            value = np.asarray(action[key], dtype=np.float64)
+        except (KeyError, TypeError, IndexError) as err:
+            raise ValueError(f"action must be a dict with keys 'grasp' and 'place' (pose [7]); missing {key!r}") from err
+        if value.shape != (7,):
+            raise ValueError(f"action[{key!r}] must have shape (7,) = position[3] + quaternion xyzw[4], got {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"action[{key!r}] contains NaN or inf: {value.tolist()}")
+        return value
+
+    def step(self, action: dict):
+        if self._ended:
+            raise RuntimeError("step() called on an ended episode; call reset() first")
+        grasp = self._parse_pose(action, "grasp")
+        place = self._parse_pose(action, "place") if self.task_name == "retrieval" else None
+        self.steps += 1
+        outcome = self._validate_pose(grasp, "grasp") or (place is not None and self._validate_pose(place, "place")) or None
+        if outcome is None:
+            outcome = self._execute(grasp, place)
+        reward, terminated, success = self._evaluate(outcome)
+        truncated = not terminated and self.steps >= self.max_steps
+        self._ended = terminated or truncated
+        info = self._step_info(outcome, success)
+        return self._observation(), reward, terminated, truncated, info
+
+    def _validate_pose(self, pose: np.ndarray, key: str) -> StepOutcome | None:
+        norm = float(np.linalg.norm(pose[3:]))
+        if abs(norm - 1.0) > QUAT_NORM_TOL:
+            return StepOutcome(reason="invalid_action", detail=f"{key} quaternion norm {norm:.3f} is far from 1")
+        if np.any(np.abs(pose[:3]) > WORKSPACE_LIMIT):
+            return StepOutcome(reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is outside the workspace")
+        if np.linalg.norm(pose[:3]) > 1.0 or pose[2] < 0.0:
+            return StepOutcome(reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach")
+        return None
+
+    def _execute(self, grasp: np.ndarray, place: np.ndarray | None) -> StepOutcome:
+        bodies = {o.body for i, o in self.objects.items() if i not in self.removed}
+        place_pose = None if place is None else (place[:3], place[3:] / np.linalg.norm(place[3:]))
+        outcome = self.executor.execute(grasp[:3], grasp[3:] / np.linalg.norm(grasp[3:]), bodies, place_pose, self._bin_q)
+        c = self.sim.client
+        # Let released objects land, then count what is out of the compartment.
+        for _ in range(60):
+            c.stepSimulation()
+        for i, o in self.objects.items():
+            if i in self.removed:
+                continue
+            pos = np.array(c.getBasePositionAndOrientation(o.body)[0])
+            if not self.shelf.contains(pos, margin=-0.01):
+                self.removed.append(i)
+                if o.body == outcome.grasped and outcome.released_in_bin:
+                    c.removeBody(o.body)  # in the bin: gone from the scene
+        return outcome
+
+    def _instance_of(self, body: int | None) -> int | None:
+        return next((i for i, o in self.objects.items() if o.body == body), None)
+
+    def _step_info(self, outcome: StepOutcome, success: bool) -> dict:
+        return {
+            "is_success": success,
+            "collision": outcome.collision,
+            "collision_bodies": outcome.collision_bodies,
+            "grasped": self._instance_of(outcome.grasped),
+            "removed": list(self.removed),
+            "reason": outcome.reason,
+            "detail": outcome.detail,
+            "sim_time": outcome.sim_time,
+            "steps": self.steps,
+        }
+
+    def _evaluate(self, outcome: StepOutcome) -> tuple[float, bool, bool]:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ render / close
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return render(self.sim.client, third_person_camera()).rgb
+        return None
+
+    def close(self) -> None:
+        if getattr(self, "sim", None) is not None:
+            self.sim.close()
+            self.kin.close()
+            self.sim = None
+
+
+class ShelfDeclutterEnv(ShelfEnv):
+    """Remove every object from the shelf without a collision (the paper's sequential declutter)."""
+
+    task_name = "declutter"
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._prev_removed = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        self._prev_removed = 0
+        return obs, info
+
+    def _evaluate(self, outcome: StepOutcome) -> tuple[float, bool, bool]:
+        newly = len(self.removed) - self._prev_removed
+        self._prev_removed = len(self.removed)
+        all_gone = len(self.removed) == len(self.objects)
+        terminated = outcome.collision or all_gone
+        return float(newly), terminated, all_gone and not outcome.collision and not self._collided_before
+
+    @property
+    def _collided_before(self) -> bool:
+        return False  # a collision terminates, so an episode that goes on has had none
+
+
+class TargetRetrievalEnv(ShelfEnv):
+    """Carry a designated target out of the shelf; it stands at the back, hidden behind obstacles.
+
+    The sampler accepts a scene only when the geometric sweep test says every straight approach
+    of the open gripper to the target hits an obstacle or the shelf, and some approach is free
+    once the obstacles are gone (`blocking.is_retrieval_scene`).
+    """
+
+    task_name = "retrieval"
+    default_num_objects = 4
+    min_objects = 3
+    TARGET_MAX_RADIUS = 0.038  # fits the 0.08 m opening with room
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.target_id: int | None = None
+
+    @property
+    def max_steps(self) -> int:
+        return self.max_steps_arg or 2 * len(self.objects or [0]) + 2
+
+    def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
+        graspable = [nm for nm in self.object_pool if self.library.asset(nm).footprint_radius <= self.TARGET_MAX_RADIUS]
+        target = self.library.asset(graspable[int(rng.integers(len(graspable)))])
+        others = [nm for nm in self.object_pool if nm != target.spec.name]
+        obstacles = choose_instances(rng, self.library, others, n - 1)
+        assets = [target, *obstacles]
+        # Target at the back; the first obstacles in a screen in front of it, the rest anywhere in front.
+        x_ranges = [(0.8, 1.0)] + [(0.0, 0.45)] * (n - 1)
+        placements = sample_placements(rng, assets[:1], self.shelf, x_ranges[:1])
+        if placements is None:
+            return None
+        ty = placements[0].xy[1]
+        lo, hi = self.shelf.interior_bounds
+        rest = sample_placements(rng, assets, self.shelf, x_ranges)
+        if rest is None:
+            return None
+        # Screen: pull the obstacles' y towards the target so they stand between it and the opening.
+        for k, pl in enumerate(rest[1:], start=1):
+            spread = (k - (n - 1) / 2 - 0.5) * 0.09
+            r = assets[k].footprint_radius
+            pl.xy[1] = float(np.clip(ty + spread + rng.uniform(-0.02, 0.02), lo[1] + r + 0.015, hi[1] - r - 0.015))
+        rest[0] = placements[0]
+        for i, a in enumerate(rest):
+            for b in rest[i + 1 :]:
+                if np.linalg.norm(a.xy - b.xy) < assets[rest.index(a)].footprint_radius + assets[rest.index(b)].footprint_radius + 0.008:
+                    return None
+        objects = build_scene(self.sim.client, self.shelf, assets, rest, rng)
+        gt = {o.instance_id: o for o in objects}
+        c = self.sim.client
+        meshes = {i: instance_truth(c, o.body, i, o.label, o.asset.spec.name, o.asset.mesh).mesh for i, o in gt.items()}
+        if not is_retrieval_scene(meshes[1], [meshes[i] for i in meshes if i != 1], self.shelf):
+            raise SceneRejected("target not blocked, or not retrievable once cleared")
+        self.target_id = 1
+        return objects
+
+    def _reset_info(self) -> dict:
+        info = super()._reset_info()
+        info["target"] = {"id": self.target_id, "label": self.objects[self.target_id].label}
+        return info
+
+    def _evaluate(self, outcome: StepOutcome) -> tuple[float, bool, bool]:
+        target_out = self.target_id in self.removed
+        success = target_out and not outcome.collision
+        terminated = outcome.collision or target_out
+        return float(success), terminated, success
+
+    def _step_info(self, outcome: StepOutcome, success: bool) -> dict:
+        info = super()._step_info(outcome, success)
+        info["target"] = {"id": self.target_id, "label": self.objects[self.target_id].label}
+        return info

@@ -1,0 +1,156 @@
+"""The object library: procedural tableware and pybullet_data household meshes, with a train/test split.
+
+An instance is identified by a name such as ``"bottle/03"`` or ``"duck"``. Its mesh is upright
+(z up) with the origin at its centre of mass, so a PyBullet body pose is the mesh pose.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pybullet_data
+import trimesh
+
+from dreamgrasp_env.objects.collision import CoacdParams, convex_pieces
+from dreamgrasp_env.objects.procedural import PROCEDURAL
+
+LIBRARY_SEED = 20250701  # fixes the procedural instances, like a dataset's files
+INSTANCES_PER_CLASS = 10
+
+# name -> (label, path in pybullet_data, target largest extent in metres, up axis of the file, split);
+# up axis "stable" rests the mesh in its most likely stable pose (for shapes with no natural up).
+HOUSEHOLD: dict[str, tuple[str, str, float, str, str]] = {
+    "household_mug": ("mug", "urdf/mug.obj", 0.11, "z", "train"),
+    "duck": ("duck", "duck.obj", 0.11, "y", "train"),
+    "teddy": ("teddy bear", "teddy2_VHACD_CHs.obj", 0.14, "y", "test"),
+    "toy_cylinder": ("cylinder", "toys/cylinder.obj", 0.09, "stable", "train"),
+    "toy_prism": ("prism", "toys/prism.obj", 0.09, "stable", "test"),
+    "toy_cube": ("cube", "toys/cube.obj", 0.07, "stable", "train"),
+}
+RANDOM_URDFS = [f"{i:03d}" for i in range(10)]  # a fixed subset of pybullet_data/random_urdfs
+RANDOM_URDF_TEST = {"008", "009"}
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """What names an instance: label for prompts, category, split, and where its mesh comes from."""
+
+    name: str
+    label: str
+    category: str
+    split: str
+    source: str  # "procedural" or a path inside pybullet_data
+    up_axis: str = "z"  # "x", "y", "z" or "stable"
+    index: int = 0
+    target_extent: float = 0.0
+
+
+@dataclass
+class ObjectAsset:
+    """An instance ready to spawn: visual mesh (object frame) and convex collision pieces."""
+
+    spec: ObjectSpec
+    mesh: trimesh.Trimesh
+    collision_pieces: list[np.ndarray] = field(repr=False)
+    cache_hit: bool = True
+    mass: float = 0.2
+
+    @property
+    def bottom_offset(self) -> float:
+        """Height of the origin (centre of mass) above the object's lowest point when upright."""
+        return float(-self.mesh.bounds[0, 2])
+
+    @property
+    def footprint_radius(self) -> float:
+        """Radius of the smallest origin-centred circle containing the mesh's xy projection."""
+        return float(np.max(np.linalg.norm(self.mesh.vertices[:, :2], axis=1)))
+
+
+_UP_TO_Z = {
+    "x": trimesh.transformations.rotation_matrix(-np.pi / 2, [0, 1, 0]),
+    "y": trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]),
+    "z": np.eye(4),
+}
+
+
+def _upright_and_centred(mesh: trimesh.Trimesh, up_axis: str) -> trimesh.Trimesh:
+    """Turn the mesh's up axis to z (or rest it in its most likely stable pose), origin at the centre of mass."""
+    mesh = mesh.copy()
+    if up_axis == "stable":
+        transforms, probs = mesh.convex_hull.compute_stable_poses(n_samples=1, threshold=0.0)
+        if len(transforms):
+            mesh.apply_transform(transforms[int(np.argmax(probs))])
+    else:
+        mesh.apply_transform(_UP_TO_Z[up_axis])
+    centre = mesh.center_mass if mesh.is_volume else mesh.convex_hull.center_mass
+    mesh.apply_translation(-centre)
+    return mesh
+
+
+class ObjectLibrary:
+    """All instances, their split, and cached assets (decompositions persist on disk)."""
+
+    def __init__(self, coacd_params: CoacdParams | None = None) -> None:
+        self.coacd_params = coacd_params or CoacdParams()
+        self.specs: dict[str, ObjectSpec] = {}
+        for category, (label, _) in PROCEDURAL.items():
+            for i in range(INSTANCES_PER_CLASS):
+                split = "test" if i % 5 == 4 else "train"
+                self.specs[f"{category}/{i:02d}"] = ObjectSpec(
+                    f"{category}/{i:02d}", label, category, split, "procedural", index=i
+                )
+        for name, (label, path, extent, up, split) in HOUSEHOLD.items():
+            self.specs[name] = ObjectSpec(name, label, name, split, path, up_axis=up, target_extent=extent)
+        for idx in RANDOM_URDFS:
+            split = "test" if idx in RANDOM_URDF_TEST else "train"
+            self.specs[f"random/{idx}"] = ObjectSpec(
+                f"random/{idx}", "toy", "random", split, f"random_urdfs/{idx}/{idx}.obj", "stable", target_extent=0.09
+            )
+
+    def names(self, split: str = "all") -> list[str]:
+        """Instance names of a split ("train", "test" or "all"), in a fixed order."""
+        if split not in ("train", "test", "all"):
+            raise ValueError(f"split must be 'train', 'test' or 'all', got {split!r}")
+        return [n for n, s in self.specs.items() if split == "all" or s.split == split]
+
+    def spec(self, name: str) -> ObjectSpec:
+        try:
+            return self.specs[name]
+        except KeyError:
+            raise KeyError(f"unknown object {name!r}; known: {', '.join(self.specs)}") from None
+
+    def mesh(self, name: str) -> trimesh.Trimesh:
+        """Upright visual mesh of an instance, origin at its centre of mass (a copy)."""
+        return self._mesh(name).copy()
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019 - the library lives as long as the process
+    def _mesh(self, name: str) -> trimesh.Trimesh:
+        spec = self.spec(name)
+        if spec.source == "procedural":
+            _, make = PROCEDURAL[spec.category]
+            seed = np.random.SeedSequence([LIBRARY_SEED, list(PROCEDURAL).index(spec.category), spec.index])
+            mesh = make(np.random.default_rng(seed))
+        else:
+            mesh = trimesh.load(Path(pybullet_data.getDataPath()) / spec.source, force="mesh", process=True)
+            mesh.merge_vertices()
+            mesh.apply_scale(spec.target_extent / float(np.max(mesh.extents)))
+        return _upright_and_centred(mesh, spec.up_axis)
+
+    def asset(self, name: str) -> ObjectAsset:
+        """Mesh plus convex collision pieces (coacd, cached on disk by mesh hash)."""
+        return self._asset(name)
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def _asset(self, name: str) -> ObjectAsset:
+        mesh = self._mesh(name)
+        pieces, hit = convex_pieces(mesh, self.coacd_params)
+        return ObjectAsset(self.spec(name), mesh, pieces, cache_hit=hit)
+
+
+@functools.lru_cache(maxsize=1)
+def default_library() -> ObjectLibrary:
+    """The process-wide library (its meshes and decompositions are cached)."""
+    return ObjectLibrary()

@@ -1,0 +1,120 @@
+"""Procedural TablewareNet-like objects (after T2SQNet), revolved from (radius, height) profiles.
+
+Every mesh is watertight, z up, standing on z = 0. Cups, mugs and glasses are hollow: the open
+cavity is what makes concave regions hard for reconstruction, and it must be reproducible.
+Parameter ranges are T2SQNet's TablewareNet ranges, in metres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import trimesh
+
+SECTIONS = 40
+WALL = 0.004
+MAX_HEIGHT = 0.26
+
+
+def _revolve(profile: list[tuple[float, float]]) -> trimesh.Trimesh:
+    """Revolve a closed profile that starts and ends on the axis (r = 0) into a watertight solid."""
+    pts = np.asarray(profile, dtype=float)
+    if pts[0, 0] != 0.0 or pts[-1, 0] != 0.0:
+        raise ValueError("a revolved profile must start and end on the axis")
+    mesh = trimesh.creation.revolve(pts, sections=SECTIONS)
+    mesh.merge_vertices()
+    mesh.fix_normals()
+    return mesh
+
+
+def _curve(r0: float, z0: float, r1: float, z1: float, n: int = 6, bulge: float = 0.0) -> list[tuple[float, float]]:
+    """Points from (r0, z0) to (r1, z1), excluding the start, bowed outward by `bulge`."""
+    t = np.linspace(0.0, 1.0, n + 1)[1:]
+    r = r0 + (r1 - r0) * np.sin(t * np.pi / 2) + bulge * np.sin(t * np.pi)
+    z = z0 + (z1 - z0) * t
+    return list(zip(r, z, strict=True))
+
+
+def wine_glass(rng: np.random.Generator) -> trimesh.Trimesh:
+    cup_r = rng.uniform(0.03, 0.057)
+    height = rng.uniform(0.155, 0.264)
+    cup_h = height * rng.uniform(0.4, 0.6)
+    stem_h = height - cup_h
+    base_r = min(cup_r * rng.uniform(0.7, 0.95), 0.05)
+    stem_r = 0.0045
+    base_t = 0.006
+    outer = [(0.0, 0.0), (base_r, 0.0), (base_r, base_t * 0.5), (stem_r * 1.6, base_t), (stem_r, base_t * 2)]
+    outer += [(stem_r, stem_h)]
+    outer += _curve(stem_r, stem_h, cup_r, height, n=8, bulge=cup_r * 0.15)
+    inner_top = (cup_r - WALL, height)
+    inner = [inner_top]
+    # Inner bowl, back down to the axis a wall above the stem's top.
+    for r, z in reversed(_curve(0.0, stem_h + WALL * 2, cup_r - WALL, height, n=8, bulge=cup_r * 0.15)[:-1]):
+        inner.append((r, z))
+    inner.append((0.0, stem_h + WALL * 2))
+    return _revolve(outer + inner)
+
+
+def bottle(rng: np.random.Generator) -> trimesh.Trimesh:
+    body_r = rng.uniform(0.03, 0.055)
+    body_h = rng.uniform(0.10, 0.23)
+    neck_h = rng.uniform(0.03, 0.05)
+    top_r = rng.uniform(0.008, 0.012)
+    shoulder_h = min(body_r * 1.1, 0.05)
+    body_h = min(body_h, MAX_HEIGHT - shoulder_h - neck_h)  # fits the 0.30 m compartment with room to lift
+    profile = [(0.0, 0.0), (body_r, 0.0), (body_r, body_h)]
+    profile += [(r, z) for r, z in _curve(body_r, body_h, top_r * 1.3, body_h + shoulder_h, n=6)]
+    z_top = body_h + shoulder_h + neck_h
+    profile += [(top_r, body_h + shoulder_h + 0.005), (top_r, z_top - 0.004), (top_r * 1.15, z_top - 0.004)]
+    profile += [(top_r * 1.15, z_top), (0.0, z_top)]
+    return _revolve(profile)
+
+
+def beer_bottle(rng: np.random.Generator) -> trimesh.Trimesh:
+    body_r = rng.uniform(0.025, 0.05)
+    height = rng.uniform(0.12, 0.19)
+    top_r = rng.uniform(0.014, 0.016)
+    body_h = height * 0.55
+    profile = [(0.0, 0.0), (body_r, 0.0), (body_r, body_h)]
+    profile += _curve(body_r, body_h, top_r, height * 0.85, n=8)
+    profile += [(top_r, height - 0.006), (top_r + 0.002, height - 0.004), (top_r + 0.002, height), (0.0, height)]
+    return _revolve(profile)
+
+
+def cup(rng: np.random.Generator) -> trimesh.Trimesh:
+    top_r = rng.uniform(0.025, 0.05)
+    height = rng.uniform(0.05, 0.22)
+    bottom_r = top_r * rng.uniform(0.7, 1.0)
+    bottom_t = 0.006
+    return _revolve(
+        [(0.0, 0.0), (bottom_r, 0.0), (top_r, height), (top_r - WALL, height), (bottom_r - WALL, bottom_t), (0.0, bottom_t)]
+    )
+
+
+def mug(rng: np.random.Generator) -> trimesh.Trimesh:
+    radius = rng.uniform(0.025, 0.05)
+    height = rng.uniform(0.08, 0.12)
+    body = _revolve(
+        [(0.0, 0.0), (radius, 0.0), (radius, height), (radius - WALL * 1.5, height), (radius - WALL * 1.5, 0.007), (0.0, 0.007)]
+    )
+    # A D-shaped handle: half a torus in the xz plane on the +x side, overlapping the wall.
+    major = height * 0.3
+    minor = 0.006
+    torus = trimesh.creation.torus(major_radius=major, minor_radius=minor, major_sections=32, minor_sections=12)
+    torus.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    keep = trimesh.creation.box(extents=[major + minor + 0.01, 4 * minor, 2 * (major + minor) + 0.01])
+    keep.apply_translation([(major + minor + 0.01) / 2, 0.0, 0.0])
+    handle = trimesh.boolean.intersection([torus, keep], engine="manifold")
+    handle.apply_translation([radius - minor, 0.0, height * 0.55])
+    return trimesh.boolean.union([body, handle], engine="manifold")
+
+
+# category -> (text label, generator)
+PROCEDURAL: dict[str, tuple[str, Callable[[np.random.Generator], trimesh.Trimesh]]] = {
+    "wine_glass": ("wine glass", wine_glass),
+    "bottle": ("bottle", bottle),
+    "beer_bottle": ("beer bottle", beer_bottle),
+    "cup": ("cup", cup),
+    "mug": ("mug", mug),
+}

@@ -1,0 +1,119 @@
+"""Cameras as small dataclasses (ManiSkill-style), rendered with PyBullet's TinyRenderer (CPU, no display)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet
+
+from dreamgrasp_env.utils.transforms import CV_TO_GL, invert, look_at_cv
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """A pinhole camera: where it is (look-at or an explicit cam2world) and its intrinsics.
+
+    `fov_deg` is the vertical field of view; give `K` (3x3) instead for arbitrary intrinsics.
+    Poses are OpenCV convention (x right, y down, z forward), world frame.
+    """
+
+    name: str
+    width: int = 256
+    height: int = 256
+    fov_deg: float = 60.0
+    eye: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    cam2world_matrix: tuple[tuple[float, ...], ...] | None = None
+    K: tuple[tuple[float, ...], ...] | None = None
+    near: float = 0.05
+    far: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError(f"CameraConfig {self.name!r}: width and height must be positive")
+        if not 1.0 < self.fov_deg < 179.0:
+            raise ValueError(f"CameraConfig {self.name!r}: fov_deg must be in (1, 179), got {self.fov_deg}")
+        if not 0.0 < self.near < self.far:
+            raise ValueError(f"CameraConfig {self.name!r}: need 0 < near < far")
+
+    def with_size(self, width: int, height: int) -> CameraConfig:
+        """The same camera at another resolution (K scaled when given explicitly)."""
+        K = None
+        if self.K is not None:
+            K = np.array(self.K, dtype=float)
+            K[0] *= width / self.width
+            K[1] *= height / self.height
+            K = tuple(map(tuple, K))
+        return CameraConfig(**{**self.__dict__, "width": width, "height": height, "K": K})
+
+    @property
+    def intrinsic_cv(self) -> np.ndarray:
+        """3x3 K in pixels (principal point at the image centre unless K was given)."""
+        if self.K is not None:
+            return np.array(self.K, dtype=float)
+        fy = 0.5 * self.height / np.tan(np.deg2rad(self.fov_deg) / 2.0)
+        return np.array([[fy, 0.0, self.width / 2.0], [0.0, fy, self.height / 2.0], [0.0, 0.0, 1.0]])
+
+    @property
+    def cam2world(self) -> np.ndarray:
+        if self.cam2world_matrix is not None:
+            return np.array(self.cam2world_matrix, dtype=float)
+        return look_at_cv(np.array(self.eye), np.array(self.target), np.array(self.up))
+
+    @property
+    def extrinsic_cv(self) -> np.ndarray:
+        """world2cam (OpenCV), as ManiSkill names it."""
+        return invert(self.cam2world)
+
+    def gl_view_matrix(self) -> list[float]:
+        """PyBullet view matrix: OpenGL world2cam, column-major flat."""
+        return list((CV_TO_GL @ self.extrinsic_cv).T.reshape(-1))
+
+    def gl_projection_matrix(self) -> list[float]:
+        """PyBullet projection matrix built from K so rendering and K agree exactly."""
+        K = self.intrinsic_cv
+        w, h, n, f = self.width, self.height, self.near, self.far
+        P = np.zeros((4, 4))
+        P[0, 0] = 2.0 * K[0, 0] / w
+        P[1, 1] = 2.0 * K[1, 1] / h
+        P[0, 2] = 1.0 - 2.0 * K[0, 2] / w
+        P[1, 2] = 2.0 * K[1, 2] / h - 1.0
+        P[2, 2] = -(f + n) / (f - n)
+        P[2, 3] = -2.0 * f * n / (f - n)
+        P[3, 2] = -1.0
+        return list(P.T.reshape(-1))
+
+
+@dataclass
+class CameraImages:
+    """What one render returns: RGB uint8 [H,W,3], metric depth [H,W] (z in the camera frame), body ids [H,W]."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    body_ids: np.ndarray
+    camera: CameraConfig = field(repr=False)
+
+
+def render(client, camera: CameraConfig, shadow: bool = False) -> CameraImages:
+    """Render one camera with TinyRenderer; deterministic, needs no GPU or display."""
+    w, h = camera.width, camera.height
+    _, _, rgba, depth_buffer, seg = client.getCameraImage(
+        w,
+        h,
+        viewMatrix=camera.gl_view_matrix(),
+        projectionMatrix=camera.gl_projection_matrix(),
+        renderer=pybullet.ER_TINY_RENDERER,
+        shadow=int(shadow),
+        lightDirection=[-0.3, -0.5, 1.0],
+    )
+    rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
+    zbuf = np.asarray(depth_buffer, dtype=np.float64).reshape(h, w)
+    n, f = camera.near, camera.far
+    depth = (f * n / (f - (f - n) * zbuf)).astype(np.float32)
+    seg = np.asarray(seg, dtype=np.int64).reshape(h, w)
+    background = seg < 0
+    depth[background] = 0.0
+    body_ids = np.where(background, -1, seg).astype(np.int32)  # body unique id per pixel, -1 background
+    return CameraImages(rgb=np.ascontiguousarray(rgba[..., :3]), depth=depth, body_ids=body_ids, camera=camera)

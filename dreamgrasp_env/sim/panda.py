@@ -1,0 +1,287 @@
+"""The Franka Panda: IK with null space and FK checks, ruckig joint trajectories, gripper control.
+
+IK and FK run on a private kinematic copy of the robot (its own DIRECT client), so solving never
+disturbs the simulated robot. Poses refer to the `panda_grasptarget` link (between the fingertips),
+whose z axis is the approach direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from dreamgrasp_env.sim.bullet import BulletSim
+from dreamgrasp_env.utils.transforms import quat_to_matrix
+
+PANDA_URDF = "franka_panda/panda.urdf"
+ARM_JOINTS = list(range(7))
+FINGER_JOINTS = [9, 10]
+GRASP_LINK = 11
+HAND_LINK = 8
+FINGER_LINKS = (9, 10)
+MAX_OPENING = 0.08
+# Arm turned to the right (-y) side, behind the front cameras, out of their view.
+HOME_Q = np.array([-1.571, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+# Franka's documented limits; motions use a fraction of them.
+VEL_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+ACC_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
+TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+
+
+@dataclass
+class IKResult:
+    q: np.ndarray | None  # [7] arm joints, None when no solution
+    position_error: float
+    angle_error: float
+    attempts: int
+
+
+@dataclass
+class JointTrajectory:
+    """Joint positions and velocities sampled at a fixed time step (offline ruckig result)."""
+
+    positions: np.ndarray  # [T,7]
+    velocities: np.ndarray  # [T,7]
+    dt: float
+
+    @property
+    def duration(self) -> float:
+        return self.dt * max(len(self.positions) - 1, 0)
+
+    def concat(self, other: JointTrajectory) -> JointTrajectory:
+        return JointTrajectory(
+            np.concatenate([self.positions, other.positions[1:]]),
+            np.concatenate([self.velocities, other.velocities[1:]]),
+            self.dt,
+        )
+
+
+class PandaKinematics:
+    """A kinematic-only Panda in its own DIRECT client: IK with restarts and FK, both side-effect free."""
+
+    def __init__(self) -> None:
+        self.sim = BulletSim()
+        c = self.sim.client
+        self.body = c.loadURDF(PANDA_URDF, useFixedBase=True, flags=pybullet.URDF_USE_SELF_COLLISION * 0)
+        self.movable = [j for j in range(c.getNumJoints(self.body)) if c.getJointInfo(self.body, j)[2] != c.JOINT_FIXED]
+        info = [c.getJointInfo(self.body, j) for j in self.movable]
+        self.lower = np.array([i[8] for i in info])
+        self.upper = np.array([i[9] for i in info])
+        self.ranges = self.upper - self.lower
+        assert len(self.movable) == 9, "panda.urdf should have 9 movable DoFs (7 arm + 2 fingers)"
+        self.obstacles: list[int] = []
+
+    def add_box_obstacles(self, boxes) -> None:
+        """Static boxes (objects with `center` and `half_extents`) that IK solutions must not touch."""
+        c = self.sim.client
+        for b in boxes:
+            col = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(b.half_extents))
+            self.obstacles.append(c.createMultiBody(0.0, col, -1, basePosition=list(b.center)))
+
+    def in_collision(self, q7: np.ndarray, margin: float = 0.002) -> bool:
+        """True when the arm at q7 (fingers open) comes closer than `margin` to a known obstacle."""
+        self._set(q7)
+        c = self.sim.client
+        c.performCollisionDetection()
+        return any(c.getClosestPoints(self.body, o, margin) for o in self.obstacles)
+
+    def _set(self, q7: np.ndarray, width: float = MAX_OPENING) -> None:
+        c = self.sim.client
+        for j, v in zip(ARM_JOINTS, q7, strict=True):
+            c.resetJointState(self.body, j, float(v))
+        for j in FINGER_JOINTS:
+            c.resetJointState(self.body, j, width / 2.0)
+
+    def fk(self, q7: np.ndarray, link: int = GRASP_LINK) -> tuple[np.ndarray, np.ndarray]:
+        """World position and quaternion xyzw of `link` for arm joints q7."""
+        self._set(q7)
+        state = self.sim.client.getLinkState(self.body, link, computeForwardKinematics=True)
+        return np.array(state[4]), np.array(state[5])
+
+    def within_limits(self, q7: np.ndarray, tol: float = 1e-6) -> bool:
+        return bool(np.all(q7 >= self.lower[:7] - tol) and np.all(q7 <= self.upper[:7] + tol))
+
+    def solve_ik(
+        self,
+        position: np.ndarray,
+        quat_xyzw: np.ndarray,
+        seeds: list[np.ndarray] | None = None,
+        rng: np.random.Generator | None = None,
+        restarts: int = 8,
+        pos_tol: float = 2e-3,
+        angle_tol: float = 2e-2,
+        avoid_obstacles: bool = True,
+    ) -> IKResult:
+        """IK for the grasp-target link, checked by FK and joint limits; re-seeds on failure.
+
+        Seeds are tried first (e.g. the previous via-pose's solution), then random restarts drawn
+        from `rng` (a fixed generator when none is given, so results are reproducible). With
+        `avoid_obstacles`, a solution whose arm touches a registered obstacle is rejected.
+        """
+        c = self.sim.client
+        rng = rng if rng is not None else np.random.default_rng(0)
+        candidates = [np.asarray(s, dtype=float) for s in (seeds or [])] + [HOME_Q.copy()]
+        R_target = quat_to_matrix(quat_xyzw)
+        best = IKResult(None, np.inf, np.inf, 0)
+        attempts = 0
+        while attempts < len(candidates) + restarts:
+            seed = candidates[attempts] if attempts < len(candidates) else rng.uniform(self.lower[:7], self.upper[:7])
+            attempts += 1
+            q = np.asarray(seed, dtype=float)
+            for _ in range(4):  # PyBullet's IK improves when called again from its own answer
+                self._set(q)
+                sol = c.calculateInverseKinematics(
+                    self.body,
+                    GRASP_LINK,
+                    list(map(float, position)),
+                    list(map(float, quat_xyzw)),
+                    lowerLimits=list(self.lower),
+                    upperLimits=list(self.upper),
+                    jointRanges=list(self.ranges),
+                    restPoses=list(np.r_[q, MAX_OPENING / 2, MAX_OPENING / 2]),
+                    maxNumIterations=200,
+                    residualThreshold=1e-6,
+                )
+                q = np.clip(np.array(sol[:7]), self.lower[:7], self.upper[:7])
+                p, quat = self.fk(q)
+                pos_err = float(np.linalg.norm(p - position))
+                cos = (np.trace(R_target.T @ quat_to_matrix(quat)) - 1.0) / 2.0
+                ang_err = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+                if pos_err < pos_tol and ang_err < angle_tol:
+                    if avoid_obstacles and self.obstacles and self.in_collision(q):
+                        break  # right pose, wrong arm configuration: try the next seed
+                    return IKResult(q, pos_err, ang_err, attempts)
+            if pos_err + 0.1 * ang_err < best.position_error + 0.1 * best.angle_error:
+                best = IKResult(None, pos_err, ang_err, attempts)
+        best.attempts = attempts
+        return best
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+def plan_joint_motion(
+    q_from: np.ndarray,
+    q_to: np.ndarray,
+    dt: float,
+    speed: float = 0.4,
+    v_from: np.ndarray | None = None,
+    v_to: np.ndarray | None = None,
+    min_duration: float = 0.0,
+) -> JointTrajectory:
+    """Time-optimal jerk-limited state-to-state motion with ruckig (offline, no waypoints API)."""
+    otg = Ruckig(7)
+    inp = InputParameter(7)
+    inp.current_position = list(map(float, q_from))
+    inp.current_velocity = list(map(float, v_from if v_from is not None else np.zeros(7)))
+    inp.current_acceleration = [0.0] * 7
+    inp.target_position = list(map(float, q_to))
+    inp.target_velocity = list(map(float, v_to if v_to is not None else np.zeros(7)))
+    inp.target_acceleration = [0.0] * 7
+    inp.max_velocity = list(VEL_LIMITS * speed)
+    inp.max_acceleration = list(ACC_LIMITS * speed * 0.5)
+    inp.max_jerk = list(JERK_LIMITS * speed * 0.1)
+    if min_duration > 0:
+        inp.minimum_duration = float(min_duration)
+    traj = Trajectory(7)
+    result = otg.calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise RuntimeError(f"ruckig could not time-parametrise the motion: {result}")
+    n = max(int(np.ceil(traj.duration / dt)), 1)
+    pos, vel = np.empty((n + 1, 7)), np.empty((n + 1, 7))
+    for i in range(n + 1):
+        p, v, _ = traj.at_time(min(i * dt, traj.duration))
+        pos[i], vel[i] = p, v
+    return JointTrajectory(pos, vel, dt)
+
+
+def plan_through_waypoints(waypoints: np.ndarray, dt: float, segment_time: float, speed: float = 0.4) -> JointTrajectory:
+    """Chain ruckig state-to-state segments through joint waypoints without stopping at each one.
+
+    Velocities at inner waypoints come from central differences over `segment_time`, so a dense
+    set of IK via-points along a straight line is followed smoothly.
+    """
+    waypoints = np.asarray(waypoints, dtype=float)
+    if len(waypoints) < 2:
+        return JointTrajectory(waypoints[:1].copy(), np.zeros((1, 7)), dt)
+    vel = np.zeros_like(waypoints)
+    vel[1:-1] = (waypoints[2:] - waypoints[:-2]) / (2.0 * segment_time)
+    vel = np.clip(vel, -VEL_LIMITS * speed * 0.9, VEL_LIMITS * speed * 0.9)
+    out: JointTrajectory | None = None
+    for i in range(len(waypoints) - 1):
+        try:
+            seg = plan_joint_motion(waypoints[i], waypoints[i + 1], dt, speed, vel[i], vel[i + 1], segment_time)
+        except RuntimeError:
+            vel[i + 1] = 0.0
+            seg = plan_joint_motion(waypoints[i], waypoints[i + 1], dt, speed, vel[i], vel[i + 1], segment_time)
+        out = seg if out is None else out.concat(seg)
+    assert out is not None
+    return out
+
+
+class Panda:
+    """The simulated robot in an env's client: fixed base at the origin, motors, gripper."""
+
+    def __init__(self, client) -> None:
+        self.client = client
+        self.body = client.loadURDF(PANDA_URDF, basePosition=[0, 0, 0], useFixedBase=True)
+        self.link_names = {-1: "base"}
+        for j in range(client.getNumJoints(self.body)):
+            self.link_names[j] = client.getJointInfo(self.body, j)[12].decode().removeprefix("panda_")
+        for j in FINGER_LINKS:
+            client.changeDynamics(self.body, j, lateralFriction=1.5, spinningFriction=0.01)
+        self.reset(HOME_Q)
+
+    def reset(self, q7: np.ndarray, width: float = MAX_OPENING) -> None:
+        """Teleport (no dynamics) to a configuration; used only at episode start."""
+        c = self.client
+        for j, v in zip(ARM_JOINTS, q7, strict=True):
+            c.resetJointState(self.body, j, float(v))
+        for j in FINGER_JOINTS:
+            c.resetJointState(self.body, j, width / 2.0)
+        self.command_arm(np.asarray(q7), np.zeros(7))
+        self.command_gripper(width, force=40.0)
+
+    def joint_positions(self) -> np.ndarray:
+        """[9] arm and finger joint positions."""
+        states = self.client.getJointStates(self.body, ARM_JOINTS + FINGER_JOINTS)
+        return np.array([s[0] for s in states])
+
+    def arm_q(self) -> np.ndarray:
+        return self.joint_positions()[:7]
+
+    def gripper_width(self) -> float:
+        q = self.joint_positions()
+        return float(q[7] + q[8])
+
+    def command_arm(self, q7: np.ndarray, v7: np.ndarray) -> None:
+        self.client.setJointMotorControlArray(
+            self.body,
+            ARM_JOINTS,
+            pybullet.POSITION_CONTROL,
+            targetPositions=list(map(float, q7)),
+            targetVelocities=list(map(float, v7)),
+            forces=list(TORQUE_LIMITS * 2.0),
+            positionGains=[0.3] * 7,
+            velocityGains=[1.0] * 7,
+        )
+
+    def command_gripper(self, width: float, force: float = 40.0) -> None:
+        """Drive both fingers toward half `width` each, pushing with at most `force` newtons."""
+        target = float(np.clip(width, 0.0, MAX_OPENING)) / 2.0
+        self.client.setJointMotorControlArray(
+            self.body,
+            FINGER_JOINTS,
+            pybullet.POSITION_CONTROL,
+            targetPositions=[target, target],
+            forces=[force, force],
+            positionGains=[0.05, 0.05],
+        )
+
+    def grasp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        state = self.client.getLinkState(self.body, GRASP_LINK, computeForwardKinematics=True)
+        return np.array(state[4]), np.array(state[5])

@@ -1,0 +1,80 @@
+"""Pose conversions: the one place where (position, quaternion xyzw) and 4x4 matrices meet.
+
+Conventions: quaternions are xyzw (PyBullet, SciPy); matrices are 4x4 homogeneous, float64.
+Cameras follow OpenCV (x right, y down, z forward); OpenGL conversion lives here too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+# OpenCV camera frame -> OpenGL camera frame (y and z flipped).
+CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def quat_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix of a unit quaternion (xyzw)."""
+    return Rotation.from_quat(np.asarray(quat_xyzw, dtype=float)).as_matrix()
+
+
+def matrix_to_quat(rotation: np.ndarray) -> np.ndarray:
+    """Quaternion xyzw of a 3x3 rotation matrix, with w >= 0 for a unique answer."""
+    q = Rotation.from_matrix(np.asarray(rotation, dtype=float)).as_quat()
+    return q if q[3] >= 0 else -q
+
+
+def pose_to_matrix(position: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """4x4 homogeneous transform from a position and a quaternion (xyzw)."""
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(quat_xyzw)
+    T[:3, 3] = np.asarray(position, dtype=float)
+    return T
+
+
+def matrix_to_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(position[3], quaternion xyzw[4]) of a 4x4 homogeneous transform."""
+    T = np.asarray(T, dtype=float)
+    return T[:3, 3].copy(), matrix_to_quat(T[:3, :3])
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform."""
+    T = np.asarray(T, dtype=float)
+    inv = np.eye(4)
+    inv[:3, :3] = T[:3, :3].T
+    inv[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return inv
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """Quaternion xyzw of a rotation by `yaw` radians about world z."""
+    return np.array([0.0, 0.0, np.sin(yaw / 2.0), np.cos(yaw / 2.0)])
+
+
+def look_at_cv(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """cam2world (OpenCV convention) of a camera at `eye` looking at `target`."""
+    eye = np.asarray(eye, dtype=float)
+    forward = np.asarray(target, dtype=float) - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(up, dtype=float))
+    if np.linalg.norm(right) < 1e-8:
+        raise ValueError("look_at_cv: `up` is parallel to the viewing direction")
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = right, down, forward, eye
+    return T
+
+
+def is_rigid(T: np.ndarray, atol: float = 1e-5) -> bool:
+    """True when T is a 4x4 proper rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)."""
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return False
+    R = T[:3, :3]
+    return (
+        np.allclose(R.T @ R, np.eye(3), atol=atol)
+        and abs(np.linalg.det(R) - 1.0) < atol
+        and np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=atol)
+    )
