@@ -30,10 +30,11 @@ LINE_SPEED = 0.15  # m/s along straight lines
 LIFT = 0.025
 PRE_GRASP_MIN = 0.10
 FRONT_CLEARANCE = 0.06
-STAGE_BACKOFF = 0.12  # joint moves end this far behind a pre-pose; a straight line covers the rest
+STAGE_BACKOFFS = (0.12, 0.06, 0.0)  # joint moves end this far behind a pre-pose (first reachable)
 CHECK_EVERY = 4  # physics steps between contact reads
-BIN_POSITION = np.array([0.20, 0.55, 0.45])
-BIN_QUAT = matrix_to_quat(np.column_stack([[1, 0, 0], [0, -1, 0], [0, 0, -1]]))  # pointing down
+# Declutter drops objects at home: the arm's home pose hangs the hand over a bin beside the robot, so the
+# carry out of the shelf is the reverse of the move in (joint moves near the shelf stay predictable).
+BIN_Q = HOME_Q
 
 
 @dataclass
@@ -98,22 +99,54 @@ class PickPlaceExecutor:
             qs.append(q)
         return np.array(qs)
 
-    def plan_grasp(self, position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """Joint path of the approach (stage -> pre-grasp -> grasp) for the pose or its 180-degree flip.
 
-        The free joint move ends at a stage pose STAGE_BACKOFF behind the pre-grasp, so the arm
-        swings in away from the shelf and enters along a straight line.
+    def _line_plan(self, waypoints: list[np.ndarray], quat: np.ndarray, seed: np.ndarray) -> list[np.ndarray] | None:
+        """Joint paths of consecutive straight segments through Cartesian waypoints, each seeded by the last."""
+        paths = []
+        for a, b in zip(waypoints[:-1], waypoints[1:], strict=True):
+            path = self.line_ik(a, b, quat, seed)
+            if path is None:
+                return None
+            paths.append(path)
+            seed = path[-1]
+        return paths
+
+    def plan_grasp(self, position: np.ndarray, quat: np.ndarray) -> tuple[list[np.ndarray], np.ndarray] | None:
+        """Joint paths (approach, lift, retreat) for the grasp pose or its 180-degree flip, planned up front.
+
+        The approach starts at a stage pose behind the pre-grasp, so the free joint move ends away
+        from the shelf and the arm enters along a straight line; the retreat reverses it, lifted.
         """
+        lift = np.array([0.0, 0.0, LIFT])
         for q in (quat, flip_about_approach(quat)):
+            if self.kin.solve_ik(position, q, restarts=12).q is None:
+                continue
             d = self.approach_distance(position, q)
             z = quat_to_matrix(q)[:, 2]
-            stage = position - (d + STAGE_BACKOFF) * z
-            start = self.kin.solve_ik(stage, q, seeds=[HOME_Q], restarts=10)
-            if start.q is None:
-                continue
-            path = self.line_ik(stage, position, q, start.q)
-            if path is not None:
-                return path, q, d + STAGE_BACKOFF
+            for backoff in STAGE_BACKOFFS:
+                stage = position - (d + backoff) * z
+                start = self.kin.solve_ik(stage, q, seeds=[HOME_Q], restarts=10)
+                if start.q is None:
+                    continue
+                paths = self._line_plan([stage, position, position + lift, stage + lift], q, start.q)
+                if paths is not None:
+                    return paths, q
+        return None
+
+    def plan_place(self, place: tuple[np.ndarray, np.ndarray]) -> tuple[list[np.ndarray], np.ndarray] | None:
+        """Joint paths (in above the spot, down onto it, back out) for a place pose or its flip."""
+        pos, quat = place
+        lift = np.array([0.0, 0.0, LIFT])
+        for q in (quat, flip_about_approach(quat)):
+            z = quat_to_matrix(q)[:, 2]
+            for backoff in STAGE_BACKOFFS:
+                pre = pos + lift - (self.approach_distance(pos, q) + backoff) * z
+                start = self.kin.solve_ik(pre, q, seeds=[HOME_Q], restarts=8)
+                if start.q is None:
+                    continue
+                paths = self._line_plan([pre, pos + lift, pos, pos - (pos + lift - pre)], q, start.q)
+                if paths is not None:
+                    return paths, q
         return None
 
     # ---------------------------------------------------------------- execution
@@ -130,15 +163,6 @@ class PickPlaceExecutor:
         steps = int(seconds / self.dt)
         self._run(JointTrajectory(np.repeat(q[None], steps + 1, 0), np.zeros((steps + 1, 7)), self.dt), monitor)
 
-    def _line(self, start: np.ndarray, end: np.ndarray, quat: np.ndarray, monitor) -> bool:
-        path = self.line_ik(start, end, quat, self.robot.arm_q())
-        if path is None:
-            return False
-        seg_time = VIA_SPACING / LINE_SPEED
-        lead = plan_joint_motion(self.robot.arm_q(), path[0], self.dt)
-        self._run(lead.concat(plan_through_waypoints(path, self.dt, seg_time)), monitor)
-        return True
-
     def _move(self, q_target: np.ndarray, monitor) -> None:
         self._run(plan_joint_motion(self.robot.arm_q(), q_target, self.dt), monitor)
 
@@ -148,6 +172,7 @@ class PickPlaceExecutor:
         sets = [{p[2] for p in c.getContactPoints(bodyA=r, linkIndexA=link)} for link in FINGER_LINKS]
         return sets[0] & sets[1]
 
+
     def execute(
         self,
         position: np.ndarray,
@@ -156,20 +181,22 @@ class PickPlaceExecutor:
         place: tuple[np.ndarray, np.ndarray] | None,
         bin_q: np.ndarray,
     ) -> StepOutcome:
+        """Plan every segment first (nothing moves if any is infeasible), then run them under contact monitoring."""
         out = StepOutcome()
         start_time = self.sim_time
         plan = self.plan_grasp(position, quat)
         if plan is None:
-            out.reason, out.detail = "unreachable", "no IK solution for the pre-grasp or along the straight approach"
+            out.reason = "unreachable"
+            out.detail = "no collision-free IK along the straight approach, lift or retreat (pose and its flip tried)"
             return out
-        path, quat, dist = plan
-        place_plan = None
+        approach, lift, retreat = plan[0]
+        place_paths = None
         if place is not None:
             place_plan = self.plan_place(place)
             if place_plan is None:
-                out.reason, out.detail = "unreachable", "no IK solution for the place pose or its straight approach"
+                out.reason, out.detail = "unreachable", "no collision-free IK for the place pose and its straight approach"
                 return out
-        z = quat_to_matrix(quat)[:, 2]
+            place_paths = place_plan[0]
         shelf_bodies = {b for b, n in self.names.items() if n.startswith("shelf") or n.startswith("side_table")}
         state = {"touched": set(), "grasped": None, "carry": False, "allowed": set(), "phase": "move to pre-grasp"}
         r = self.robot.body
@@ -197,88 +224,56 @@ class PickPlaceExecutor:
             if pairs:
                 raise Collision(sorted(set(pairs)))
 
+        seg = VIA_SPACING / LINE_SPEED
         try:
             self.robot.command_gripper(MAX_OPENING)
-            self._run(plan_joint_motion(self.robot.arm_q(), path[0], self.dt), monitor)
+            self._move(approach[0], monitor)
             state["phase"] = "approach"
-            self._run(plan_through_waypoints(path, self.dt, VIA_SPACING / LINE_SPEED), monitor)
+            self._run(plan_through_waypoints(approach, self.dt, seg), monitor)
             state["phase"] = "close"
             self.robot.command_gripper(0.0, force=40.0)
             self._wait(0.5, monitor)
             held = self._finger_contacts() & object_bodies
-            if not held:
-                out.reason, out.detail = "empty_grasp", "the fingers closed on nothing"
-            else:
-                g = held.pop()
-                state["grasped"] = g
-                out.grasped = g
+            if held:
+                g = min(held)
+                state["grasped"] = out.grasped = g
                 late = state["touched"] - {g}
                 if late:
                     raise Collision([("robot", self.names[b]) for b in sorted(late)])
-                # Bodies resting against the object at grasp time may slide along during the first lift.
-                state["allowed"] = {p[2] for p in c.getContactPoints(bodyA=g)}
+                # What the object stood on or leaned against may touch it during the lift.
+                board = {b for b, n in self.names.items() if n == "shelf/board"}
+                state["allowed"] = {p[2] for p in c.getContactPoints(bodyA=g)} | board
                 state["carry"] = True
-            grasp_pos = self.kin.fk(self.robot.arm_q())[0]
-            lifted = grasp_pos + np.array([0.0, 0.0, LIFT])
-            # Lift: contacts with what the object stood on or leaned against are expected.
+            else:
+                out.reason, out.detail = "empty_grasp", "the fingers closed on nothing"
             state["phase"] = "lift"
-            if not self._line(grasp_pos, lifted, quat, monitor):
-                out.reason = out.reason or "unreachable"
-                out.detail = out.detail or "no IK for the lift"
-                return self._finish(out, start_time, monitor)
+            self._run(plan_through_waypoints(lift, self.dt, seg), monitor)
             state["allowed"] = set()
             state["phase"] = "retreat"
-            if not self._line(lifted, lifted - dist * z, quat, monitor):
-                out.reason = out.reason or "unreachable"
-                out.detail = out.detail or "no IK along the retreat"
-                return self._finish(out, start_time, monitor)
-            if out.grasped is None:
-                return self._finish(out, start_time, monitor)
-            state["phase"] = "carry"
-            if place_plan is None:
-                self._move(bin_q, monitor)
-            else:
-                self._place(place_plan, monitor, state)
-            if out.grasped not in self._finger_contacts():
-                out.reason, out.detail = "dropped", "the object slipped out of the gripper during the carry"
-            state["carry"] = False
-            self.robot.command_gripper(MAX_OPENING)
-            self._wait(0.4, monitor)
-            out.released_in_bin = place is None
-        except Collision as col:
-            out.collision, out.reason, out.collision_bodies = True, "collision", col.pairs
-            out.detail = f"contact {col} during {state['phase']}"
-            out.sim_time = self.sim_time - start_time
-            return out
-        return self._finish(out, start_time, monitor)
-
-    def plan_place(self, place: tuple[np.ndarray, np.ndarray]) -> tuple | None:
-        """Pre-place configuration and line end points for a place pose (or its flip); None if unreachable."""
-        pos, quat = place
-        for q in (quat, flip_about_approach(quat)):
-            d = self.approach_distance(pos, q) + STAGE_BACKOFF
-            z = quat_to_matrix(q)[:, 2]
-            above = pos + np.array([0.0, 0.0, LIFT])
-            pre = above - d * z
-            start = self.kin.solve_ik(pre, q, seeds=[HOME_Q], restarts=8)
-            if start.q is not None and self.line_ik(pre, above, q, start.q) is not None:
-                return start.q, pre, above, pos, q
-        return None
-
-    def _place(self, plan: tuple, monitor, state: dict) -> None:
-        """Carry to a place pose: pre-place, straight approach above it, lower (release happens after)."""
-        q_pre, pre, above, pos, q = plan
-        self._move(q_pre, monitor)
-        self._line(pre, above, q, monitor)
-        state["carry"] = False  # touching down on the surface is the point of placing
-        self._line(above, pos, q, monitor)
-
-    def _finish(self, out: StepOutcome, start_time: float, monitor) -> StepOutcome:
-        try:
-            self.robot.command_gripper(MAX_OPENING)
+            self._run(plan_through_waypoints(retreat, self.dt, seg), monitor)
+            if out.grasped is not None:
+                state["phase"] = "carry"
+                if place_paths is None:
+                    self._move(bin_q, monitor)
+                else:
+                    self._move(place_paths[0][0], monitor)
+                    self._run(plan_through_waypoints(place_paths[0], self.dt, seg), monitor)
+                    state["carry"] = False  # touching down on the surface is the point of placing
+                    self._run(plan_through_waypoints(place_paths[1], self.dt, seg), monitor)
+                if out.grasped not in self._finger_contacts():
+                    out.reason, out.detail = "dropped", "the object slipped out of the gripper during the carry"
+                state["carry"] = False
+                state["phase"] = "release"
+                self.robot.command_gripper(MAX_OPENING)
+                self._wait(0.4, monitor)
+                if place_paths is not None:
+                    state["phase"] = "back out from the place pose"
+                    self._run(plan_through_waypoints(place_paths[2], self.dt, seg), monitor)
+                out.released_in_bin = place_paths is None
+            state["phase"] = "return home"
             self._move(HOME_Q, monitor)
         except Collision as col:
             out.collision, out.reason, out.collision_bodies = True, "collision", col.pairs
-            out.detail = f"contact {col} on the way home"
+            out.detail = f"contact {col} during {state['phase']}"
         out.sim_time = self.sim_time - start_time
         return out

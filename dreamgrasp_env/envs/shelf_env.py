@@ -13,8 +13,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dreamgrasp_env.envs.executor import BIN_POSITION, BIN_QUAT, PickPlaceExecutor, StepOutcome
 from dreamgrasp_env.envs.blocking import is_retrieval_scene
+from dreamgrasp_env.envs.executor import BIN_Q, PickPlaceExecutor, StepOutcome
 from dreamgrasp_env.envs.ground_truth import GroundTruth, instance_truth
 from dreamgrasp_env.envs.scene import (
     PlacedObject,
@@ -27,7 +27,7 @@ from dreamgrasp_env.objects.library import ObjectLibrary, default_library
 from dreamgrasp_env.sim.bullet import BulletSim
 from dreamgrasp_env.sim.camera import CameraConfig, render
 from dreamgrasp_env.sim.panda import HOME_Q, Panda, PandaKinematics
-from dreamgrasp_env.sim.shelf import Shelf, ShelfConfig, ShelfBox
+from dreamgrasp_env.sim.shelf import Shelf, ShelfBox, ShelfConfig
 
 MAX_OBJECTS = 8
 MAX_DRAWS = 50
@@ -38,9 +38,9 @@ WORKSPACE_LIMIT = 2.0  # |coordinate| bound of the action Box, metres
 
 def default_cameras(image_size: int = 256, baseline: float = 0.36) -> list[CameraConfig]:
     """Two front cameras looking into the compartment through its open front, `baseline` apart."""
-    target = (0.62, 0.0, 0.27)
+    target = (0.68, 0.0, 0.24)
     return [
-        CameraConfig(name, image_size, image_size, 68.0, eye=(0.10, y, 0.50), target=target)
+        CameraConfig(name, image_size, image_size, 68.0, eye=(0.14, y, 0.48), target=target)
         for name, y in (("front_left", baseline / 2), ("front_right", -baseline / 2))
     ]
 
@@ -102,14 +102,12 @@ class ShelfEnv(gym.Env):
             raise ValueError(f"cameras: the observation has two views, got {len(self.cameras)} cameras")
         self.cameras = [c if (c.width, c.height) == (self.image_size,) * 2 else c.with_size(self.image_size, self.image_size) for c in self.cameras]
         b = self.shelf.interior_bounds
-        self.side_table = ShelfBox("side_table", (0.38, -0.62, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
+        self.side_table = ShelfBox("side_table", (0.42, -0.62, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
 
         self.sim = BulletSim(gui=render_mode == "human")
         self.kin = PandaKinematics()
         self.kin.add_box_obstacles([*self.shelf.boxes, self.side_table])
-        self._bin_q = self.kin.solve_ik(BIN_POSITION, BIN_QUAT, seeds=[HOME_Q], restarts=20).q
-        if self._bin_q is None:  # pragma: no cover - fixed geometry
-            raise RuntimeError("the bin pose is not reachable; check BIN_POSITION")
+        self._bin_q = BIN_Q
         self.objects: dict[int, PlacedObject] = {}
         self.removed: list[int] = []
         self.steps = 0

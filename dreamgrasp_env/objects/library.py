@@ -126,7 +126,7 @@ class ObjectLibrary:
         """Upright visual mesh of an instance, origin at its centre of mass (a copy)."""
         return self._mesh(name).copy()
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - the library lives as long as the process
+    @functools.cache  # noqa: B019 - the library lives as long as the process
     def _mesh(self, name: str) -> trimesh.Trimesh:
         spec = self.spec(name)
         if spec.source == "procedural":
@@ -143,7 +143,7 @@ class ObjectLibrary:
         """Mesh plus convex collision pieces (coacd, cached on disk by mesh hash)."""
         return self._asset(name)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def _asset(self, name: str) -> ObjectAsset:
         mesh = self._mesh(name)
         pieces, hit = convex_pieces(mesh, self.coacd_params)

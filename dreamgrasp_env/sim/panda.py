@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 from ruckig import InputParameter, Result, Ruckig, Trajectory
+from scipy.spatial.transform import Rotation
 
 from dreamgrasp_env.sim.bullet import BulletSim
 from dreamgrasp_env.utils.transforms import quat_to_matrix
@@ -74,6 +75,7 @@ class PandaKinematics:
         self.ranges = self.upper - self.lower
         assert len(self.movable) == 9, "panda.urdf should have 9 movable DoFs (7 arm + 2 fingers)"
         self.obstacles: list[int] = []
+        self.dls_iterations = 60
 
     def add_box_obstacles(self, boxes) -> None:
         """Static boxes (objects with `center` and `half_extents`) that IK solutions must not touch."""
@@ -82,7 +84,7 @@ class PandaKinematics:
             col = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(b.half_extents))
             self.obstacles.append(c.createMultiBody(0.0, col, -1, basePosition=list(b.center)))
 
-    def in_collision(self, q7: np.ndarray, margin: float = 0.002) -> bool:
+    def in_collision(self, q7: np.ndarray, margin: float = 0.012) -> bool:
         """True when the arm at q7 (fingers open) comes closer than `margin` to a known obstacle."""
         self._set(q7)
         c = self.sim.client
@@ -131,34 +133,54 @@ class PandaKinematics:
         while attempts < len(candidates) + restarts:
             seed = candidates[attempts] if attempts < len(candidates) else rng.uniform(self.lower[:7], self.upper[:7])
             attempts += 1
-            q = np.asarray(seed, dtype=float)
-            for _ in range(4):  # PyBullet's IK improves when called again from its own answer
-                self._set(q)
-                sol = c.calculateInverseKinematics(
-                    self.body,
-                    GRASP_LINK,
-                    list(map(float, position)),
-                    list(map(float, quat_xyzw)),
-                    lowerLimits=list(self.lower),
-                    upperLimits=list(self.upper),
-                    jointRanges=list(self.ranges),
-                    restPoses=list(np.r_[q, MAX_OPENING / 2, MAX_OPENING / 2]),
-                    maxNumIterations=200,
-                    residualThreshold=1e-6,
-                )
-                q = np.clip(np.array(sol[:7]), self.lower[:7], self.upper[:7])
-                p, quat = self.fk(q)
-                pos_err = float(np.linalg.norm(p - position))
-                cos = (np.trace(R_target.T @ quat_to_matrix(quat)) - 1.0) / 2.0
-                ang_err = float(np.arccos(np.clip(cos, -1.0, 1.0)))
-                if pos_err < pos_tol and ang_err < angle_tol:
-                    if avoid_obstacles and self.obstacles and self.in_collision(q):
-                        break  # right pose, wrong arm configuration: try the next seed
-                    return IKResult(q, pos_err, ang_err, attempts)
+            q, pos_err, ang_err = self._refine(np.asarray(seed, dtype=float), position, quat_xyzw, R_target, c)
+            if pos_err < pos_tol and ang_err < angle_tol:
+                if avoid_obstacles and self.obstacles and self.in_collision(q):
+                    continue  # right pose, wrong arm configuration: try the next seed
+                return IKResult(q, pos_err, ang_err, attempts)
             if pos_err + 0.1 * ang_err < best.position_error + 0.1 * best.angle_error:
                 best = IKResult(None, pos_err, ang_err, attempts)
         best.attempts = attempts
         return best
+
+    def _refine(self, q: np.ndarray, position, quat_xyzw, R_target, c) -> tuple[np.ndarray, float, float]:
+        """PyBullet's null-space IK from q, then damped least squares with joint limits to finish.
+
+        PyBullet's solver often stalls a few centimetres off near joint limits; the DLS steps
+        (6-D error, clamped to the limits) close that gap.
+        """
+        self._set(q)
+        sol = c.calculateInverseKinematics(
+            self.body,
+            GRASP_LINK,
+            list(map(float, position)),
+            list(map(float, quat_xyzw)),
+            lowerLimits=list(self.lower),
+            upperLimits=list(self.upper),
+            jointRanges=list(self.ranges),
+            restPoses=list(np.r_[q, MAX_OPENING / 2, MAX_OPENING / 2]),
+            maxNumIterations=100,
+            residualThreshold=1e-6,
+        )
+        q = np.clip(np.array(sol[:7]), self.lower[:7], self.upper[:7])
+        lo, hi = self.lower[:7], self.upper[:7]
+        mid = (lo + hi) / 2
+        for _ in range(self.dls_iterations):
+            p, quat = self.fk(q)
+            R = quat_to_matrix(quat)
+            ep = np.asarray(position) - p
+            er = Rotation.from_matrix(R_target @ R.T).as_rotvec()
+            if np.linalg.norm(ep) < 1e-4 and np.linalg.norm(er) < 1e-3:
+                break
+            jl, ja = c.calculateJacobian(self.body, GRASP_LINK, [0.0, 0.0, 0.0], list(q) + [0.04, 0.04], [0.0] * 9, [0.0] * 9)
+            J = np.vstack([np.array(jl)[:, :7], np.array(ja)[:, :7]])
+            dq = J.T @ np.linalg.solve(J @ J.T + 0.05**2 * np.eye(6), np.r_[ep, er])
+            dq += (np.eye(7) - np.linalg.pinv(J) @ J) @ (0.05 * (mid - q))  # stay away from the limits
+            q = np.clip(q + np.clip(dq, -0.3, 0.3), lo, hi)
+        p, quat = self.fk(q)
+        pos_err = float(np.linalg.norm(p - position))
+        cos = (np.trace(R_target.T @ quat_to_matrix(quat)) - 1.0) / 2.0
+        return q, pos_err, float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
     def close(self) -> None:
         self.sim.close()

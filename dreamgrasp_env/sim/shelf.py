@@ -18,10 +18,10 @@ class ShelfConfig:
 
     inner_width: float = 0.77
     inner_depth: float = 0.37
-    inner_height: float = 0.30
-    front_x: float = 0.415  # compartment centre about 0.6 m from the base
+    inner_height: float = 0.38
+    front_x: float = 0.48  # open front 0.48 m from the base (see README: Panda reach)
     center_y: float = 0.0
-    board_z: float = 0.20  # top surface of the board the objects stand on
+    board_z: float = 0.16  # top surface of the board the objects stand on
     thickness: float = 0.02
     color: tuple[float, float, float, float] = (0.72, 0.58, 0.42, 1.0)
 
