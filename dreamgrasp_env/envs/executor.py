@@ -83,7 +83,9 @@ class PickPlaceExecutor:
             return max(PRE_GRASP_MIN, (position[0] - front + FRONT_CLEARANCE) / z[0])
         return PRE_GRASP_MIN
 
-    def line_ik(self, start: np.ndarray, end: np.ndarray, quat: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+    def line_ik(
+        self, start: np.ndarray, end: np.ndarray, quat: np.ndarray, seed: np.ndarray, clear: bool = False
+    ) -> np.ndarray | None:
         """IK at via-poses every VIA_SPACING along a straight line, each seeded by the last; None if any fails."""
         n = max(int(np.ceil(np.linalg.norm(end - start) / VIA_SPACING)), 1)
         qs = []
@@ -91,7 +93,7 @@ class PickPlaceExecutor:
         for i in range(n + 1):
             p = start + (end - start) * i / n
             res = self.kin.solve_ik(p, quat, seeds=[q], restarts=0 if i else 6)
-            if res.q is None:
+            if res.q is None or (clear and res.touches_obstacle):
                 return None
             if i and np.max(np.abs(res.q - q)) > 0.35:  # a jump between via-poses: not a straight motion
                 return None
@@ -100,23 +102,31 @@ class PickPlaceExecutor:
         return np.array(qs)
 
 
-    def _line_plan(self, waypoints: list[np.ndarray], quat: np.ndarray, seed: np.ndarray) -> list[np.ndarray] | None:
+    def _line_plan(
+        self, waypoints: list[np.ndarray], quat: np.ndarray, seed: np.ndarray, clear: bool
+    ) -> list[np.ndarray] | None:
         """Joint paths of consecutive straight segments through Cartesian waypoints, each seeded by the last."""
         paths = []
         for a, b in zip(waypoints[:-1], waypoints[1:], strict=True):
-            path = self.line_ik(a, b, quat, seed)
+            path = self.line_ik(a, b, quat, seed, clear)
             if path is None:
                 return None
             paths.append(path)
             seed = path[-1]
         return paths
 
-    def plan_grasp(self, position: np.ndarray, quat: np.ndarray) -> tuple[list[np.ndarray], np.ndarray] | None:
+    def plan_grasp(
+        self, position: np.ndarray, quat: np.ndarray, clear: bool | None = None
+    ) -> tuple[list[np.ndarray], np.ndarray] | None:
         """Joint paths (approach, lift, retreat) for the grasp pose or its 180-degree flip, planned up front.
 
         The approach starts at a stage pose behind the pre-grasp, so the free joint move ends away
         from the shelf and the arm enters along a straight line; the retreat reverses it, lifted.
+        A plan whose arm stays clear of the shelf is preferred (`clear=None` tries that first, then
+        any plan: a commanded pose that hits the shelf is executed and reported, not refused).
         """
+        if clear is None:
+            return self.plan_grasp(position, quat, True) or self.plan_grasp(position, quat, False)
         lift = np.array([0.0, 0.0, LIFT])
         for q in (quat, flip_about_approach(quat)):
             if self.kin.solve_ik(position, q, restarts=12).q is None:
@@ -128,13 +138,19 @@ class PickPlaceExecutor:
                 start = self.kin.solve_ik(stage, q, seeds=[HOME_Q], restarts=10)
                 if start.q is None:
                     continue
-                paths = self._line_plan([stage, position, position + lift, stage + lift], q, start.q)
+                if clear and start.touches_obstacle:
+                    continue
+                paths = self._line_plan([stage, position, position + lift, stage + lift], q, start.q, clear)
                 if paths is not None:
                     return paths, q
         return None
 
-    def plan_place(self, place: tuple[np.ndarray, np.ndarray]) -> tuple[list[np.ndarray], np.ndarray] | None:
+    def plan_place(
+        self, place: tuple[np.ndarray, np.ndarray], clear: bool | None = None
+    ) -> tuple[list[np.ndarray], np.ndarray] | None:
         """Joint paths (in above the spot, down onto it, back out) for a place pose or its flip."""
+        if clear is None:
+            return self.plan_place(place, True) or self.plan_place(place, False)
         pos, quat = place
         lift = np.array([0.0, 0.0, LIFT])
         for q in (quat, flip_about_approach(quat)):
@@ -144,7 +160,9 @@ class PickPlaceExecutor:
                 start = self.kin.solve_ik(pre, q, seeds=[HOME_Q], restarts=8)
                 if start.q is None:
                     continue
-                paths = self._line_plan([pre, pos + lift, pos, pos - (pos + lift - pre)], q, start.q)
+                if clear and start.touches_obstacle:
+                    continue
+                paths = self._line_plan([pre, pos + lift, pos, pos - (pos + lift - pre)], q, start.q, clear)
                 if paths is not None:
                     return paths, q
         return None
@@ -187,14 +205,14 @@ class PickPlaceExecutor:
         plan = self.plan_grasp(position, quat)
         if plan is None:
             out.reason = "unreachable"
-            out.detail = "no collision-free IK along the straight approach, lift or retreat (pose and its flip tried)"
+            out.detail = "no IK solution along the straight approach, lift or retreat (pose and its flip tried)"
             return out
         approach, lift, retreat = plan[0]
         place_paths = None
         if place is not None:
             place_plan = self.plan_place(place)
             if place_plan is None:
-                out.reason, out.detail = "unreachable", "no collision-free IK for the place pose and its straight approach"
+                out.reason, out.detail = "unreachable", "no IK solution for the place pose and its straight approach"
                 return out
             place_paths = place_plan[0]
         shelf_bodies = {b for b, n in self.names.items() if n.startswith("shelf") or n.startswith("side_table")}

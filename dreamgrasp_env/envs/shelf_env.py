@@ -33,7 +33,7 @@ MAX_OBJECTS = 8
 MAX_DRAWS = 50
 OBS_MODES = ("rgb+masks", "rgb")
 QUAT_NORM_TOL = 0.05
-WORKSPACE_LIMIT = 2.0  # |coordinate| bound of the action Box, metres
+WORKSPACE_LIMIT = 1.0  # |coordinate| bound of the action Box, metres (the Panda reaches < 0.9 m)
 
 
 def default_cameras(image_size: int = 256, baseline: float = 0.36) -> list[CameraConfig]:
@@ -268,7 +268,7 @@ class ShelfEnv(gym.Env):
         if abs(norm - 1.0) > QUAT_NORM_TOL:
             return StepOutcome(reason="invalid_action", detail=f"{key} quaternion norm {norm:.3f} is far from 1")
         if np.any(np.abs(pose[:3]) > WORKSPACE_LIMIT):
-            return StepOutcome(reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is outside the workspace")
+            return StepOutcome(reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach (|x|,|y|,|z| <= 1 m)")
         if np.linalg.norm(pose[:3]) > 1.0 or pose[2] < 0.0:
             return StepOutcome(reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach")
         return None
@@ -371,7 +371,7 @@ class TargetRetrievalEnv(ShelfEnv):
         return self.max_steps_arg or 2 * len(self.objects or [0]) + 2
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
-        graspable = [nm for nm in self.object_pool if self.library.asset(nm).footprint_radius <= self.TARGET_MAX_RADIUS]
+        graspable = [nm for nm in self.object_pool if self.library.footprint_radius(nm) <= self.TARGET_MAX_RADIUS]
         target = self.library.asset(graspable[int(rng.integers(len(graspable)))])
         others = [nm for nm in self.object_pool if nm != target.spec.name]
         obstacles = choose_instances(rng, self.library, others, n - 1)

@@ -139,6 +139,10 @@ class ObjectLibrary:
             mesh.apply_scale(spec.target_extent / float(np.max(mesh.extents)))
         return _upright_and_centred(mesh, spec.up_axis)
 
+    def footprint_radius(self, name: str) -> float:
+        """Radius of the instance's xy footprint about its origin (no collision shapes needed)."""
+        return float(np.max(np.linalg.norm(self._mesh(name).vertices[:, :2], axis=1)))
+
     def asset(self, name: str) -> ObjectAsset:
         """Mesh plus convex collision pieces (coacd, cached on disk by mesh hash)."""
         return self._asset(name)

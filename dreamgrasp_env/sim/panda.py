@@ -39,6 +39,7 @@ class IKResult:
     position_error: float
     angle_error: float
     attempts: int
+    touches_obstacle: bool = False  # every solution found comes within the margin of a known obstacle
 
 
 @dataclass
@@ -122,13 +123,15 @@ class PandaKinematics:
 
         Seeds are tried first (e.g. the previous via-pose's solution), then random restarts drawn
         from `rng` (a fixed generator when none is given, so results are reproducible). With
-        `avoid_obstacles`, a solution whose arm touches a registered obstacle is rejected.
+        `avoid_obstacles`, an arm configuration clear of the registered obstacles is preferred; when
+        none is found the touching one is returned, flagged, so a commanded collision still happens.
         """
         c = self.sim.client
         rng = rng if rng is not None else np.random.default_rng(0)
         candidates = [np.asarray(s, dtype=float) for s in (seeds or [])] + [HOME_Q.copy()]
         R_target = quat_to_matrix(quat_xyzw)
         best = IKResult(None, np.inf, np.inf, 0)
+        fallback: IKResult | None = None
         attempts = 0
         while attempts < len(candidates) + restarts:
             seed = candidates[attempts] if attempts < len(candidates) else rng.uniform(self.lower[:7], self.upper[:7])
@@ -136,10 +139,15 @@ class PandaKinematics:
             q, pos_err, ang_err = self._refine(np.asarray(seed, dtype=float), position, quat_xyzw, R_target, c)
             if pos_err < pos_tol and ang_err < angle_tol:
                 if avoid_obstacles and self.obstacles and self.in_collision(q):
-                    continue  # right pose, wrong arm configuration: try the next seed
+                    # Right pose, maybe the wrong arm configuration: keep it in case every one touches.
+                    fallback = fallback or IKResult(q, pos_err, ang_err, attempts, touches_obstacle=True)
+                    continue
                 return IKResult(q, pos_err, ang_err, attempts)
             if pos_err + 0.1 * ang_err < best.position_error + 0.1 * best.angle_error:
                 best = IKResult(None, pos_err, ang_err, attempts)
+        if fallback is not None:
+            fallback.attempts = attempts
+            return fallback
         best.attempts = attempts
         return best
 

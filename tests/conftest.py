@@ -1,0 +1,38 @@
+"""Shared fixtures: quiet threads (2 cores), a test-side grasp finder built on ground truth."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np
+import pytest
+
+from dreamgrasp_env.utils.transforms import matrix_to_quat
+
+
+def grasp_pose(position: np.ndarray, yaw: float, pitch: float) -> np.ndarray:
+    """Gripper pose [7]: approach (z) horizontal at `yaw`, pitched down by `pitch`; fingers close horizontally."""
+    z = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), -np.sin(pitch)])
+    y = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    return np.r_[position, matrix_to_quat(np.column_stack([np.cross(y, z), y, z]))]
+
+
+def find_front_grasp(env, mesh) -> np.ndarray | None:
+    """A grasp on a ground-truth mesh that the env's own planner can execute (test helper, not an agent)."""
+    lo, hi = mesh.bounds
+    c = mesh.bounding_box.centroid
+    for frac in (0.45, 0.3, 0.6):
+        p = np.array([c[0], c[1], lo[2] + frac * (hi[2] - lo[2])])
+        for pitch in (0.0, 15.0, -10.0, 25.0):
+            for dyaw in (0.0, 15.0, -15.0, 30.0, -30.0):
+                g = grasp_pose(p, np.arctan2(p[1], p[0]) + np.deg2rad(dyaw), np.deg2rad(pitch))
+                if env.executor.plan_grasp(g[:3], g[3:], clear=True) is not None:
+                    return g
+    return None
+
+
+@pytest.fixture
+def no_place() -> np.ndarray:
+    return np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])

@@ -1,0 +1,177 @@
+"""The Gymnasium contract of every registered env: checker, seeding, independence, vector envs, bad input."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import dreamgrasp_env
+from dreamgrasp_env import ENV_IDS
+
+
+@pytest.fixture(scope="module", params=ENV_IDS)
+def env_id(request) -> str:
+    return request.param
+
+
+def test_ids_registered() -> None:
+    assert set(ENV_IDS) == {"DreamGrasp/ShelfDeclutter-v0", "DreamGrasp/TargetRetrieval-v0"}
+    assert all(i in gym.registry for i in dreamgrasp_env.ENV_IDS)
+
+
+def test_check_env_without_warnings(env_id: str) -> None:
+    env = gym.make(env_id, image_size=64, render_mode="rgb_array")
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_env(env.unwrapped, skip_render_check=False)
+        msgs = [str(w.message) for w in caught if "gymnasium" in str(w.filename) or "env_checker" in str(w.message)]
+        assert not msgs, msgs
+    finally:
+        env.close()
+
+
+def test_observation_layout(env_id: str) -> None:
+    env = gym.make(env_id, image_size=64)
+    obs, info = env.reset(seed=1)
+    assert obs["rgb"].shape == (2, 64, 64, 3) and obs["rgb"].dtype == np.uint8
+    assert obs["masks"].shape == (2, 64, 64)
+    ids = set(info["labels"])
+    seen = set(np.unique(obs["masks"])) - {0}
+    assert seen and seen <= ids, "mask ids must be instance ids from info['labels']"
+    # Each visible instance shows its own id in both views where visible: ids are shared across views.
+    for view in range(2):
+        assert set(np.unique(obs["masks"][view])) - {0} <= ids
+    for K, T in zip(obs["intrinsic_cv"], obs["cam2world"], strict=True):
+        assert np.allclose(T[3], [0, 0, 0, 1]) and abs(np.linalg.det(T[:3, :3]) - 1) < 1e-4
+        assert K[0, 0] > 0 and K[2, 2] == 1
+    assert np.allclose(obs["extrinsic_cv"] @ obs["cam2world"], np.eye(4), atol=1e-5)
+    assert "boxes" in info["shelf"] and "interior_bounds" in info["shelf"]
+    if env_id.endswith("TargetRetrieval-v0"):
+        assert info["target"]["id"] in ids and info["target"]["label"] == info["labels"][info["target"]["id"]]
+    env.close()
+
+
+def test_same_seed_same_scene_bitwise(env_id: str) -> None:
+    a, b = gym.make(env_id, image_size=64), gym.make(env_id, image_size=64)
+    b.reset(seed=123)  # a different history must not matter
+    oa, ia = a.reset(seed=7)
+    ob, ib = b.reset(seed=7)
+    for k in oa:
+        assert np.array_equal(oa[k], ob[k]), k
+    assert ia["instances"] == ib["instances"]
+    pa = {i: t.pose for i, t in a.unwrapped.ground_truth().instances.items()}
+    pb = {i: t.pose for i, t in b.unwrapped.ground_truth().instances.items()}
+    assert all(np.array_equal(pa[i], pb[i]) for i in pa)
+    oc, ic = a.reset(seed=8)
+    assert ic["instances"] != ia["instances"] or not np.array_equal(oc["rgb"], oa["rgb"])
+    a.close()
+    b.close()
+
+
+def test_two_envs_in_one_process_are_independent() -> None:
+    a = gym.make(ENV_IDS[0], image_size=64, num_objects=2)
+    b = gym.make(ENV_IDS[0], image_size=64, num_objects=2)
+    oa, _ = a.reset(seed=3)
+    b.reset(seed=4)
+    b.close()  # closing one must leave the other alive and unchanged
+    again = a.unwrapped._observation()
+    assert np.array_equal(oa["rgb"], again["rgb"])
+    a.close()
+
+
+def test_async_vector_env_steps(no_place) -> None:
+    envs = gym.make_vec(ENV_IDS[0], num_envs=2, vectorization_mode="async", image_size=32, num_objects=2)
+    try:
+        obs, _ = envs.reset(seed=[0, 1])
+        assert obs["rgb"].shape == (2, 2, 32, 32, 3)
+        far = np.array([1.5, 1.5, 0.3, 0.0, 0.0, 0.0, 1.0], dtype=np.float32)  # out of reach: a failed step
+        action = {"grasp": np.stack([far, far]), "place": np.stack([no_place, no_place]).astype(np.float32)}
+        obs, reward, term, trunc, info = envs.step(action)
+        assert list(info["reason"]) == ["unreachable", "unreachable"]
+        assert not term.any()
+    finally:
+        envs.close()
+
+
+@pytest.fixture(scope="module")
+def declutter():
+    env = gym.make(ENV_IDS[0], image_size=32, num_objects=2)
+    env.reset(seed=0)
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("grasp", "match"),
+    [
+        ([0.6, 0.0, np.nan, 0, 0, 0, 1], "NaN or inf"),
+        ([0.6, 0.0, 0.3, 0, 0, np.inf, 1], "NaN or inf"),
+        ([0.6, 0.0, 0.3, 0, 0, 1], "shape"),
+    ],
+)
+def test_bad_action_raises(declutter, grasp, match, no_place) -> None:
+    with pytest.raises(ValueError, match=match):
+        declutter.step({"grasp": np.array(grasp), "place": no_place})
+
+
+def test_missing_key_raises(declutter) -> None:
+    with pytest.raises(ValueError, match="'grasp'"):
+        declutter.step({"place": np.zeros(7)})
+
+
+@pytest.mark.parametrize(
+    ("grasp", "reason", "detail"),
+    [
+        ([0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 2.0], "invalid_action", "far from 1"),
+        ([1.6, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0], "unreachable", "reach"),
+        ([0.6, 0.0, -0.2, 0.0, 0.0, 0.0, 1.0], "unreachable", "reach"),
+    ],
+)
+def test_bad_pose_is_a_failed_step(declutter, grasp, reason, detail, no_place) -> None:
+    before = declutter.unwrapped.robot.joint_positions()
+    _, reward, term, _, info = declutter.step({"grasp": np.array(grasp), "place": no_place})
+    assert info["reason"] == reason and detail in info["detail"]
+    assert reward == 0.0 and not term and not info["collision"]
+    assert np.allclose(before, declutter.unwrapped.robot.joint_positions()), "a refused action must not move the robot"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"num_objects": 0}, "num_objects"),
+        ({"num_objects": 9}, "num_objects"),
+        ({"num_objects": (4, 2)}, "num_objects"),
+        ({"colour": "red"}, "unknown argument"),
+        ({"obs_mode": "depth"}, "obs_mode"),
+        ({"image_size": 3}, "image_size"),
+        ({"render_mode": "window"}, "render_mode"),
+    ],
+)
+def test_bad_kwargs(kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        gym.make(ENV_IDS[0], **kwargs)
+
+
+def test_retrieval_needs_obstacles() -> None:
+    with pytest.raises(ValueError, match="num_objects"):
+        gym.make(ENV_IDS[1], num_objects=2)
+
+
+def test_rgb_obs_mode_has_no_masks() -> None:
+    env = gym.make(ENV_IDS[0], image_size=32, obs_mode="rgb", num_objects=2)
+    obs, _ = env.reset(seed=0)
+    assert "masks" not in obs and env.observation_space.contains(obs)
+    env.close()
+
+
+def test_render_rgb_array() -> None:
+    env = gym.make(ENV_IDS[0], image_size=32, render_mode="rgb_array", num_objects=2)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 5
+    env.close()

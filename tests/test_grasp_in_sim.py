@@ -1,0 +1,67 @@
+"""Pick-and-place executed in PyBullet: a ground-truth grasp removes an object; driving into the board collides."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from conftest import find_front_grasp, grasp_pose
+from dreamgrasp_env import ENV_IDS
+
+
+def _front_most(env) -> int:
+    gt = env.unwrapped.ground_truth()
+    return min(gt.instances, key=lambda i: gt.instances[i].mesh.bounds[0, 0])
+
+
+def test_grasp_from_ground_truth_removes_objects(no_place) -> None:
+    env = gym.make(ENV_IDS[0], image_size=32, num_objects=2)
+    _, info = env.reset(seed=3)
+    removed_total, success = 0, False
+    for _ in range(2):
+        gt = env.unwrapped.ground_truth()
+        target = None
+        for i in sorted(gt.instances, key=lambda i: gt.instances[i].mesh.bounds[0, 0]):
+            g = find_front_grasp(env.unwrapped, gt.instances[i].mesh)
+            if g is not None:
+                target = i
+                break
+        assert target is not None, "no executable grasp found on the ground-truth meshes"
+        _, reward, term, trunc, info = env.step({"grasp": g, "place": no_place})
+        assert not info["collision"], info
+        assert info["grasped"] == target and target in info["removed"]
+        assert reward == 1.0
+        removed_total += 1
+        success = info["is_success"]
+        if term:
+            break
+    assert removed_total == 2 and success and term
+    assert env.unwrapped.ground_truth().instances == {}
+    env.close()
+
+
+def test_grasp_into_the_board_collides(no_place) -> None:
+    env = gym.make(ENV_IDS[0], image_size=32, num_objects=2)
+    env.reset(seed=3)
+    board_top = env.unwrapped.shelf.interior_bounds[0, 2]
+    lo, hi = env.unwrapped.shelf.interior_bounds
+    # A free spot on the board (away from both objects), with the grasp point 1 cm below its surface.
+    gt = env.unwrapped.ground_truth()
+    centres = [m.mesh.centroid[:2] for m in gt.instances.values()]
+    spot = None
+    for y in np.linspace(lo[1] + 0.15, hi[1] - 0.15, 9):
+        p = np.array([lo[0] + 0.12, y])
+        if all(np.linalg.norm(p - c) > 0.16 for c in centres):
+            spot = p
+            break
+    assert spot is not None
+    # The steepest reachable approach that ends 1 cm inside the board.
+    for pitch in (20.0, 35.0, 45.0):
+        g = grasp_pose(np.array([spot[0], spot[1], board_top - 0.01]), np.arctan2(spot[1], spot[0]), np.deg2rad(pitch))
+        if env.unwrapped.executor.plan_grasp(g[:3], g[3:]) is not None:
+            break
+    _, reward, term, trunc, info = env.step({"grasp": g, "place": no_place})
+    assert info["collision"] and term and not info["is_success"], info
+    assert any(a.startswith("robot/") and b == "shelf/board" for a, b in info["collision_bodies"])
+    assert info["reason"] == "collision" and "approach" in info["detail"]
+    env.close()
