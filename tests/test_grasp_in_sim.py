@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-
 from conftest import find_front_grasp, grasp_pose
+
 from dreamgrasp_env import ENV_IDS
 
 

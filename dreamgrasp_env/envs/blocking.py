@@ -51,8 +51,16 @@ def approach_sweeps(grasp_point: np.ndarray, front_x: float) -> list[list[fcl.Co
             R = np.column_stack([d, side, up])
             # Fingers: from the grasp point back by their length.
             f_center = grasp_point - d * (FINGER_LENGTH / 2 - 0.01)
-            fingers_left = _box_object(f_center + side * (FINGER_SPAN - FINGER_THICKNESS) / 2, R, np.array([FINGER_LENGTH, FINGER_THICKNESS, 0.02]))
-            fingers_right = _box_object(f_center - side * (FINGER_SPAN - FINGER_THICKNESS) / 2, R, np.array([FINGER_LENGTH, FINGER_THICKNESS, 0.02]))
+            fingers_left = _box_object(
+                f_center + side * (FINGER_SPAN - FINGER_THICKNESS) / 2,
+                R,
+                np.array([FINGER_LENGTH, FINGER_THICKNESS, 0.02]),
+            )
+            fingers_right = _box_object(
+                f_center - side * (FINGER_SPAN - FINGER_THICKNESS) / 2,
+                R,
+                np.array([FINGER_LENGTH, FINGER_THICKNESS, 0.02]),
+            )
             # Hand and the sweep behind it, out to 8 cm before the open front.
             start = grasp_point - d * FINGER_LENGTH
             length = max((start[0] - (front_x - 0.08)) / max(d[0], 1e-3), 0.05)
@@ -62,16 +70,18 @@ def approach_sweeps(grasp_point: np.ndarray, front_x: float) -> list[list[fcl.Co
             lane_len = length + FINGER_LENGTH
             lane_c = grasp_point - d * (lane_len / 2 + 0.0)
             lanes = [
-                _box_object(lane_c + s * side * (FINGER_SPAN - FINGER_THICKNESS) / 2, R, np.array([lane_len, FINGER_THICKNESS, 0.02]))
+                _box_object(
+                    lane_c + s * side * (FINGER_SPAN - FINGER_THICKNESS) / 2,
+                    R,
+                    np.array([lane_len, FINGER_THICKNESS, 0.02]),
+                )
                 for s in (1.0, -1.0)
             ]
             sweeps.append([fingers_left, fingers_right, hand, *lanes])
     return sweeps
 
 
-def blocked_fraction(
-    target: trimesh.Trimesh, obstacles: list[trimesh.Trimesh], shelf: Shelf
-) -> tuple[float, float]:
+def blocked_fraction(target: trimesh.Trimesh, obstacles: list[trimesh.Trimesh], shelf: Shelf) -> tuple[float, float]:
     """(fraction of approaches blocked with the obstacles, fraction blocked by the shelf alone)."""
     shelf_objs = [_box_object(np.array(b.center), np.eye(3), 2 * np.array(b.half_extents)) for b in shelf.boxes]
     obst_objs = [_mesh_object(o.convex_hull) for o in obstacles]

@@ -101,7 +101,6 @@ class PickPlaceExecutor:
             qs.append(q)
         return np.array(qs)
 
-
     def _line_plan(
         self, waypoints: list[np.ndarray], quat: np.ndarray, seed: np.ndarray, clear: bool
     ) -> list[np.ndarray] | None:
@@ -189,7 +188,6 @@ class PickPlaceExecutor:
         c, r = self.client, self.robot.body
         sets = [{p[2] for p in c.getContactPoints(bodyA=r, linkIndexA=link)} for link in FINGER_LINKS]
         return sets[0] & sets[1]
-
 
     def execute(
         self,

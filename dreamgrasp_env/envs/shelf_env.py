@@ -26,7 +26,7 @@ from dreamgrasp_env.envs.scene import (
 from dreamgrasp_env.objects.library import ObjectLibrary, default_library
 from dreamgrasp_env.sim.bullet import BulletSim
 from dreamgrasp_env.sim.camera import CameraConfig, render
-from dreamgrasp_env.sim.panda import HOME_Q, Panda, PandaKinematics
+from dreamgrasp_env.sim.panda import Panda, PandaKinematics
 from dreamgrasp_env.sim.shelf import Shelf, ShelfBox, ShelfConfig
 
 MAX_OBJECTS = 8
@@ -80,7 +80,9 @@ class ShelfEnv(gym.Env):
     ) -> None:
         if unknown:
             raise ValueError(f"{type(self).__name__}: unknown argument(s) {sorted(unknown)}")
-        self.num_objects_range = self._check_num_objects(num_objects if num_objects is not None else self.default_num_objects)
+        self.num_objects_range = self._check_num_objects(
+            num_objects if num_objects is not None else self.default_num_objects
+        )
         if not isinstance(image_size, int | np.integer) or not 16 <= image_size <= 2048:
             raise ValueError(f"image_size must be an int in [16, 2048], got {image_size!r}")
         if obs_mode not in OBS_MODES:
@@ -100,7 +102,10 @@ class ShelfEnv(gym.Env):
         self.cameras = cameras or default_cameras(self.image_size)
         if len(self.cameras) != 2:
             raise ValueError(f"cameras: the observation has two views, got {len(self.cameras)} cameras")
-        self.cameras = [c if (c.width, c.height) == (self.image_size,) * 2 else c.with_size(self.image_size, self.image_size) for c in self.cameras]
+        self.cameras = [
+            c if (c.width, c.height) == (self.image_size,) * 2 else c.with_size(self.image_size, self.image_size)
+            for c in self.cameras
+        ]
         b = self.shelf.interior_bounds
         self.side_table = ShelfBox("side_table", (0.42, -0.62, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
 
@@ -151,7 +156,7 @@ class ShelfEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
-        for draw in range(MAX_DRAWS):
+        for draw in range(MAX_DRAWS):  # noqa: B007 - `draw` is reported after the loop
             self._build_world()
             n = int(rng.integers(self.num_objects_range[0], self.num_objects_range[1] + 1))
             try:
@@ -194,7 +199,13 @@ class ShelfEnv(gym.Env):
         return {
             "labels": {i: o.label for i, o in self.objects.items()},
             "instances": {i: o.asset.spec.name for i, o in self.objects.items()},
-            "shelf": {**self.shelf.as_dict(), "side_table": {"center": list(self.side_table.center), "half_extents": list(self.side_table.half_extents)}},
+            "shelf": {
+                **self.shelf.as_dict(),
+                "side_table": {
+                    "center": list(self.side_table.center),
+                    "half_extents": list(self.side_table.half_extents),
+                },
+            },
             "scene_draws": self._scene_draws,
             "max_steps": self.max_steps,
         }
@@ -241,9 +252,13 @@ class ShelfEnv(gym.Env):
         try:
             value = np.asarray(action[key], dtype=np.float64)
         except (KeyError, TypeError, IndexError) as err:
-            raise ValueError(f"action must be a dict with keys 'grasp' and 'place' (pose [7]); missing {key!r}") from err
+            raise ValueError(
+                f"action must be a dict with keys 'grasp' and 'place' (pose [7]); missing {key!r}"
+            ) from err
         if value.shape != (7,):
-            raise ValueError(f"action[{key!r}] must have shape (7,) = position[3] + quaternion xyzw[4], got {value.shape}")
+            raise ValueError(
+                f"action[{key!r}] must have shape (7,) = position[3] + quaternion xyzw[4], got {value.shape}"
+            )
         if not np.all(np.isfinite(value)):
             raise ValueError(f"action[{key!r}] contains NaN or inf: {value.tolist()}")
         return value
@@ -254,7 +269,9 @@ class ShelfEnv(gym.Env):
         grasp = self._parse_pose(action, "grasp")
         place = self._parse_pose(action, "place") if self.task_name == "retrieval" else None
         self.steps += 1
-        outcome = self._validate_pose(grasp, "grasp") or (place is not None and self._validate_pose(place, "place")) or None
+        outcome = (
+            self._validate_pose(grasp, "grasp") or (place is not None and self._validate_pose(place, "place")) or None
+        )
         if outcome is None:
             outcome = self._execute(grasp, place)
         reward, terminated, success = self._evaluate(outcome)
@@ -268,15 +285,22 @@ class ShelfEnv(gym.Env):
         if abs(norm - 1.0) > QUAT_NORM_TOL:
             return StepOutcome(reason="invalid_action", detail=f"{key} quaternion norm {norm:.3f} is far from 1")
         if np.any(np.abs(pose[:3]) > WORKSPACE_LIMIT):
-            return StepOutcome(reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach (|x|,|y|,|z| <= 1 m)")
+            return StepOutcome(
+                reason="unreachable",
+                detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach (|x|,|y|,|z| <= 1 m)",
+            )
         if np.linalg.norm(pose[:3]) > 1.0 or pose[2] < 0.0:
-            return StepOutcome(reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach")
+            return StepOutcome(
+                reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach"
+            )
         return None
 
     def _execute(self, grasp: np.ndarray, place: np.ndarray | None) -> StepOutcome:
         bodies = {o.body for i, o in self.objects.items() if i not in self.removed}
         place_pose = None if place is None else (place[:3], place[3:] / np.linalg.norm(place[3:]))
-        outcome = self.executor.execute(grasp[:3], grasp[3:] / np.linalg.norm(grasp[3:]), bodies, place_pose, self._bin_q)
+        outcome = self.executor.execute(
+            grasp[:3], grasp[3:] / np.linalg.norm(grasp[3:]), bodies, place_pose, self._bin_q
+        )
         c = self.sim.client
         # Let released objects land, then count what is out of the compartment.
         for _ in range(60):
@@ -342,11 +366,7 @@ class ShelfDeclutterEnv(ShelfEnv):
         self._prev_removed = len(self.removed)
         all_gone = len(self.removed) == len(self.objects)
         terminated = outcome.collision or all_gone
-        return float(newly), terminated, all_gone and not outcome.collision and not self._collided_before
-
-    @property
-    def _collided_before(self) -> bool:
-        return False  # a collision terminates, so an episode that goes on has had none
+        return float(newly), terminated, all_gone and not outcome.collision
 
 
 class TargetRetrievalEnv(ShelfEnv):
@@ -394,7 +414,10 @@ class TargetRetrievalEnv(ShelfEnv):
         rest[0] = placements[0]
         for i, a in enumerate(rest):
             for b in rest[i + 1 :]:
-                if np.linalg.norm(a.xy - b.xy) < assets[rest.index(a)].footprint_radius + assets[rest.index(b)].footprint_radius + 0.008:
+                if (
+                    np.linalg.norm(a.xy - b.xy)
+                    < assets[rest.index(a)].footprint_radius + assets[rest.index(b)].footprint_radius + 0.008
+                ):
                     return None
         objects = build_scene(self.sim.client, self.shelf, assets, rest, rng)
         gt = {o.instance_id: o for o in objects}

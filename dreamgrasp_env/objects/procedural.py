@@ -88,7 +88,14 @@ def cup(rng: np.random.Generator) -> trimesh.Trimesh:
     bottom_r = top_r * rng.uniform(0.7, 1.0)
     bottom_t = 0.006
     return _revolve(
-        [(0.0, 0.0), (bottom_r, 0.0), (top_r, height), (top_r - WALL, height), (bottom_r - WALL, bottom_t), (0.0, bottom_t)]
+        [
+            (0.0, 0.0),
+            (bottom_r, 0.0),
+            (top_r, height),
+            (top_r - WALL, height),
+            (bottom_r - WALL, bottom_t),
+            (0.0, bottom_t),
+        ]
     )
 
 
@@ -96,7 +103,14 @@ def mug(rng: np.random.Generator) -> trimesh.Trimesh:
     radius = rng.uniform(0.025, 0.05)
     height = rng.uniform(0.08, 0.12)
     body = _revolve(
-        [(0.0, 0.0), (radius, 0.0), (radius, height), (radius - WALL * 1.5, height), (radius - WALL * 1.5, 0.007), (0.0, 0.007)]
+        [
+            (0.0, 0.0),
+            (radius, 0.0),
+            (radius, height),
+            (radius - WALL * 1.5, height),
+            (radius - WALL * 1.5, 0.007),
+            (0.0, 0.007),
+        ]
     )
     # A D-shaped handle: half a torus in the xz plane on the +x side, overlapping the wall.
     major = height * 0.3

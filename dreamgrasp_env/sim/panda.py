@@ -180,7 +180,9 @@ class PandaKinematics:
             er = Rotation.from_matrix(R_target @ R.T).as_rotvec()
             if np.linalg.norm(ep) < 1e-4 and np.linalg.norm(er) < 1e-3:
                 break
-            jl, ja = c.calculateJacobian(self.body, GRASP_LINK, [0.0, 0.0, 0.0], list(q) + [0.04, 0.04], [0.0] * 9, [0.0] * 9)
+            jl, ja = c.calculateJacobian(
+                self.body, GRASP_LINK, [0.0, 0.0, 0.0], list(q) + [0.04, 0.04], [0.0] * 9, [0.0] * 9
+            )
             J = np.vstack([np.array(jl)[:, :7], np.array(ja)[:, :7]])
             dq = J.T @ np.linalg.solve(J @ J.T + 0.05**2 * np.eye(6), np.r_[ep, er])
             dq += (np.eye(7) - np.linalg.pinv(J) @ J) @ (0.05 * (mid - q))  # stay away from the limits
@@ -229,7 +231,9 @@ def plan_joint_motion(
     return JointTrajectory(pos, vel, dt)
 
 
-def plan_through_waypoints(waypoints: np.ndarray, dt: float, segment_time: float, speed: float = 0.4) -> JointTrajectory:
+def plan_through_waypoints(
+    waypoints: np.ndarray, dt: float, segment_time: float, speed: float = 0.4
+) -> JointTrajectory:
     """Chain ruckig state-to-state segments through joint waypoints without stopping at each one.
 
     Velocities at inner waypoints come from central differences over `segment_time`, so a dense

@@ -1,0 +1,108 @@
+"""Sim layer and object library: cameras match K, IK matches FK, ruckig ends where asked, meshes are right."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dreamgrasp_env.objects.collision import convex_pieces, is_convex
+from dreamgrasp_env.objects.library import ObjectLibrary
+from dreamgrasp_env.objects.procedural import MAX_HEIGHT, PROCEDURAL
+from dreamgrasp_env.sim.bullet import BulletSim
+from dreamgrasp_env.sim.camera import CameraConfig, render
+from dreamgrasp_env.sim.panda import VEL_LIMITS, PandaKinematics, plan_joint_motion
+from dreamgrasp_env.utils.transforms import invert, matrix_to_pose, pose_to_matrix
+
+
+def test_pose_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    p = rng.normal(size=3)
+    T = pose_to_matrix(p, q)
+    p2, q2 = matrix_to_pose(T)
+    assert np.allclose(p, p2) and (np.allclose(q, q2) or np.allclose(q, -q2))
+    assert np.allclose(invert(T) @ T, np.eye(4))
+
+
+def test_rendered_depth_back_projects_onto_the_sphere() -> None:
+    """A sphere at a known point: depth + K + cam2world must put its surface pixels on the sphere."""
+    sim = BulletSim()
+    c = sim.client
+    centre, radius = np.array([0.6, 0.1, 0.3]), 0.05
+    vis = c.createVisualShape(c.GEOM_SPHERE, radius=radius)
+    c.createMultiBody(0.0, -1, vis, basePosition=centre.tolist())
+    cam = CameraConfig("t", 96, 80, 50.0, eye=(0.1, -0.1, 0.45), target=tuple(centre))
+    img = render(c, cam)
+    sim.close()
+    v, u = np.nonzero(img.depth > 0)
+    assert len(u) > 50
+    z = img.depth[v, u]
+    K = cam.intrinsic_cv
+    pts_cam = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0] * z, (v + 0.5 - K[1, 2]) / K[1, 1] * z, z, np.ones_like(z)])
+    pts = (cam.cam2world @ pts_cam)[:3].T
+    err = np.abs(np.linalg.norm(pts - centre, axis=1) - radius)
+    assert np.median(err) < 3e-3, np.median(err)
+
+
+def test_ik_solution_matches_fk_and_limits() -> None:
+    kin = PandaKinematics()
+    rng = np.random.default_rng(1)
+    q_true = rng.uniform(kin.lower[:7] * 0.6, kin.upper[:7] * 0.6)
+    pos, quat = kin.fk(q_true)
+    res = kin.solve_ik(pos, quat, rng=rng)
+    assert res.q is not None and kin.within_limits(res.q)
+    p2, q2 = kin.fk(res.q)
+    assert np.linalg.norm(p2 - pos) < 2e-3 and abs(abs(np.dot(q2, quat)) - 1) < 1e-3
+    far = kin.solve_ik(np.array([1.5, 0.0, 0.3]), quat)
+    assert far.q is None and far.position_error > 0.3
+    kin.close()
+
+
+def test_ruckig_motion_ends_at_target_within_limits() -> None:
+    a, b = np.zeros(7), np.array([0.5, -0.3, 0.2, -0.4, 0.1, 0.6, -0.2])
+    traj = plan_joint_motion(a, b, dt=1 / 240, speed=0.4)
+    assert np.allclose(traj.positions[0], a) and np.allclose(traj.positions[-1], b, atol=1e-6)
+    assert np.all(np.abs(traj.velocities) <= VEL_LIMITS * 0.4 + 1e-6)
+    assert np.allclose(traj.velocities[-1], 0.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("category", list(PROCEDURAL))
+def test_procedural_meshes(category: str) -> None:
+    lib = ObjectLibrary()
+    for i in range(3):
+        m = lib.mesh(f"{category}/{i:02d}")
+        assert m.is_watertight and m.is_volume
+        assert 0.04 < m.extents[2] <= max(MAX_HEIGHT, 0.264) + 1e-6  # TablewareNet ranges
+        assert np.allclose(m.center_mass, 0.0, atol=1e-6), "origin at the centre of mass"
+        if category in ("cup", "mug", "wine_glass"):
+            assert m.volume < 0.6 * m.convex_hull.volume, "cups, mugs and glasses are hollow"
+
+
+def test_split_is_disjoint_and_covers_every_class() -> None:
+    lib = ObjectLibrary()
+    train, test = set(lib.names("train")), set(lib.names("test"))
+    assert train and test and not train & test
+    assert {lib.spec(n).category for n in test} >= set(PROCEDURAL)
+    with pytest.raises(ValueError, match="split"):
+        lib.names("val")
+    with pytest.raises(KeyError, match="unknown object"):
+        lib.spec("teapot/00")
+
+
+def test_coacd_is_cached_by_mesh_hash(tmp_path, monkeypatch) -> None:
+    import trimesh
+
+    monkeypatch.setenv("DREAMGRASP_CACHE", str(tmp_path))
+    # An L-shaped solid: not convex, small enough for a quick decomposition.
+    mesh = trimesh.boolean.union(
+        [trimesh.creation.box((0.1, 0.03, 0.03)), trimesh.creation.box((0.03, 0.1, 0.03))], engine="manifold"
+    )
+    mesh.apply_translation([0.0, 0.0, 0.0])
+    assert not is_convex(mesh)
+    pieces, hit = convex_pieces(mesh)
+    assert not hit and len(pieces) >= 2
+    again, hit2 = convex_pieces(mesh)
+    assert hit2 and len(again) == len(pieces) and all(np.allclose(a, b) for a, b in zip(pieces, again, strict=True))
+    box = trimesh.creation.box((0.05, 0.05, 0.05))
+    assert convex_pieces(box)[1] and len(convex_pieces(box)[0]) == 1
