@@ -175,3 +175,23 @@ def test_render_rgb_array() -> None:
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 5
     env.close()
+
+
+def test_ground_truth_render_matches_the_observation() -> None:
+    env = gym.make(ENV_IDS[0], image_size=64, num_objects=3)
+    obs, info = env.reset(seed=5)
+    gt = env.unwrapped.ground_truth()
+    assert set(gt.instances) == set(info["labels"])
+    views = gt.render(env.unwrapped.cameras)
+    assert views.depth.shape == (2, 64, 64) and views.masks.shape == (2, 64, 64)
+    # Objects alone: every pixel the observation shows as instance i is instance i in the ground truth too
+    # (the ground truth also shows parts the shelf hides, never less).
+    for i in info["labels"]:
+        seen = obs["masks"] == i
+        if seen.sum() > 10:
+            assert (views.masks[seen] == i).mean() > 0.97
+    alone = gt.render(env.unwrapped.cameras[:1], instance_ids=[1])
+    assert set(np.unique(alone.masks)) <= {0, 1} and (alone.masks == 1).any()
+    with pytest.raises(KeyError, match="unknown instance"):
+        gt.render(env.unwrapped.cameras, instance_ids=[42])
+    env.close()
