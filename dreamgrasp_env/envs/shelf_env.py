@@ -38,7 +38,7 @@ WORKSPACE_LIMIT = 1.0  # |coordinate| bound of the action Box, metres (the Panda
 
 def default_cameras(image_size: int = 256, baseline: float = 0.36) -> list[CameraConfig]:
     """Two front cameras looking into the compartment through its open front, `baseline` apart."""
-    target = (0.68, 0.0, 0.24)
+    target = (0.70, 0.0, 0.30)
     return [
         CameraConfig(name, image_size, image_size, 68.0, eye=(0.14, y, 0.48), target=target)
         for name, y in (("front_left", baseline / 2), ("front_right", -baseline / 2))
