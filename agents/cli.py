@@ -64,7 +64,7 @@ def _oracle_grasp(env) -> np.ndarray | None:
                     z = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), -np.sin(pitch)])
                     y = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
                     g = np.r_[p, matrix_to_quat(np.column_stack([np.cross(y, z), y, z]))]
-                    if env.executor.plan_grasp(g[:3], g[3:], clear=True) is not None:
+                    if env.executor.planner.plan_grasp(g[:3], g[3:], clear=True) is not None:
                         return g
     return None
 

@@ -28,7 +28,7 @@ def find_front_grasp(env, mesh) -> np.ndarray | None:
         for pitch in (0.0, 15.0, -10.0, 25.0):
             for dyaw in (0.0, 15.0, -15.0, 30.0, -30.0):
                 g = grasp_pose(p, np.arctan2(p[1], p[0]) + np.deg2rad(dyaw), np.deg2rad(pitch))
-                if env.executor.plan_grasp(g[:3], g[3:], clear=True) is not None:
+                if env.executor.planner.plan_grasp(g[:3], g[3:], clear=True) is not None:
                     return g
     return None
 

@@ -58,7 +58,7 @@ def test_grasp_into_the_board_collides(no_place) -> None:
     # The steepest reachable approach that ends 1 cm inside the board.
     for pitch in (20.0, 35.0, 45.0):
         g = grasp_pose(np.array([spot[0], spot[1], board_top - 0.01]), np.arctan2(spot[1], spot[0]), np.deg2rad(pitch))
-        if env.unwrapped.executor.plan_grasp(g[:3], g[3:]) is not None:
+        if env.unwrapped.executor.planner.plan_grasp(g[:3], g[3:]) is not None:
             break
     _, reward, term, trunc, info = env.step({"grasp": g, "place": no_place})
     assert info["collision"] and term and not info["is_success"], info

@@ -1,0 +1,126 @@
+"""Motion planning for the pick-and-place primitive, on a kinematic model only (no simulation state).
+
+The env's executor plans with it before anything moves; agents build their own (their own
+`PandaKinematics`, the published shelf geometry) to check that a grasp will be executable.
+Segments: a free joint move to a stage pose outside the shelf, a straight approach along the
+gripper's z axis, a short lift, and the straight retreat along the reversed approach.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dreamgrasp_env.sim.panda import HOME_Q, PandaKinematics
+from dreamgrasp_env.sim.shelf import Shelf
+from dreamgrasp_env.utils.transforms import matrix_to_quat, quat_to_matrix
+
+VIA_SPACING = 0.01  # m between IK via-poses on straight lines
+LIFT = 0.025
+PRE_GRASP_MIN = 0.10
+FRONT_CLEARANCE = 0.06
+STAGE_BACKOFFS = (0.12, 0.06, 0.0)  # joint moves end this far behind a pre-pose (first reachable)
+
+
+def flip_about_approach(quat: np.ndarray) -> np.ndarray:
+    """The same parallel-jaw grasp turned 180 degrees about the approach axis."""
+    R = quat_to_matrix(quat)
+    return matrix_to_quat(R @ np.diag([-1.0, -1.0, 1.0]))
+
+
+class MotionPlanner:
+    """Joint paths for grasp and place poses; None where IK fails (pose and its flip tried)."""
+
+    def __init__(self, kin: PandaKinematics, shelf: Shelf) -> None:
+        self.kin = kin
+        self.shelf = shelf
+
+    def approach_distance(self, position: np.ndarray, quat: np.ndarray) -> float:
+        """How far back along -z the pre-grasp lies: out of the shelf's open front when the approach enters it."""
+        z = quat_to_matrix(quat)[:, 2]
+        front = self.shelf.interior_bounds[0, 0]
+        if position[0] > front - FRONT_CLEARANCE and z[0] > 0.2:
+            return max(PRE_GRASP_MIN, (position[0] - front + FRONT_CLEARANCE) / z[0])
+        return PRE_GRASP_MIN
+
+    def line_ik(
+        self, start: np.ndarray, end: np.ndarray, quat: np.ndarray, seed: np.ndarray, clear: bool = False
+    ) -> np.ndarray | None:
+        """IK at via-poses every VIA_SPACING along a straight line, each seeded by the last; None if any fails."""
+        n = max(int(np.ceil(np.linalg.norm(end - start) / VIA_SPACING)), 1)
+        qs = []
+        q = seed
+        for i in range(n + 1):
+            p = start + (end - start) * i / n
+            res = self.kin.solve_ik(p, quat, seeds=[q], restarts=0 if i else 6)
+            if res.q is None or (clear and res.touches_obstacle):
+                return None
+            if i and np.max(np.abs(res.q - q)) > 0.35:  # a jump between via-poses: not a straight motion
+                return None
+            q = res.q
+            qs.append(q)
+        return np.array(qs)
+
+    def _line_plan(
+        self, waypoints: list[np.ndarray], quat: np.ndarray, seed: np.ndarray, clear: bool
+    ) -> list[np.ndarray] | None:
+        """Joint paths of consecutive straight segments through Cartesian waypoints, each seeded by the last."""
+        paths = []
+        for a, b in zip(waypoints[:-1], waypoints[1:], strict=True):
+            path = self.line_ik(a, b, quat, seed, clear)
+            if path is None:
+                return None
+            paths.append(path)
+            seed = path[-1]
+        return paths
+
+    def plan_grasp(
+        self, position: np.ndarray, quat: np.ndarray, clear: bool | None = None
+    ) -> tuple[list[np.ndarray], np.ndarray] | None:
+        """Joint paths (approach, lift, retreat) for the grasp pose or its 180-degree flip, planned up front.
+
+        The approach starts at a stage pose behind the pre-grasp, so the free joint move ends away
+        from the shelf and the arm enters along a straight line; the retreat reverses it, lifted.
+        A plan whose arm stays clear of the shelf is preferred (`clear=None` tries that first, then
+        any plan: a commanded pose that hits the shelf is executed and reported, not refused).
+        """
+        if clear is None:
+            return self.plan_grasp(position, quat, True) or self.plan_grasp(position, quat, False)
+        lift = np.array([0.0, 0.0, LIFT])
+        for q in (quat, flip_about_approach(quat)):
+            if self.kin.solve_ik(position, q, restarts=12).q is None:
+                continue
+            d = self.approach_distance(position, q)
+            z = quat_to_matrix(q)[:, 2]
+            for backoff in STAGE_BACKOFFS:
+                stage = position - (d + backoff) * z
+                start = self.kin.solve_ik(stage, q, seeds=[HOME_Q], restarts=10)
+                if start.q is None:
+                    continue
+                if clear and start.touches_obstacle:
+                    continue
+                paths = self._line_plan([stage, position, position + lift, stage + lift], q, start.q, clear)
+                if paths is not None:
+                    return paths, q
+        return None
+
+    def plan_place(
+        self, place: tuple[np.ndarray, np.ndarray], clear: bool | None = None
+    ) -> tuple[list[np.ndarray], np.ndarray] | None:
+        """Joint paths (in above the spot, down onto it, back out) for a place pose or its flip."""
+        if clear is None:
+            return self.plan_place(place, True) or self.plan_place(place, False)
+        pos, quat = place
+        lift = np.array([0.0, 0.0, LIFT])
+        for q in (quat, flip_about_approach(quat)):
+            z = quat_to_matrix(q)[:, 2]
+            for backoff in STAGE_BACKOFFS:
+                pre = pos + lift - (self.approach_distance(pos, q) + backoff) * z
+                start = self.kin.solve_ik(pre, q, seeds=[HOME_Q], restarts=8)
+                if start.q is None:
+                    continue
+                if clear and start.touches_obstacle:
+                    continue
+                paths = self._line_plan([pre, pos + lift, pos, pos - (pos + lift - pre)], q, start.q, clear)
+                if paths is not None:
+                    return paths, q
+        return None
