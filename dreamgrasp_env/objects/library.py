@@ -32,6 +32,7 @@ HOUSEHOLD: dict[str, tuple[str, str, float, str, str]] = {
 }
 RANDOM_URDFS = [f"{i:03d}" for i in range(10)]  # a fixed subset of pybullet_data/random_urdfs
 RANDOM_URDF_TEST = {"008", "009"}
+MIN_BLOB_HEIGHT = 0.05
 
 
 @dataclass(frozen=True)
@@ -137,7 +138,12 @@ class ObjectLibrary:
             mesh = trimesh.load(Path(pybullet_data.getDataPath()) / spec.source, force="mesh", process=True)
             mesh.merge_vertices()
             mesh.apply_scale(spec.target_extent / float(np.max(mesh.extents)))
-        return _upright_and_centred(mesh, spec.up_axis)
+        mesh = _upright_and_centred(mesh, spec.up_axis)
+        if spec.category == "random" and mesh.extents[2] < MIN_BLOB_HEIGHT:
+            # The random blobs are flat; stretch them to a height a gripper can get its fingers around.
+            mesh.apply_scale([1.0, 1.0, MIN_BLOB_HEIGHT / mesh.extents[2]])
+        mesh.apply_translation(-(mesh.center_mass if mesh.is_volume else mesh.convex_hull.center_mass))
+        return mesh
 
     def footprint_radius(self, name: str) -> float:
         """Radius of the instance's xy footprint about its origin (no collision shapes needed)."""

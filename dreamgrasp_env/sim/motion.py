@@ -15,7 +15,7 @@ from dreamgrasp_env.sim.shelf import Shelf
 from dreamgrasp_env.utils.transforms import matrix_to_quat, quat_to_matrix
 
 VIA_SPACING = 0.01  # m between IK via-poses on straight lines
-LIFT = 0.025
+LIFT = 0.04
 PRE_GRASP_MIN = 0.10
 FRONT_CLEARANCE = 0.06
 STAGE_BACKOFFS = (0.12, 0.06, 0.0)  # joint moves end this far behind a pre-pose (first reachable)
@@ -96,9 +96,11 @@ class MotionPlanner:
                 start = self.kin.solve_ik(stage, q, seeds=[HOME_Q], restarts=10)
                 if start.q is None:
                     continue
-                if clear and start.touches_obstacle:
+                if clear and (start.touches_obstacle or not self.kin.joint_path_clear(HOME_Q, start.q)):
                     continue
                 paths = self._line_plan([stage, position, position + lift, stage + lift], q, start.q, clear)
+                if paths is not None and clear and not self.kin.joint_path_clear(paths[-1][-1], HOME_Q):
+                    continue
                 if paths is not None:
                     return paths, q
         return None
@@ -121,6 +123,8 @@ class MotionPlanner:
                 if clear and start.touches_obstacle:
                     continue
                 paths = self._line_plan([pre, pos + lift, pos, pos - (pos + lift - pre)], q, start.q, clear)
+                if paths is not None and clear and not self.kin.joint_path_clear(paths[-1][-1], HOME_Q):
+                    continue
                 if paths is not None:
                     return paths, q
         return None

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pybullet
-from ruckig import InputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 from scipy.spatial.transform import Rotation
 
 from dreamgrasp_env.sim.bullet import BulletSim
@@ -104,6 +104,11 @@ class PandaKinematics:
         self._set(q7)
         state = self.sim.client.getLinkState(self.body, link, computeForwardKinematics=True)
         return np.array(state[4]), np.array(state[5])
+
+    def joint_path_clear(self, q_from: np.ndarray, q_to: np.ndarray, step: float = 0.05) -> bool:
+        """True when the straight joint-space path between two configurations keeps clear of obstacles."""
+        n = max(int(np.ceil(np.max(np.abs(q_to - q_from)) / step)), 1)
+        return not any(self.in_collision(q_from + (q_to - q_from) * i / n) for i in range(n + 1))
 
     def within_limits(self, q7: np.ndarray, tol: float = 1e-6) -> bool:
         return bool(np.all(q7 >= self.lower[:7] - tol) and np.all(q7 <= self.upper[:7] + tol))
@@ -219,6 +224,10 @@ def plan_joint_motion(
     inp.max_jerk = list(JERK_LIMITS * speed * 0.1)
     if min_duration > 0:
         inp.minimum_duration = float(min_duration)
+    if v_from is None and v_to is None:
+        # Rest to rest: phase synchronisation keeps the path a straight line in joint space, so a
+        # collision check of the linear interpolation is a check of the executed path.
+        inp.synchronization = Synchronization.Phase
     traj = Trajectory(7)
     result = otg.calculate(inp, traj)
     if result not in (Result.Working, Result.Finished):
@@ -267,7 +276,7 @@ class Panda:
         for j in range(client.getNumJoints(self.body)):
             self.link_names[j] = client.getJointInfo(self.body, j)[12].decode().removeprefix("panda_")
         for j in FINGER_LINKS:
-            client.changeDynamics(self.body, j, lateralFriction=1.5, spinningFriction=0.01)
+            client.changeDynamics(self.body, j, lateralFriction=1.5, spinningFriction=0.1, frictionAnchor=1)
         self.reset(HOME_Q)
 
     def reset(self, q7: np.ndarray, width: float = MAX_OPENING) -> None:

@@ -45,6 +45,36 @@ class ShelfBox:
         return box
 
 
+@dataclass(frozen=True)
+class ShelfGeometry:
+    """What an agent knows of the shelf: its boxes (world frame) and the compartment's inner bounds.
+
+    `Shelf.as_dict()` publishes it in `info["shelf"]`; `ShelfGeometry.from_dict` reads it back.
+    """
+
+    boxes: tuple[ShelfBox, ...]
+    interior_bounds: np.ndarray  # [[xmin, ymin, zmin], [xmax, ymax, zmax]]
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ShelfGeometry:
+        try:
+            boxes = [ShelfBox(name, tuple(b["center"]), tuple(b["half_extents"])) for name, b in d["boxes"].items()]
+            if "side_table" in d:
+                t = d["side_table"]
+                boxes.append(ShelfBox("side_table", tuple(t["center"]), tuple(t["half_extents"])))
+            bounds = np.asarray(d["interior_bounds"], dtype=float)
+        except (KeyError, TypeError) as err:
+            raise ValueError(
+                f"shelf geometry needs 'boxes' and 'interior_bounds' (as in info['shelf']): {err}"
+            ) from err
+        if bounds.shape != (2, 3):
+            raise ValueError(f"interior_bounds must be [[x,y,z],[x,y,z]], got shape {bounds.shape}")
+        return cls(tuple(boxes), bounds)
+
+    def mesh(self) -> trimesh.Trimesh:
+        return trimesh.util.concatenate([b.mesh() for b in self.boxes])
+
+
 class Shelf:
     """Shelf geometry, published to agents as boxes and as one mesh (the paper assumes it is known)."""
 

@@ -1,0 +1,52 @@
+"""The agent interface (`reset(obs, info)`, `act(obs) -> action`) and what each decision records."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Decision:
+    """One planning decision, saved with every rollout."""
+
+    step: int
+    planning_time: float
+    candidates_sampled: int
+    after_collision: int
+    after_ik: int
+    ik_checks: int
+    instance_id: int | None
+    grasp: list[float] | None
+    place: list[float] | None = None
+    note: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class NoPlan(RuntimeError):
+    """The planner found no executable action; the rollout records why and ends the episode."""
+
+
+NO_PLACE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+
+
+class Agent:
+    """Base class: subclasses fill `decisions` and return env actions."""
+
+    name = "agent"
+
+    def __init__(self) -> None:
+        self.decisions: list[Decision] = []
+
+    def reset(self, obs: dict, info: dict) -> None:
+        raise NotImplementedError
+
+    def act(self, obs: dict, info: dict | None = None) -> dict:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass

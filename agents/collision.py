@@ -1,0 +1,180 @@
+"""Collision world (python-fcl): the known shelf, obstacle convex hulls, and the swept gripper.
+
+`C(P)` of Appendix D: the number of obstacles and shelf parts that a straight approach, the
+grasp, and the lifted retreat with the object's hull attached would touch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+import trimesh
+
+from agents.gripper import MAX_OPENING, gripper_pieces
+from dreamgrasp_env.sim.motion import LIFT, PRE_GRASP_MIN
+from dreamgrasp_env.sim.shelf import ShelfGeometry
+
+SWEEP_STEP = 0.02  # m between checked via-poses
+
+
+def _convex(vertices: np.ndarray) -> fcl.Convex:
+    hull = trimesh.convex.convex_hull(np.asarray(vertices, dtype=np.float64))
+    faces = np.hstack([np.full((len(hull.faces), 1), 3), hull.faces]).ravel().astype(np.int32)
+    return fcl.Convex(np.asarray(hull.vertices, dtype=np.float64), len(hull.faces), faces)
+
+
+class _Manager:
+    """A dynamic AABB tree of named fcl objects."""
+
+    def __init__(self) -> None:
+        self.manager = fcl.DynamicAABBTreeCollisionManager()
+        self.names: dict[int, str] = {}
+        self.objects: list[fcl.CollisionObject] = []
+        self._geoms: list = []  # keep geometries alive: names are keyed by their id()
+
+    def add(self, name: str, geom, T: np.ndarray | None = None) -> fcl.CollisionObject:
+        T = np.eye(4) if T is None else T
+        obj = fcl.CollisionObject(geom, fcl.Transform(T[:3, :3], T[:3, 3]))
+        self.names[id(geom)] = name
+        self._geoms.append(geom)
+        self.objects.append(obj)
+        self.manager.registerObject(obj)
+        return obj
+
+    def setup(self) -> None:
+        self.manager.setup()
+
+
+@dataclass
+class GripperBody:
+    """Convex pieces of the hand in the grasp frame (opened to a width), optionally carrying a hull."""
+
+    width: float
+    attached: np.ndarray | None = None  # hull vertices in the grasp frame
+
+    def pieces(self) -> list[np.ndarray]:
+        out = gripper_pieces(self.width)
+        if self.attached is not None:
+            out.append(self.attached)
+        return out
+
+
+def inflate(hull: trimesh.Trimesh, margin: float) -> np.ndarray:
+    """Vertices of a hull grown by about `margin` in every direction (vertices pushed along their normals)."""
+    if margin <= 0:
+        return np.asarray(hull.vertices)
+    return np.asarray(hull.vertices) + hull.vertex_normals * margin
+
+
+class CollisionWorld:
+    """Static shelf boxes and obstacle hulls; checks gripper poses and whole grasp trajectories.
+
+    Obstacles are grown by `margin` so that the robot's tracking error along the executed path
+    (about a centimetre) does not turn a planned near miss into a contact.
+    """
+
+    def __init__(self, shelf: ShelfGeometry, obstacles: dict[str, trimesh.Trimesh], margin: float = 0.008) -> None:
+        self.shelf = shelf
+        self.margin = margin
+        self.world = _Manager()
+        for b in shelf.boxes:
+            T = np.eye(4)
+            T[:3, 3] = b.center
+            self.world.add(f"shelf/{b.name}", fcl.Box(*(2.0 * np.asarray(b.half_extents) + 2 * margin)), T)
+        for name, hull in obstacles.items():
+            self.world.add(name, _convex(inflate(hull, margin)))
+        self.world.setup()
+        self._bodies: dict[tuple, tuple[_Manager, list[fcl.CollisionObject]]] = {}
+        self.checks = 0
+
+    def _body(self, body: GripperBody) -> tuple[_Manager, list[fcl.CollisionObject]]:
+        key = (round(body.width, 4), None if body.attached is None else hash(body.attached.tobytes()))
+        if key not in self._bodies:
+            m = _Manager()
+            objs = [m.add("gripper", _convex(p)) for p in body.pieces()]
+            m.setup()
+            self._bodies[key] = (m, objs)
+        return self._bodies[key]
+
+    def hits(self, body: GripperBody, poses: Iterable[np.ndarray], ignore: Iterable[str] = ()) -> set[str]:
+        """Names of world objects touched by the body at any of the poses (grasp frame -> world, 4x4)."""
+        m, objs = self._body(body)
+        ignore = set(ignore)
+        hit: set[str] = set()
+        for T in poses:
+            tf = fcl.Transform(np.asarray(T[:3, :3], dtype=np.float64), np.asarray(T[:3, 3], dtype=np.float64))
+            for o in objs:
+                o.setTransform(tf)
+            m.manager.update()
+            cdata = fcl.CollisionData(request=fcl.CollisionRequest(num_max_contacts=256, enable_contact=True))
+            self.world.manager.collide(m.manager, cdata, fcl.defaultCollisionCallback)
+            self.checks += 1
+            for c in cdata.result.contacts:
+                for g in (c.o1, c.o2):
+                    name = self.world.names.get(id(g))
+                    if name is not None and name not in ignore:
+                        hit.add(name)
+        return hit
+
+
+def approach_distance(grasp: np.ndarray, shelf: ShelfGeometry, clearance: float = 0.06) -> float:
+    """How far back the straight approach starts (out of the open front), as the env's planner does."""
+    z = grasp[:3, 2]
+    front = shelf.interior_bounds[0, 0]
+    p = grasp[:3, 3]
+    if p[0] > front - clearance and z[0] > 0.2:
+        return max(PRE_GRASP_MIN, (p[0] - front + clearance) / z[0])
+    return PRE_GRASP_MIN
+
+
+def line_poses(
+    T: np.ndarray, back: float, offset: np.ndarray | None = None, step: float = SWEEP_STEP
+) -> list[np.ndarray]:
+    """Via-poses from T moved `back` along -z to T, every `step` metres (plus a world offset)."""
+    n = max(int(np.ceil(back / step)), 1)
+    out = []
+    for i in range(n + 1):
+        P = T.copy()
+        P[:3, 3] = T[:3, 3] - T[:3, 2] * back * (1.0 - i / n) + (0.0 if offset is None else offset)
+        out.append(P)
+    return out
+
+
+@dataclass
+class TrajectoryCheck:
+    """Which world parts the approach and the retreat of one grasp touch; C(P) is their number."""
+
+    approach: set[str]
+    retreat: set[str]
+
+    @property
+    def hits(self) -> set[str]:
+        return self.approach | self.retreat
+
+    @property
+    def cost(self) -> int:
+        return len(self.hits)
+
+
+def check_grasp_trajectory(
+    world: CollisionWorld,
+    grasp: np.ndarray,
+    width: float,
+    carried_hull: trimesh.Trimesh | None,
+    ignore: Iterable[str] = (),
+) -> TrajectoryCheck:
+    """Approach with the gripper open, then the lifted retreat holding the object's hull (Appendix D)."""
+    back = approach_distance(grasp, world.shelf)
+    approach = world.hits(GripperBody(MAX_OPENING), line_poses(grasp, back), ignore)
+    attached = None
+    if carried_hull is not None:
+        inv = np.linalg.inv(grasp)
+        attached = (np.c_[carried_hull.vertices, np.ones(len(carried_hull.vertices))] @ inv.T)[:, :3]
+    lift = np.array([0.0, 0.0, LIFT])
+    retreat_poses = line_poses(grasp, back, offset=lift)[::-1]
+    # The object may rest on the board when the lift starts; the board counts only once it has lifted.
+    retreat = world.hits(GripperBody(width + 0.004, attached), retreat_poses, ignore)
+    return TrajectoryCheck(approach, retreat)

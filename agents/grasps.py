@@ -1,0 +1,174 @@
+"""Antipodal grasp sampling on an instance mesh (Dex-Net style), for the Panda hand in a shelf.
+
+FC-GQ-CNN (the paper's planner) needs TensorFlow 1 and downloaded weights; an antipodal sampler on
+the reconstructed mesh gives the same kind of candidates: a surface point, a closing direction
+inside its friction cone, the second contact where that line leaves the object (also inside its
+cone), a width within the opening, and approach directions that enter the shelf through its open
+front. Each grasp is scored; the best are kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from agents.gripper import MAX_OPENING, gripper_pieces
+
+FRICTION = 0.5
+
+
+@dataclass
+class GraspConfig:
+    """Sampler settings (seeded by the generator passed in)."""
+
+    surface_points: int = 800
+    friction: float = FRICTION
+    width_margin: float = 0.01  # the opening must exceed the object's width by this
+    finger_depths: tuple[float, ...] = (0.02, 0.005)  # contacts this far behind the grasp target (mid-pad first)
+    approach_rolls: int = 18  # rotations about the closing axis tried per contact pair
+    min_forward: float = 0.45  # approach . +x (into the shelf) at least this
+    max_pitch_down_deg: float = 60.0
+    max_pitch_up_deg: float = 10.0
+    keep: int = 300
+
+
+@dataclass
+class Grasp:
+    """A grasp for one instance: pose of the grasp frame (z approach, y closing), width and score."""
+
+    instance_id: int
+    pose: np.ndarray  # [4,4] world
+    width: float
+    score: float
+    meta: dict = field(default_factory=dict)
+
+    def action(self) -> np.ndarray:
+        """Position + quaternion xyzw, the env's grasp action."""
+        from dreamgrasp_env.utils.transforms import matrix_to_pose
+
+        p, q = matrix_to_pose(self.pose)
+        return np.r_[p, q]
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def sample_antipodal(
+    mesh: trimesh.Trimesh, instance_id: int, rng: np.random.Generator, config: GraspConfig | None = None
+) -> list[Grasp]:
+    """Scored antipodal grasps on `mesh` (world frame), best first."""
+    cfg = config or GraspConfig()
+    if len(mesh.faces) == 0:
+        return []
+    cone = np.arctan(cfg.friction)
+    points, faces = trimesh.sample.sample_surface(mesh, cfg.surface_points, seed=int(rng.integers(2**31)))
+    # Rims and lips are where cups and mugs can be pinched: add points from the top band of the mesh.
+    top = mesh.bounds[1, 2]
+    band = np.nonzero(mesh.triangles_center[:, 2] > top - 0.012)[0]
+    if len(band):
+        extra = rng.choice(band, size=min(len(band), cfg.surface_points // 4), replace=False)
+        points = np.vstack([points, mesh.triangles_center[extra]])
+        faces = np.r_[faces, extra]
+    normals = mesh.face_normals[faces]
+    # Closing direction: into the object, tilted at random within the friction cone.
+    tilt = rng.uniform(0, cone * 0.7, len(points))
+    az = rng.uniform(0, 2 * np.pi, len(points))
+    a = _unit(np.cross(normals, rng.normal(size=normals.shape)))
+    b = np.cross(normals, a)
+    d = _unit(
+        -normals * np.cos(tilt)[:, None] + (a * np.cos(az)[:, None] + b * np.sin(az)[:, None]) * np.sin(tilt)[:, None]
+    )
+    origins = points + d * 1e-4
+    locs, ray_idx, tri_idx = mesh.ray.intersects_location(origins, d, multiple_hits=True)
+    grasps: list[Grasp] = []
+    if len(ray_idx) == 0:
+        return grasps
+    # The second contact is the farthest exit along the ray within the opening (passes through thin walls).
+    dist = np.einsum("ij,ij->i", locs - points[ray_idx], d[ray_idx])
+    max_w = MAX_OPENING - cfg.width_margin
+    centre_axis = mesh.bounding_box.centroid
+    com = mesh.center_mass if mesh.is_volume else mesh.convex_hull.center_mass
+    best: dict[int, int] = {}
+    for k in range(len(ray_idx)):
+        r = ray_idx[k]
+        if dist[k] <= 2e-3 or dist[k] > max_w:
+            continue
+        if r not in best or dist[k] > dist[best[r]]:
+            best[r] = k
+    for r, k in best.items():
+        p1, p2, axis = points[r], locs[k], d[r]
+        n2 = mesh.face_normals[tri_idx[k]]
+        if np.dot(n2, axis) < np.cos(cone):  # second contact's normal must point along the closing direction
+            continue
+        quality = 0.5 * (np.dot(-normals[r], axis) + np.dot(n2, axis))
+        centre = (p1 + p2) / 2
+        y = axis
+        # Approach directions perpendicular to the closing axis.
+        ref = np.cross(y, [0.0, 0.0, 1.0])
+        if np.linalg.norm(ref) < 1e-3:
+            ref = np.cross(y, [1.0, 0.0, 0.0])
+        ref = _unit(ref)
+        ref2 = np.cross(y, ref)
+        for theta in np.linspace(0, 2 * np.pi, cfg.approach_rolls, endpoint=False):
+            z = np.cos(theta) * ref + np.sin(theta) * ref2
+            pitch_down = np.degrees(np.arcsin(np.clip(-z[2], -1, 1)))
+            if z[0] < cfg.min_forward or not -cfg.max_pitch_up_deg <= pitch_down <= cfg.max_pitch_down_deg:
+                continue
+            x = np.cross(y, z)
+            off_axis = np.linalg.norm((centre - centre_axis)[:2])
+            lever = abs(centre[2] - com[2])  # grasps far from the centre of mass let the object swing
+            # The hand is 0.21 m long along the closing axis: a vertical closing axis rarely fits a shelf.
+            score = quality + 0.3 * z[0] - 2.0 * off_axis - 2.0 * lever - 0.8 * abs(y[2])
+            for depth in cfg.finger_depths:
+                T = np.eye(4)
+                T[:3, :3] = np.column_stack([x, y, z])
+                T[:3, 3] = centre + z * depth
+                grasps.append(
+                    Grasp(
+                        instance_id,
+                        T,
+                        float(np.linalg.norm(p2 - p1)),
+                        float(score + 2.0 * depth),
+                        {"contacts": (p1, p2)},
+                    )
+                )
+    grasps.sort(key=lambda g: -g.score)
+    return grasps[: cfg.keep]
+
+
+class FingerClearance:
+    """Checks that the open fingers reach a grasp without cutting through the object itself.
+
+    Checked at via-poses of the straight approach (last `approach_length` metres) and at the grasp:
+    this rejects pinches of a cup's front wall (the inner finger would pass through the wall).
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh, approach_length: float = 0.12) -> None:
+        import fcl
+
+        from agents.collision import _convex
+
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+        bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
+        bvh.endModel()
+        self._fcl = fcl
+        self.object = fcl.CollisionObject(bvh, fcl.Transform())
+        # The whole open hand: neither a finger nor the palm may pass through the object on the way in.
+        self.pads = [fcl.CollisionObject(_convex(p), fcl.Transform()) for p in gripper_pieces(MAX_OPENING)]
+        self.approach_length = approach_length
+
+    def __call__(self, grasp: Grasp) -> bool:
+        from agents.collision import line_poses
+
+        fcl = self._fcl
+        for T in line_poses(grasp.pose, self.approach_length, step=0.01):
+            tf = fcl.Transform(T[:3, :3], T[:3, 3])
+            for o in self.pads:
+                o.setTransform(tf)
+                if fcl.collide(o, self.object, fcl.CollisionRequest(), fcl.CollisionResult()):
+                    return False
+        return True

@@ -1,0 +1,51 @@
+"""The agent's own motion model: a kinematic Panda in its own PyBullet client and the published shelf.
+
+It answers "will the env be able to execute this grasp?" (collision-free IK along the straight
+approach, lift and retreat) and gives the ruckig trajectory of that motion, without touching the
+env's simulation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dreamgrasp_env.sim.bullet import TIME_STEP
+from dreamgrasp_env.sim.motion import MotionPlanner
+from dreamgrasp_env.sim.panda import HOME_Q, JointTrajectory, PandaKinematics, plan_joint_motion, plan_through_waypoints
+from dreamgrasp_env.sim.shelf import ShelfGeometry
+from dreamgrasp_env.utils.transforms import matrix_to_pose
+
+
+class AgentMotion:
+    """IK feasibility and trajectories on the agent's private kinematic model."""
+
+    def __init__(self, shelf: ShelfGeometry) -> None:
+        self.kin = PandaKinematics()
+        self.kin.add_box_obstacles(shelf.boxes)
+        self.planner = MotionPlanner(self.kin, shelf)
+        self.ik_checks = 0
+
+    def grasp_paths(self, pose: np.ndarray) -> list[np.ndarray] | None:
+        """Joint paths (approach, lift, retreat) with the arm clear of the shelf, or None."""
+        self.ik_checks += 1
+        p, q = matrix_to_pose(pose)
+        plan = self.planner.plan_grasp(p, q, clear=True)
+        return None if plan is None else plan[0]
+
+    def place_paths(self, pose: np.ndarray) -> list[np.ndarray] | None:
+        self.ik_checks += 1
+        p, q = matrix_to_pose(pose)
+        plan = self.planner.plan_place((p, q), clear=True)
+        return None if plan is None else plan[0]
+
+    @staticmethod
+    def trajectory(paths: list[np.ndarray], segment_time: float = 0.0667) -> JointTrajectory:
+        """Home -> approach start, then the straight segments, time-parametrised with ruckig."""
+        traj = plan_joint_motion(HOME_Q, paths[0][0], TIME_STEP)
+        for path in paths:
+            traj = traj.concat(plan_joint_motion(traj.positions[-1], path[0], TIME_STEP))
+            traj = traj.concat(plan_through_waypoints(path, TIME_STEP, segment_time))
+        return traj
+
+    def close(self) -> None:
+        self.kin.close()

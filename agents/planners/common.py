@@ -1,0 +1,50 @@
+"""What both planners share: candidate grasps per instance and the collision world of a scene."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.collision import CollisionWorld, TrajectoryCheck, check_grasp_trajectory
+from agents.grasps import FingerClearance, Grasp, GraspConfig, sample_antipodal
+from agents.perception import SceneEstimate
+from dreamgrasp_env.sim.shelf import ShelfGeometry
+
+
+def obstacle_name(instance_id: int) -> str:
+    return f"object {instance_id}"
+
+
+@dataclass
+class PlannerConfig:
+    """Settings shared by the planners (a named field per knob, as configs go)."""
+
+    grasp: GraspConfig = None  # type: ignore[assignment]
+    check_target_vs_obstacles: bool = True  # the paper turns this off for the noisy baselines
+    max_ik_checks: int = 25  # per decision: IK is the expensive part
+
+    def __post_init__(self) -> None:
+        if self.grasp is None:
+            self.grasp = GraspConfig()
+
+
+def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspConfig) -> dict[int, list[Grasp]]:
+    """Antipodal grasps per instance whose open fingers reach the grasp without cutting the object."""
+    out = {}
+    for i, inst in sorted(scene.instances.items()):
+        clear = FingerClearance(inst.mesh)
+        out[i] = [g for g in sample_antipodal(inst.mesh, i, rng, cfg) if clear(g)]
+    return out
+
+
+def world_of(scene: SceneEstimate, shelf: ShelfGeometry) -> CollisionWorld:
+    return CollisionWorld(shelf, {obstacle_name(i): inst.hull for i, inst in scene.instances.items()})
+
+
+def check(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, attach_hull: bool = True) -> TrajectoryCheck:
+    """C(P) of a grasp trajectory in the scene, ignoring the grasped instance itself."""
+    inst = scene.instances[grasp.instance_id]
+    return check_grasp_trajectory(
+        world, grasp.pose, grasp.width, inst.hull if attach_hull else None, ignore={obstacle_name(grasp.instance_id)}
+    )

@@ -1,0 +1,111 @@
+"""One-shot sequential declutter (Appendix D): the whole pick sequence planned from one perception.
+
+Candidate grasps for every instance; keep those whose approach and lifted retreat (object hull
+attached) are collision-free in the current predicted scene and that the arm can execute; pick
+one at random (seeded); remove that instance from the predicted scene; repeat.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from agents.agent import NO_PLACE, Agent, Decision, NoPlan
+from agents.grasps import Grasp
+from agents.motion import AgentMotion
+from agents.perception import Perception, SceneEstimate
+from agents.planners.common import PlannerConfig, candidate_grasps, check, world_of
+from dreamgrasp_env.sim.shelf import ShelfGeometry
+
+
+def plan_declutter(
+    scene: SceneEstimate,
+    shelf: ShelfGeometry,
+    motion: AgentMotion,
+    rng: np.random.Generator,
+    cfg: PlannerConfig,
+) -> tuple[list[Grasp], list[Decision], str]:
+    """The pick sequence, one Decision per pick, and why it stopped early ('' when complete)."""
+    t0 = time.perf_counter()
+    cands = candidate_grasps(scene, rng, cfg.grasp)
+    ik_ok: dict[int, bool] = {}  # IK depends on the shelf only, so results carry over between picks
+    sequence, decisions = [], []
+    remaining = scene
+    while remaining.instances:
+        t = time.perf_counter()
+        world = world_of(remaining, shelf)
+        free = [
+            g
+            for i in remaining.instances
+            for g in cands.get(i, [])
+            if check(world, remaining, g, attach_hull=cfg.check_target_vs_obstacles).cost == 0
+        ]
+        order = rng.permutation(len(free))
+        chosen, checked, before = None, 0, motion.ik_checks
+        for k in order:
+            g = free[int(k)]
+            key = id(g)
+            if key not in ik_ok:
+                if checked >= cfg.max_ik_checks:
+                    break
+                checked += 1
+                ik_ok[key] = motion.grasp_paths(g.pose) is not None
+            if ik_ok[key]:
+                chosen = g
+                break
+        decisions.append(
+            Decision(
+                step=len(sequence),
+                planning_time=time.perf_counter() - t + (t - t0 if not sequence else 0.0),
+                candidates_sampled=sum(len(cands.get(i, [])) for i in remaining.instances),
+                after_collision=len(free),
+                after_ik=sum(1 for g in free if ik_ok.get(id(g))),
+                ik_checks=motion.ik_checks - before,
+                instance_id=None if chosen is None else chosen.instance_id,
+                grasp=None if chosen is None else chosen.action().round(5).tolist(),
+                note="" if chosen else "no collision-free, IK-feasible grasp left",
+            )
+        )
+        if chosen is None:
+            return sequence, decisions, f"no executable grasp for instances {sorted(remaining.instances)}"
+        sequence.append(chosen)
+        remaining = remaining.without(chosen.instance_id)
+    return sequence, decisions, ""
+
+
+class DeclutterAgent(Agent):
+    """Plans the whole sequence at reset from one perception, then executes it step by step."""
+
+    name = "declutter"
+
+    def __init__(self, perception: Perception, config: PlannerConfig | None = None, seed: int = 0) -> None:
+        super().__init__()
+        self.perception = perception
+        self.config = config or PlannerConfig()
+        self.seed = seed
+        self.motion: AgentMotion | None = None
+        self.sequence: list[Grasp] = []
+        self.stop_reason = ""
+
+    def reset(self, obs: dict, info: dict) -> None:
+        shelf = ShelfGeometry.from_dict(info["shelf"])
+        if self.motion is None:
+            self.motion = AgentMotion(shelf)
+        rng = np.random.default_rng(self.seed)
+        scene = self.perception.perceive(obs, info)
+        if not scene.instances:
+            raise NoPlan("perception returned no instances")
+        self.sequence, self.decisions, self.stop_reason = plan_declutter(scene, shelf, self.motion, rng, self.config)
+        self._next = 0
+
+    def act(self, obs: dict, info: dict | None = None) -> dict:
+        if self._next >= len(self.sequence):
+            raise NoPlan(self.stop_reason or "the planned sequence is done")
+        g = self.sequence[self._next]
+        self._next += 1
+        return {"grasp": g.action().astype(np.float32), "place": NO_PLACE.astype(np.float32)}
+
+    def close(self) -> None:
+        if self.motion is not None:
+            self.motion.close()
