@@ -1,9 +1,8 @@
 """The `dreamgrasp` command line.
 
-`dreamgrasp demo --out DIR` runs one seeded episode of each env and saves what it saw: the two
-input views, their instance masks, a third-person frame per step, and a JSON summary with the
-config, seed, versions and timings. Until the planner agents land, each step's grasp comes from
-a ground-truth grasp search (an oracle), so the episode is real simulation end to end.
+`dreamgrasp demo` runs one seeded episode of each env with the oracle agent and saves the views
+(grasps drawn), third-person frames and a JSON log; `rollout` runs one episode; `eval` runs many
+seeded episodes on a backend (serial, process, ray) and writes CSV rows, a summary and a plot.
 """
 
 from __future__ import annotations
@@ -14,8 +13,6 @@ import platform
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 
 def _versions() -> dict[str, str]:
@@ -30,129 +27,156 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _save_views(obs: dict, path: Path) -> None:
-    from PIL import Image
+def _eval(args) -> int:
+    import csv
 
-    rgb = np.concatenate(list(obs["rgb"]), axis=1)
-    rows = [rgb]
-    if "masks" in obs:
-        masks = np.concatenate(list(obs["masks"]), axis=1)
-        palette = (np.random.default_rng(0).uniform(60, 255, (256, 3))).astype(np.uint8)
-        palette[0] = 0
-        rows.append(palette[masks])
-    Image.fromarray(np.concatenate(rows, axis=0)).save(path)
-
-
-def _oracle_grasp(env) -> np.ndarray | None:
-    """A ground-truth grasp the env can execute, front-most object first (stand-in for the agents)."""
-    from dreamgrasp_env.utils.transforms import matrix_to_quat
-
-    gt = env.ground_truth()
-    target = getattr(env, "target_id", None)
-    order = sorted(gt.instances, key=lambda i: gt.instances[i].mesh.bounds[0, 0])
-    if target in order:  # retrieval: the target last, obstacles first
-        order = [i for i in order if i != target] + [target]
-    for i in order:
-        mesh = gt.instances[i].mesh
-        lo, hi = mesh.bounds
-        c = mesh.bounding_box.centroid
-        for frac in (0.5, 0.65, 0.35):
-            p = np.array([c[0], c[1], lo[2] + frac * (hi[2] - lo[2])])
-            for pitch in np.deg2rad((0.0, 15.0, -10.0, 25.0)):
-                for dyaw in np.deg2rad((0.0, 15.0, -15.0, 30.0, -30.0)):
-                    yaw = np.arctan2(p[1], p[0]) + dyaw
-                    z = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), -np.sin(pitch)])
-                    y = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-                    g = np.r_[p, matrix_to_quat(np.column_stack([np.cross(y, z), y, z]))]
-                    if env.executor.planner.plan_grasp(g[:3], g[3:], clear=True) is not None:
-                        return g
-    return None
-
-
-def run_demo(out: Path, seed: int, num_objects: int, image_size: int) -> dict:
-    import gymnasium as gym
-    from PIL import Image
     from tqdm import tqdm
 
     import dreamgrasp_env
+    from agents.rollout import AGENTS, ROW_FIELDS, EpisodeSpec, read_rows, run_specs, summarize
 
+    if args.env not in dreamgrasp_env.ENV_IDS:
+        raise SystemExit(f"unknown env {args.env!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
+    if args.agent not in AGENTS:
+        raise SystemExit(f"unknown agent {args.agent!r}; known: {', '.join(AGENTS)}")
+    if args.episodes < 1 or not args.objects:
+        raise SystemExit("need at least one episode and one object count")
+    out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    summary: dict = {"seed": seed, "num_objects": num_objects, "image_size": image_size, "versions": _versions()}
-    summary["episodes"] = []
-    for env_id in tqdm(dreamgrasp_env.ENV_IDS, desc="episodes"):
-        name = env_id.split("/")[1]
-        env = gym.make(env_id, num_objects=num_objects, image_size=image_size, render_mode="rgb_array")
-        t0 = time.perf_counter()
-        obs, info = env.reset(seed=seed)
-        labels = info["labels"]
-        reset_s = time.perf_counter() - t0
-        _save_views(obs, out / f"{name}_views_step0.png")
-        Image.fromarray(env.render()).save(out / f"{name}_third_person_step0.png")
-        steps = []
-        place = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
-        unwrapped = env.unwrapped
-        side = info["shelf"]["side_table"]
-        done = False
-        while not done:
-            grasp = _oracle_grasp(unwrapped)
-            if grasp is None:
-                steps.append({"reason": "no executable grasp found"})
-                break
-            if unwrapped.task_name == "retrieval":  # obstacles go onto the side table, gripper pointing down
-                c = np.array(side["center"])
-                top = c[2] + side["half_extents"][2]
-                k = len(steps)
-                place = np.r_[c[0] - 0.06 + 0.06 * (k % 3), c[1] + 0.05 - 0.05 * (k // 3), top + 0.12, 1.0, 0, 0, 0]
-            t = time.perf_counter()
-            obs, reward, terminated, truncated, info = env.step({"grasp": grasp, "place": place})
-            steps.append(
-                {
-                    "grasp": grasp.round(4).tolist(),
-                    "reward": reward,
-                    "reason": info["reason"],
-                    "detail": info["detail"],
-                    "grasped": info["grasped"],
-                    "removed": info["removed"],
-                    "collision_bodies": info["collision_bodies"],
-                    "wall_s": round(time.perf_counter() - t, 3),
-                    "sim_s": round(info["sim_time"], 2),
-                }
+    config = {
+        "env": args.env,
+        "agent": args.agent,
+        "object_split": args.split,
+        "image_size": args.image_size,
+        "versions": _versions(),
+    }
+    cfg_path, csv_path = out / "config.json", out / "episodes.csv"
+    if cfg_path.exists():
+        old = json.loads(cfg_path.read_text())
+        same = all(old.get(k) == config[k] for k in ("env", "agent", "object_split", "image_size"))
+        if not same and not args.overwrite:
+            raise SystemExit(
+                f"{out} holds results of another run ({old.get('env')}, {old.get('agent')}); "
+                "use --overwrite or another --out"
             )
-            k = len(steps)
-            _save_views(obs, out / f"{name}_views_step{k}.png")
-            Image.fromarray(env.render()).save(out / f"{name}_third_person_step{k}.png")
-            done = terminated or truncated
-        summary["episodes"].append(
-            {
-                "env": env_id,
-                "labels": labels,
-                "target": getattr(unwrapped, "target_id", None),
-                "success": bool(info.get("is_success", False)),
-                "steps": steps,
-                "reset_s": round(reset_s, 3),
-            }
+        if args.overwrite:
+            csv_path.unlink(missing_ok=True)
+    cfg_path.write_text(json.dumps(config, indent=2))
+    done = {(int(r["objects"]), int(r["seed"])) for r in read_rows(csv_path)}
+    specs = [
+        EpisodeSpec(args.env, args.agent, n, args.seed0 + i, args.split)
+        for n in args.objects
+        for i in range(args.episodes)
+        if (n, args.seed0 + i) not in done
+    ]
+    if done:
+        print(f"resuming: {len(done)} episodes already in {csv_path}, {len(specs)} to run")
+    new_file = not csv_path.exists()
+    with csv_path.open("a", newline="") as f, tqdm(total=len(specs), desc=f"{args.env} {args.agent}") as bar:
+        writer = csv.DictWriter(f, fieldnames=ROW_FIELDS, extrasaction="ignore")
+        if new_file:
+            writer.writeheader()
+
+        def on_row(row: dict) -> None:
+            writer.writerow(row)
+            f.flush()
+            bar.update(1)
+
+        t = time.perf_counter()
+        run_specs(specs, args.backend, args.workers, args.image_size, on_row)
+    rows = sorted(read_rows(csv_path), key=lambda r: (int(r["objects"]), int(r["seed"])))
+    summary = summarize(rows)
+    md = [
+        "| objects | episodes | success rate | 95% CI | mean steps | planning s / decision | failures |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s_ in summary:
+        md.append(
+            f"| {s_['objects']} | {s_['episodes']} | {s_['success_rate']:.2f} | "
+            f"[{s_['ci95_low']:.2f}, {s_['ci95_high']:.2f}] | {s_['mean_steps']:.1f} | "
+            f"{s_['mean_plan_s_per_decision']:.2f} | {s_['failure_reasons']} |"
         )
-        env.close()
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-    return summary
+    table = "\n".join(md)
+    print(table)
+    (out / "summary.md").write_text(f"# {args.env}, agent {args.agent}, split {args.split}\n\n{table}\n")
+    (out / "summary.json").write_text(
+        json.dumps({"config": config, "rows": summary, "wall_s": time.perf_counter() - t}, indent=2)
+    )
+    _plot(summary, out / "success_rate.png", f"{args.env} ({args.agent})")
+    print(f"results in {out.resolve()}")
+    return 0
+
+
+def _plot(summary: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = [s["objects"] for s in summary]
+    y = [s["success_rate"] for s in summary]
+    err = [[s["success_rate"] - s["ci95_low"] for s in summary], [s["ci95_high"] - s["success_rate"] for s in summary]]
+    fig, ax = plt.subplots(figsize=(4.5, 3.2))
+    ax.errorbar(x, y, yerr=err, marker="o", capsize=4)
+    ax.set(xlabel="objects", ylabel="success rate", ylim=(0, 1.05), title=title, xticks=x)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dreamgrasp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="one seeded episode of each env, pictures and a summary saved")
+    demo = sub.add_parser("demo", help="one seeded episode of each env with the oracle agent, pictures and a summary")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--objects", type=int, default=4)
     demo.add_argument("--image-size", type=int, default=256)
+    ro = sub.add_parser("rollout", help="one episode: a PNG per step and a JSON log")
+    ro.add_argument("--env", required=True)
+    ro.add_argument("--agent", default="oracle")
+    ro.add_argument("--seed", type=int, default=0)
+    ro.add_argument("--objects", type=int, default=4)
+    ro.add_argument("--split", default="test")
+    ro.add_argument("--out", type=Path, required=True)
+    ev = sub.add_parser("eval", help="many seeded episodes: CSV rows, summary table, plot")
+    ev.add_argument("--env", required=True)
+    ev.add_argument("--agent", default="oracle")
+    ev.add_argument("--objects", type=int, nargs="+", default=[2, 4])
+    ev.add_argument("--episodes", type=int, default=20)
+    ev.add_argument("--seed0", type=int, default=0)
+    ev.add_argument("--split", default="test")
+    ev.add_argument("--image-size", type=int, default=64)
+    ev.add_argument("--backend", choices=["serial", "process", "ray"], default="serial")
+    ev.add_argument("--workers", type=int, default=2)
+    ev.add_argument("--overwrite", action="store_true")
+    ev.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     if args.command == "demo":
-        summary = run_demo(args.out, args.seed, args.objects, args.image_size)
-        for ep in summary["episodes"]:
-            reasons = [s["reason"] for s in ep["steps"]]
-            print(f"{ep['env']}: success={ep['success']} steps={len(ep['steps'])} reasons={reasons}")
-        print(f"pictures and summary.json in {args.out.resolve()}")
-    return 0
+        import dreamgrasp_env
+        from agents.rollout import EpisodeSpec, run_episode
+
+        for env_id in dreamgrasp_env.ENV_IDS:
+            out = args.out / env_id.split("/")[1]
+            row = run_episode(EpisodeSpec(env_id, "oracle", args.objects, args.seed), out, args.image_size)
+            print(
+                f"{env_id}: success={row['success']} steps={row['steps']} reason={row['reason'] or '-'} "
+                f"planning {row['planning_s']:.1f} s, execution {row['execution_s']:.1f} s"
+            )
+        print(f"pictures and episode.json per env in {args.out.resolve()}")
+        return 0
+    if args.command == "rollout":
+        import dreamgrasp_env
+        from agents.rollout import EpisodeSpec, run_episode
+
+        if args.env not in dreamgrasp_env.ENV_IDS:
+            raise SystemExit(f"unknown env {args.env!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
+        row = run_episode(EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split), args.out)
+        print(json.dumps(row, indent=2))
+        print(f"pictures and episode.json in {args.out.resolve()}")
+        return 0
+    return _eval(args)
 
 
 if __name__ == "__main__":

@@ -121,7 +121,9 @@ def sample_antipodal(
             off_axis = np.linalg.norm((centre - centre_axis)[:2])
             lever = abs(centre[2] - com[2])  # grasps far from the centre of mass let the object swing
             # The hand is 0.21 m long along the closing axis: a vertical closing axis rarely fits a shelf.
-            score = quality + 0.3 * z[0] - 2.0 * off_axis - 2.0 * lever - 0.8 * abs(y[2])
+            width = float(np.linalg.norm(p2 - p1))
+            thin = 0.3 if width < 0.015 else 0.0  # a thin stem leaves no room for the arm's tracking error
+            score = quality + 0.3 * z[0] - 2.0 * off_axis - 2.0 * lever - 0.8 * abs(y[2]) - thin
             for depth in cfg.finger_depths:
                 T = np.eye(4)
                 T[:3, :3] = np.column_stack([x, y, z])

@@ -17,12 +17,13 @@ import time
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import dreamgrasp_env  # noqa: E402,F401
-from agents.cli import _oracle_grasp  # noqa: E402
+from agents.agent import NoPlan  # noqa: E402
+from agents.perception import OraclePerception  # noqa: E402
+from agents.planners.declutter import DeclutterAgent  # noqa: E402
 from dreamgrasp_env.sim.camera import render  # noqa: E402
 
 
@@ -47,12 +48,17 @@ def main() -> None:
         reset_s = time_it(lambda env=env, seeds=seeds: env.reset(seed=next(seeds)), args.repeats)
         step_s = []
         for s in range(args.repeats):
-            env.reset(seed=s)
-            g = _oracle_grasp(env.unwrapped)
-            if g is None:
+            obs, info = env.reset(seed=s)
+            agent = DeclutterAgent(OraclePerception(env), seed=s)
+            try:
+                agent.reset(obs, info)
+                action = agent.act(obs)
+            except NoPlan:
                 continue
+            finally:
+                agent.close()
             t = time.perf_counter()
-            _, _, _, _, info = env.step({"grasp": g, "place": np.r_[0, 0, 0, 0, 0, 0, 1.0]})
+            _, _, _, _, info = env.step(action)
             step_s.append((time.perf_counter() - t, info["sim_time"], info["reason"]))
         env.close()
         rows.append(

@@ -169,7 +169,8 @@ class PickPlaceExecutor:
                 state["phase"] = "carry"
                 if place_paths is None:
                     self._move(bin_q, monitor)
-                else:
+                else:  # via home: the free moves stay the ones checked against the shelf
+                    self._move(HOME_Q, monitor)
                     self._move(place_paths[0][0], monitor)
                     self._run(plan_through_waypoints(place_paths[0], self.dt, seg), monitor)
                     state["carry"] = False  # touching down on the surface is the point of placing

@@ -268,6 +268,8 @@ class ShelfEnv(gym.Env):
             raise RuntimeError("step() called on an ended episode; call reset() first")
         grasp = self._parse_pose(action, "grasp")
         place = self._parse_pose(action, "place") if self.task_name == "retrieval" else None
+        if place is not None and not np.any(place[:3]):
+            place = None  # a place position of (0, 0, 0) means: carry the object out to the bin
         self.steps += 1
         outcome = (
             self._validate_pose(grasp, "grasp") or (place is not None and self._validate_pose(place, "place")) or None

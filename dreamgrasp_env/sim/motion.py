@@ -113,14 +113,18 @@ class MotionPlanner:
             return self.plan_place(place, True) or self.plan_place(place, False)
         pos, quat = place
         lift = np.array([0.0, 0.0, LIFT])
+        inside = bool(np.all(pos >= self.shelf.interior_bounds[0]) and np.all(pos <= self.shelf.interior_bounds[1]))
         for q in (quat, flip_about_approach(quat)):
             z = quat_to_matrix(q)[:, 2]
             for backoff in STAGE_BACKOFFS:
-                pre = pos + lift - (self.approach_distance(pos, q) + backoff) * z
+                if inside:  # into the shelf: straight in along the gripper's approach axis
+                    pre = pos + lift - (self.approach_distance(pos, q) + backoff) * z
+                else:  # onto an open surface: straight down from above
+                    pre = pos + lift + np.array([0.0, 0.0, PRE_GRASP_MIN + backoff])
                 start = self.kin.solve_ik(pre, q, seeds=[HOME_Q], restarts=8)
                 if start.q is None:
                     continue
-                if clear and start.touches_obstacle:
+                if clear and (start.touches_obstacle or not self.kin.joint_path_clear(HOME_Q, start.q)):
                     continue
                 paths = self._line_plan([pre, pos + lift, pos, pos - (pos + lift - pre)], q, start.q, clear)
                 if paths is not None and clear and not self.kin.joint_path_clear(paths[-1][-1], HOME_Q):
