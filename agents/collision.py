@@ -76,7 +76,7 @@ class CollisionWorld:
     (about a centimetre) does not turn a planned near miss into a contact.
     """
 
-    def __init__(self, shelf: ShelfGeometry, obstacles: dict[str, trimesh.Trimesh], margin: float = 0.008) -> None:
+    def __init__(self, shelf: ShelfGeometry, obstacles: dict[str, trimesh.Trimesh], margin: float = 0.012) -> None:
         self.shelf = shelf
         self.margin = margin
         self.world = _Manager()

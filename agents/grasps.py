@@ -31,6 +31,7 @@ class GraspConfig:
     min_forward: float = 0.45  # approach . +x (into the shelf) at least this
     max_pitch_down_deg: float = 60.0
     max_pitch_up_deg: float = 10.0
+    min_top_down_deg: float = 91.0  # approaches steeper than this come from above; off: the arm cannot enter
     keep: int = 300
 
 
@@ -115,7 +116,9 @@ def sample_antipodal(
         for theta in np.linspace(0, 2 * np.pi, cfg.approach_rolls, endpoint=False):
             z = np.cos(theta) * ref + np.sin(theta) * ref2
             pitch_down = np.degrees(np.arcsin(np.clip(-z[2], -1, 1)))
-            if z[0] < cfg.min_forward or not -cfg.max_pitch_up_deg <= pitch_down <= cfg.max_pitch_down_deg:
+            from_front = z[0] >= cfg.min_forward and -cfg.max_pitch_up_deg <= pitch_down <= cfg.max_pitch_down_deg
+            from_above = pitch_down >= cfg.min_top_down_deg  # where the compartment leaves room above
+            if not (from_front or from_above):
                 continue
             x = np.cross(y, z)
             off_axis = np.linalg.norm((centre - centre_axis)[:2])
@@ -123,7 +126,7 @@ def sample_antipodal(
             # The hand is 0.21 m long along the closing axis: a vertical closing axis rarely fits a shelf.
             width = float(np.linalg.norm(p2 - p1))
             thin = 0.3 if width < 0.015 else 0.0  # a thin stem leaves no room for the arm's tracking error
-            score = quality + 0.3 * z[0] - 2.0 * off_axis - 2.0 * lever - 0.8 * abs(y[2]) - thin
+            score = quality + 0.3 * max(z[0], -z[2]) - 2.0 * off_axis - 2.0 * lever - 0.8 * abs(y[2]) - thin
             for depth in cfg.finger_depths:
                 T = np.eye(4)
                 T[:3, :3] = np.column_stack([x, y, z])

@@ -212,7 +212,9 @@ def run_specs(specs: list[EpisodeSpec], backend: str, workers: int, image_size: 
         except ImportError as err:
             raise RuntimeError("the ray backend needs the 'ray' extra: pip install 'dreamgrasp[ray]'") from err
         if not ray.is_initialized():
-            ray.init(address=os.environ.get("RAY_ADDRESS"), ignore_reinit_error=True, log_to_driver=False)
+            address = os.environ.get("RAY_ADDRESS")  # joins an existing cluster when set
+            local = {} if address else {"num_cpus": workers, "include_dashboard": False}
+            ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, **local)
         remote = ray.remote(max_retries=3)(_run_spec)  # a task whose worker dies is retried: no episode is lost
         pending = [remote.remote((s, image_size)) for s in specs]
         while pending:

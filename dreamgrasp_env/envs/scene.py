@@ -17,7 +17,8 @@ from dreamgrasp_env.sim.shelf import Shelf
 from dreamgrasp_env.utils.transforms import quat_to_matrix, yaw_quat
 
 SETTLE_STEPS = 240
-WALL_MARGIN = 0.012
+WALL_MARGIN = 0.012  # front and back
+SIDE_MARGIN = 0.06  # side walls: leaves the 0.21 m wide hand room to reach objects at the sides
 GAP = 0.008
 
 
@@ -99,7 +100,7 @@ def sample_placements(
         x_lo = lo[0] + r + WALL_MARGIN + fx[0] * (hi[0] - lo[0] - 2 * (r + WALL_MARGIN))
         x_hi = lo[0] + r + WALL_MARGIN + fx[1] * (hi[0] - lo[0] - 2 * (r + WALL_MARGIN))
         for _ in range(tries):
-            xy = np.array([rng.uniform(x_lo, x_hi), rng.uniform(lo[1] + r + WALL_MARGIN, hi[1] - r - WALL_MARGIN)])
+            xy = np.array([rng.uniform(x_lo, x_hi), rng.uniform(lo[1] + r + SIDE_MARGIN, hi[1] - r - SIDE_MARGIN)])
             if all(np.linalg.norm(xy - q) > r + rq + GAP for q, rq in placed):
                 break
         else:

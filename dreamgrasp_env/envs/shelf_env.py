@@ -107,7 +107,7 @@ class ShelfEnv(gym.Env):
             for c in self.cameras
         ]
         b = self.shelf.interior_bounds
-        self.side_table = ShelfBox("side_table", (0.42, -0.62, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
+        self.side_table = ShelfBox("side_table", (0.36, -0.72, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
 
         self.sim = BulletSim(gui=render_mode == "human")
         self.kin = PandaKinematics()

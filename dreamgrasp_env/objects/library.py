@@ -26,13 +26,13 @@ HOUSEHOLD: dict[str, tuple[str, str, float, str, str]] = {
     "household_mug": ("mug", "urdf/mug.obj", 0.11, "z", "train"),
     "duck": ("duck", "duck.obj", 0.11, "y", "train"),
     "teddy": ("teddy bear", "teddy2_VHACD_CHs.obj", 0.14, "y", "test"),
-    "toy_cylinder": ("cylinder", "toys/cylinder.obj", 0.09, "stable", "train"),
-    "toy_prism": ("prism", "toys/prism.obj", 0.09, "stable", "test"),
-    "toy_cube": ("cube", "toys/cube.obj", 0.07, "stable", "train"),
+    "toy_cylinder": ("cylinder", "toys/cylinder.obj", 0.09, "y", "train"),  # standing, as on a shape sorter
+    "toy_prism": ("prism", "toys/prism.obj", 0.09, "z", "test"),
+    "toy_cube": ("cube", "toys/cube.obj", 0.06, "z", "train"),
 }
 RANDOM_URDFS = [f"{i:03d}" for i in range(10)]  # a fixed subset of pybullet_data/random_urdfs
 RANDOM_URDF_TEST = {"008", "009"}
-MIN_BLOB_HEIGHT = 0.05
+MIN_BLOB_HEIGHT = 0.06
 
 
 @dataclass(frozen=True)
@@ -108,7 +108,7 @@ class ObjectLibrary:
         for idx in RANDOM_URDFS:
             split = "test" if idx in RANDOM_URDF_TEST else "train"
             self.specs[f"random/{idx}"] = ObjectSpec(
-                f"random/{idx}", "toy", "random", split, f"random_urdfs/{idx}/{idx}.obj", "stable", target_extent=0.09
+                f"random/{idx}", "toy", "random", split, f"random_urdfs/{idx}/{idx}.obj", "stable", target_extent=0.068
             )
 
     def names(self, split: str = "all") -> list[str]:

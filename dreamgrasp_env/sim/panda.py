@@ -85,7 +85,7 @@ class PandaKinematics:
             col = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(b.half_extents))
             self.obstacles.append(c.createMultiBody(0.0, col, -1, basePosition=list(b.center)))
 
-    def in_collision(self, q7: np.ndarray, margin: float = 0.012) -> bool:
+    def in_collision(self, q7: np.ndarray, margin: float = 0.02) -> bool:
         """True when the arm at q7 (fingers open) comes closer than `margin` to a known obstacle."""
         self._set(q7)
         c = self.sim.client
@@ -309,7 +309,7 @@ class Panda:
             targetPositions=list(map(float, q7)),
             targetVelocities=list(map(float, v7)),
             forces=list(TORQUE_LIMITS * 2.0),
-            positionGains=[0.3] * 7,
+            positionGains=[0.5] * 7,
             velocityGains=[1.0] * 7,
         )
 

@@ -1,0 +1,169 @@
+"""Agents on oracle perception: collision checks agree with PyBullet, plans execute in simulation, evaluation is reproducible."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import trimesh
+
+from agents.agent import NoPlan
+from agents.collision import CollisionWorld, GripperBody
+from agents.gripper import gripper_pieces
+from agents.perception import OraclePerception, SceneEstimate
+from agents.planners.declutter import DeclutterAgent
+from agents.rollout import EpisodeSpec, run_episode, run_specs, summarize, wilson
+from dreamgrasp_env import ENV_IDS
+from dreamgrasp_env.objects.collision import pieces_obj_file
+from dreamgrasp_env.sim.bullet import BulletSim
+from dreamgrasp_env.sim.shelf import Shelf, ShelfGeometry
+from dreamgrasp_env.utils.transforms import matrix_to_pose
+
+TIMING = {"planning_s", "mean_plan_s", "execution_s"}
+
+
+def _random_pose(rng: np.random.Generator, centre: np.ndarray, spread: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+    T[:3, 3] = centre + rng.uniform(-spread, spread, 3)
+    return T
+
+
+def test_gripper_collisions_agree_with_pybullet() -> None:
+    """fcl on the convex-decomposed gripper against PyBullet's closest points on the same pieces."""
+    shelf = Shelf()
+    geometry = ShelfGeometry.from_dict(shelf.as_dict())
+    box = trimesh.creation.box((0.06, 0.06, 0.12))
+    box.apply_translation([0.62, 0.1, 0.22])
+    world = CollisionWorld(geometry, {"box": box}, margin=0.0)
+    sim = BulletSim()
+    c = sim.client
+    shelf.build(c)
+    col = c.createCollisionShape(c.GEOM_BOX, halfExtents=[0.03, 0.03, 0.06])
+    c.createMultiBody(0.0, col, -1, basePosition=[0.62, 0.1, 0.22])
+    grip_col = c.createCollisionShape(c.GEOM_MESH, fileName=str(pieces_obj_file(gripper_pieces(0.08))))
+    gripper = c.createMultiBody(0.0, grip_col, -1)
+    rng = np.random.default_rng(0)
+    agree = checked = colliding = 0
+    for centre in (np.array([0.62, 0.1, 0.22]), np.array([0.5, -0.3, 0.2]), np.array([0.8, 0.3, 0.5])):
+        for _ in range(40):
+            T = _random_pose(rng, centre, 0.12)
+            p, q = matrix_to_pose(T)
+            c.resetBasePositionAndOrientation(gripper, p.tolist(), q.tolist())
+            c.performCollisionDetection()
+            others = [c.getBodyUniqueId(i) for i in range(c.getNumBodies())]
+            dists = [pt[8] for b in others if b != gripper for pt in c.getClosestPoints(gripper, b, 0.05)]
+            d = min(dists) if dists else 0.05
+            if abs(d) < 0.003:
+                continue  # within PyBullet's contact margin either answer is right
+            checked += 1
+            colliding += d < 0
+            agree += bool(world.hits(GripperBody(0.08), [T])) == (d < 0)
+    sim.close()
+    assert checked > 60 and agree == checked, f"{agree}/{checked} agree"
+    assert 0.1 * checked < colliding < 0.9 * checked, "the poses must include both hits and misses"
+
+
+@pytest.fixture(scope="module")
+def declutter_env():
+    env = gym.make(ENV_IDS[0], num_objects=2, object_split="test", image_size=32)
+    yield env
+    env.close()
+
+
+def test_planned_grasp_removes_a_free_standing_object() -> None:
+    env = gym.make(ENV_IDS[0], num_objects=1, object_split="train", image_size=32)
+    for seed in range(5):
+        obs, info = env.reset(seed=seed)
+        agent = DeclutterAgent(OraclePerception(env), seed=seed)
+        agent.reset(obs, info)
+        if not agent.sequence:  # no executable grasp on this instance: try the next scene
+            agent.close()
+            continue
+        d = agent.decisions[0]
+        assert d.candidates_sampled >= d.after_collision >= d.after_ik >= 1 and d.planning_time > 0
+        _, reward, term, _, step = env.step(agent.act(obs))
+        agent.close()
+        assert step["grasped"] == 1 and step["removed"] == [1] and reward == 1.0
+        assert step["is_success"] and term and not step["collision"]
+        break
+    else:
+        pytest.fail("no plan on five single-object scenes")
+    env.close()
+
+
+def test_oracle_declutter_of_a_seeded_scene_succeeds(tmp_path) -> None:
+    row = run_episode(EpisodeSpec(ENV_IDS[0], "oracle", 2, 1), tmp_path, image_size=64)
+    assert row["success"] and row["steps"] == 2 and row["collisions"] == 0, row
+    log = json.loads((tmp_path / "episode.json").read_text())
+    assert len(log["decisions"]) == 2 and all(d["grasp"] is not None for d in log["decisions"])
+    assert (tmp_path / "step02_views.png").exists() and (tmp_path / "step00_third_person.png").exists()
+
+
+def test_perception_with_no_instances_is_a_recorded_failure() -> None:
+    class Empty:
+        name = "empty"
+
+        def perceive(self, obs, info):
+            return SceneEstimate({}, "empty")
+
+    env = gym.make(ENV_IDS[0], num_objects=2, image_size=32)
+    obs, info = env.reset(seed=0)
+    agent = DeclutterAgent(Empty())
+    with pytest.raises(NoPlan, match="no instances"):
+        agent.reset(obs, info)
+    env.close()
+
+
+def test_process_backend_gives_the_serial_rows() -> None:
+    specs = [EpisodeSpec(ENV_IDS[0], "oracle", 2, s) for s in (1, 2)]
+    serial, process = [], []
+    run_specs(specs, "serial", 1, 32, serial.append)
+    run_specs(specs, "process", 2, 32, process.append)
+
+    def key(rows):
+        return sorted(({k: v for k, v in r.items() if k not in TIMING} for r in rows), key=lambda r: r["seed"])
+
+    assert key(serial) == key(process)
+
+
+def test_ray_backend_gives_the_serial_rows() -> None:
+    pytest.importorskip("ray")
+    specs = [EpisodeSpec(ENV_IDS[0], "oracle", 2, 1)]
+    serial, remote = [], []
+    run_specs(specs, "serial", 1, 32, serial.append)
+    run_specs(specs, "ray", 1, 32, remote.append)
+    strip = [{k: v for k, v in r.items() if k not in TIMING} for r in serial + remote]
+    assert strip[0] == strip[1]
+
+
+def test_wilson_interval_and_summary() -> None:
+    lo, hi = wilson(18, 20)
+    assert 0.68 < lo < 0.70 and 0.97 < hi < 0.98  # textbook values for 18/20
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == 1.0
+    rows = [
+        {"objects": "2", "success": "True", "steps": "2", "mean_plan_s": "1.0", "reason": ""},
+        {"objects": "2", "success": "False", "steps": "1", "mean_plan_s": "3.0", "reason": "collision"},
+    ]
+    (s,) = summarize(rows)
+    assert s["success_rate"] == 0.5 and s["mean_steps"] == 1.5 and s["failure_reasons"] == {"collision": 1}
+
+
+def test_cli_refuses_bad_input(tmp_path) -> None:
+    from agents.cli import main
+
+    with pytest.raises(SystemExit, match="unknown agent"):
+        main(["eval", "--env", ENV_IDS[0], "--agent", "psychic", "--out", str(tmp_path / "a")])
+    with pytest.raises(SystemExit, match="unknown env"):
+        main(["eval", "--env", "DreamGrasp/Juggle-v0", "--out", str(tmp_path / "b")])
+    with pytest.raises(SystemExit, match="at least one episode"):
+        main(["eval", "--env", ENV_IDS[0], "--episodes", "0", "--out", str(tmp_path / "c")])
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "config.json").write_text(json.dumps({"env": ENV_IDS[1], "agent": "oracle"}))
+    with pytest.raises(SystemExit, match="another run"):
+        main(["eval", "--env", ENV_IDS[0], "--episodes", "1", "--out", str(other)])
