@@ -18,12 +18,16 @@ from dreamgrasp_env.sim.motion import LIFT, PRE_GRASP_MIN
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
 SWEEP_STEP = 0.02  # m between checked via-poses
+WIDTH_STEP = 0.005  # finger openings are rounded up to this for reuse of the hand's pieces
 
 
-def _convex(vertices: np.ndarray) -> fcl.Convex:
-    hull = trimesh.convex.convex_hull(np.asarray(vertices, dtype=np.float64))
-    faces = np.hstack([np.full((len(hull.faces), 1), 3), hull.faces]).ravel().astype(np.int32)
-    return fcl.Convex(np.asarray(hull.vertices, dtype=np.float64), len(hull.faces), faces)
+def _convex(vertices: np.ndarray, faces: np.ndarray | None = None) -> fcl.Convex:
+    """An fcl convex from points (their hull is computed) or from a hull's vertices and faces."""
+    if faces is None:
+        hull = trimesh.convex.convex_hull(np.asarray(vertices, dtype=np.float64))
+        vertices, faces = hull.vertices, hull.faces
+    flat = np.hstack([np.full((len(faces), 1), 3), faces]).ravel().astype(np.int32)
+    return fcl.Convex(np.asarray(vertices, dtype=np.float64), len(faces), flat)
 
 
 class _Manager:
@@ -54,12 +58,7 @@ class GripperBody:
 
     width: float
     attached: np.ndarray | None = None  # hull vertices in the grasp frame
-
-    def pieces(self) -> list[np.ndarray]:
-        out = gripper_pieces(self.width)
-        if self.attached is not None:
-            out.append(self.attached)
-        return out
+    attached_faces: np.ndarray | None = None  # the hull's triangles, when `attached` is a hull already
 
 
 def inflate(hull: trimesh.Trimesh, margin: float) -> np.ndarray:
@@ -87,17 +86,25 @@ class CollisionWorld:
         for name, hull in obstacles.items():
             self.world.add(name, _convex(inflate(hull, margin)))
         self.world.setup()
-        self._bodies: dict[tuple, tuple[_Manager, list[fcl.CollisionObject]]] = {}
+        self._hand: dict[float, list[fcl.Convex]] = {}
+        self._open: dict[float, tuple[_Manager, list[fcl.CollisionObject]]] = {}
         self.checks = 0
 
     def _body(self, body: GripperBody) -> tuple[_Manager, list[fcl.CollisionObject]]:
-        key = (round(body.width, 4), None if body.attached is None else hash(body.attached.tobytes()))
-        if key not in self._bodies:
-            m = _Manager()
-            objs = [m.add("gripper", _convex(p)) for p in body.pieces()]
-            m.setup()
-            self._bodies[key] = (m, objs)
-        return self._bodies[key]
+        """An AABB tree of the body's pieces; the hand's pieces are built once per (rounded-up) width."""
+        width = float(np.ceil(body.width / WIDTH_STEP) * WIDTH_STEP)  # rounding up only widens the fingers
+        if body.attached is None and width in self._open:
+            return self._open[width]
+        if width not in self._hand:
+            self._hand[width] = [_convex(p) for p in gripper_pieces(width)]
+        m = _Manager()
+        objs = [m.add("gripper", g) for g in self._hand[width]]
+        if body.attached is not None:
+            objs.append(m.add("carried", _convex(body.attached, body.attached_faces)))
+        m.setup()
+        if body.attached is None:
+            self._open[width] = (m, objs)
+        return m, objs
 
     def hits(self, body: GripperBody, poses: Iterable[np.ndarray], ignore: Iterable[str] = ()) -> set[str]:
         """Names of world objects touched by the body at any of the poses (grasp frame -> world, 4x4)."""
@@ -176,5 +183,6 @@ def check_grasp_trajectory(
     lift = np.array([0.0, 0.0, LIFT])
     retreat_poses = line_poses(grasp, back, offset=lift)[::-1]
     # The object may rest on the board when the lift starts; the board counts only once it has lifted.
-    retreat = world.hits(GripperBody(width + 0.004, attached), retreat_poses, ignore)
+    faces = None if carried_hull is None else np.asarray(carried_hull.faces)
+    retreat = world.hits(GripperBody(width + 0.004, attached, faces), retreat_poses, ignore)
     return TrajectoryCheck(approach, retreat)

@@ -1,4 +1,4 @@
-"""Agents on oracle perception: collision checks agree with PyBullet, plans execute in simulation, evaluation is reproducible."""
+"""Agents on oracle perception: collision checks match PyBullet, plans run in simulation, evaluation reproduces."""
 
 from __future__ import annotations
 
