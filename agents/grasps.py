@@ -151,14 +151,16 @@ class FingerClearance:
     this rejects pinches of a cup's front wall (the inner finger would pass through the wall).
     """
 
-    def __init__(self, mesh: trimesh.Trimesh, approach_length: float = 0.12) -> None:
+    def __init__(self, mesh: trimesh.Trimesh, approach_length: float = 0.12, margin: float = 0.004) -> None:
         import fcl
 
         from agents.collision import _convex
 
+        # Grown a little: the simulator's convex pieces fill shallow concavities the mesh has.
+        vertices = np.asarray(mesh.vertices) + np.asarray(mesh.vertex_normals) * margin
         bvh = fcl.BVHModel()
-        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-        bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
+        bvh.beginModel(len(vertices), len(mesh.faces))
+        bvh.addSubModel(np.asarray(vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
         bvh.endModel()
         self._fcl = fcl
         self.object = fcl.CollisionObject(bvh, fcl.Transform())

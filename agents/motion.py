@@ -38,6 +38,21 @@ class AgentMotion:
         plan = self.planner.plan_place((p, q), clear=True)
         return None if plan is None else plan[0]
 
+    def carry_poses(self, paths: list[np.ndarray], samples: int = 12) -> list[np.ndarray]:
+        """Grasp-frame poses (4x4) along the joint move from the retreat's end back home, via FK.
+
+        The env carries the object home this way (home hangs it over the bin); checking these poses
+        with the object's hull attached catches a tall object swung into the shelf's top.
+        """
+        from dreamgrasp_env.utils.transforms import pose_to_matrix
+
+        q0 = paths[-1][-1]
+        out = []
+        for i in range(1, samples + 1):
+            p, q = self.kin.fk(q0 + (HOME_Q - q0) * i / samples)
+            out.append(pose_to_matrix(p, q))
+        return out
+
     @staticmethod
     def trajectory(paths: list[np.ndarray], segment_time: float = 0.0667) -> JointTrajectory:
         """Home -> approach start, then the straight segments, time-parametrised with ruckig."""

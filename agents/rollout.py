@@ -109,6 +109,8 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
                 row["collisions"] += int(step_info["collision"])
                 row["success"] = bool(step_info["is_success"])
                 row["reason"] = step_info["reason"] or ""
+                if step_info["collision"]:
+                    row["reason"] = f"collision: {step_info['detail']}"
                 if truncated and not terminated:
                     row["reason"] = f"step limit ({row['reason'] or 'ok'})"
                 log["steps"].append(

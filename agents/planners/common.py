@@ -42,6 +42,16 @@ def world_of(scene: SceneEstimate, shelf: ShelfGeometry) -> CollisionWorld:
     return CollisionWorld(shelf, {obstacle_name(i): inst.hull for i, inst in scene.instances.items()})
 
 
+def carry_clear(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, poses: list[np.ndarray]) -> bool:
+    """True when the gripper holding the object's hull misses the shelf along the carry home."""
+    from agents.collision import GripperBody
+
+    hull = scene.instances[grasp.instance_id].hull
+    local = (np.c_[hull.vertices, np.ones(len(hull.vertices))] @ np.linalg.inv(grasp.pose).T)[:, :3]
+    body = GripperBody(grasp.width + 0.004, local, np.asarray(hull.faces))
+    return not world.hits(body, poses, ignore={obstacle_name(grasp.instance_id)})
+
+
 def check(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, attach_hull: bool = True) -> TrajectoryCheck:
     """C(P) of a grasp trajectory in the scene, ignoring the grasped instance itself."""
     inst = scene.instances[grasp.instance_id]

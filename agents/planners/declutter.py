@@ -15,7 +15,7 @@ from agents.agent import NO_PLACE, Agent, Decision, NoPlan
 from agents.grasps import Grasp
 from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
-from agents.planners.common import PlannerConfig, candidate_grasps, check, world_of
+from agents.planners.common import PlannerConfig, candidate_grasps, carry_clear, check, world_of
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
 
@@ -50,7 +50,8 @@ def plan_declutter(
                 if checked >= cfg.max_ik_checks:
                     break
                 checked += 1
-                ik_ok[key] = motion.grasp_paths(g.pose) is not None
+                paths = motion.grasp_paths(g.pose)
+                ik_ok[key] = paths is not None and carry_clear(world, remaining, g, motion.carry_poses(paths))
             if ik_ok[key]:
                 chosen = g
                 break
@@ -68,7 +69,8 @@ def plan_declutter(
             )
         )
         if chosen is None:
-            return sequence, decisions, f"no executable grasp for instances {sorted(remaining.instances)}"
+            left = ", ".join(f"{i} ({remaining.instances[i].label})" for i in sorted(remaining.instances))
+            return sequence, decisions, f"no executable grasp for {left}"
         sequence.append(chosen)
         remaining = remaining.without(chosen.instance_id)
     return sequence, decisions, ""

@@ -19,7 +19,7 @@ from agents.agent import Agent, Decision, NoPlan
 from agents.grasps import Grasp, GraspConfig
 from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
-from agents.planners.common import PlannerConfig, candidate_grasps, check, world_of
+from agents.planners.common import PlannerConfig, candidate_grasps, carry_clear, check, world_of
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 from dreamgrasp_env.utils.transforms import matrix_to_pose
 
@@ -100,7 +100,7 @@ class RetrievalAgent(Agent):
         )[self.target]
         self.target_set: list[Grasp] = []
         for g in cands:  # best first; IK depends on the shelf only, so this set is fixed
-            if len(self.target_set) >= self.config.target_trajectories or self.motion.ik_checks > 60:
+            if len(self.target_set) >= self.config.target_trajectories or self.motion.ik_checks > 80:
                 break
             if self.motion.grasp_paths(g.pose) is not None:
                 self.target_set.append(g)
@@ -146,15 +146,19 @@ class RetrievalAgent(Agent):
         cands = {j: g for j, g in self.obstacle_grasps.items() if j in scene.instances}
         free_slots = [s for s in range(len(self.slots)) if s not in self.used_slots]
         out: dict[int, list[PickPlace]] = {}
+        per_obstacle = max(budget[0] // max(len(cands), 1), 3)
         for j, grasps in cands.items():
             free = [g for g in grasps if check(world, scene, g).cost == 0]
-            acts = []
+            acts, spent = [], 0
             for g in free:
-                if budget[0] <= 0 or len(acts) >= 2 or not free_slots:
+                if spent >= per_obstacle or len(acts) >= 2 or not free_slots:
                     break
                 if id(g) not in self.ik_cache:
-                    budget[0] -= 1
-                    self.ik_cache[id(g)] = self.motion.grasp_paths(g.pose) is not None
+                    spent += 1
+                    paths = self.motion.grasp_paths(g.pose)
+                    self.ik_cache[id(g)] = paths is not None and carry_clear(
+                        world, scene, g, self.motion.carry_poses(paths)
+                    )
                 if not self.ik_cache[id(g)]:
                     continue
                 for s in free_slots[:2]:

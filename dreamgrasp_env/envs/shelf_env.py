@@ -399,7 +399,7 @@ class TargetRetrievalEnv(ShelfEnv):
         obstacles = choose_instances(rng, self.library, others, n - 1)
         assets = [target, *obstacles]
         # Target at the back; the first obstacles in a screen in front of it, the rest anywhere in front.
-        x_ranges = [(0.8, 1.0)] + [(0.0, 0.45)] * (n - 1)
+        x_ranges = [(0.65, 0.9)] + [(0.0, 0.4)] * (n - 1)  # back, but within the arm's reach
         placements = sample_placements(rng, assets[:1], self.shelf, x_ranges[:1])
         if placements is None:
             return None

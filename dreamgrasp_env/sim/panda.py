@@ -85,12 +85,20 @@ class PandaKinematics:
             col = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(b.half_extents))
             self.obstacles.append(c.createMultiBody(0.0, col, -1, basePosition=list(b.center)))
 
-    def in_collision(self, q7: np.ndarray, margin: float = 0.02) -> bool:
-        """True when the arm at q7 (fingers open) comes closer than `margin` to a known obstacle."""
+    def in_collision(self, q7: np.ndarray, margin: float = 0.02, hand_margin: float = 0.002) -> bool:
+        """True when the arm at q7 (fingers open) comes within `margin` of a known obstacle.
+
+        The hand and fingers get only `hand_margin`: a grasp near the board is legitimate, and the
+        gripper's own clearance is the business of the grasp planner's collision checks.
+        """
         self._set(q7)
         c = self.sim.client
         c.performCollisionDetection()
-        return any(c.getClosestPoints(self.body, o, margin) for o in self.obstacles)
+        for o in self.obstacles:
+            for p in c.getClosestPoints(self.body, o, margin):
+                if p[3] < HAND_LINK or p[8] < hand_margin:
+                    return True
+        return False
 
     def _set(self, q7: np.ndarray, width: float = MAX_OPENING) -> None:
         c = self.sim.client
