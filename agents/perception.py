@@ -21,12 +21,17 @@ class InstanceEstimate:
     label: str
     mesh: trimesh.Trimesh
     hull: trimesh.Trimesh
+    collision_mesh: trimesh.Trimesh | None = None  # what the fingers must not touch on the way in, if known
 
     def transformed(self, T: np.ndarray) -> InstanceEstimate:
         mesh, hull = self.mesh.copy(), self.hull.copy()
         mesh.apply_transform(T)
         hull.apply_transform(T)
-        return replace(self, mesh=mesh, hull=hull)
+        col = None
+        if self.collision_mesh is not None:
+            col = self.collision_mesh.copy()
+            col.apply_transform(T)
+        return replace(self, mesh=mesh, hull=hull, collision_mesh=col)
 
 
 @dataclass
@@ -54,7 +59,11 @@ class Perception(Protocol):
 
 
 class OraclePerception:
-    """Ground-truth meshes from the simulator: the upper bound every other perception is compared to."""
+    """Ground-truth meshes from the simulator: the upper bound every other perception is compared to.
+
+    Grasps are sampled on the visual mesh; the fingers' clearance is checked against the
+    simulator's collision pieces (which fill shallow concavities), as a real oracle would know them.
+    """
 
     name = "oracle"
 

@@ -33,7 +33,7 @@ def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspC
     """Antipodal grasps per instance whose open fingers reach the grasp without cutting the object."""
     out = {}
     for i, inst in sorted(scene.instances.items()):
-        clear = FingerClearance(inst.mesh)
+        clear = FingerClearance(inst.collision_mesh if inst.collision_mesh is not None else inst.mesh)
         out[i] = [g for g in sample_antipodal(inst.mesh, i, rng, cfg) if clear(g)]
     return out
 

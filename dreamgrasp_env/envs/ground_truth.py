@@ -25,6 +25,16 @@ class InstanceTruth:
     name: str  # library instance, e.g. "bottle/03"
     pose: np.ndarray  # [4,4] object frame -> world
     mesh_local: trimesh.Trimesh
+    collision_pieces: list[np.ndarray] | None = None  # the simulator's convex pieces, object frame
+
+    @property
+    def collision_mesh(self) -> trimesh.Trimesh:
+        """What the simulator collides with: the convex pieces' hulls (world frame), or the mesh."""
+        if not self.collision_pieces:
+            return self.mesh
+        m = trimesh.util.concatenate([trimesh.convex.convex_hull(p) for p in self.collision_pieces])
+        m.apply_transform(self.pose)
+        return m
 
     @property
     def mesh(self) -> trimesh.Trimesh:
@@ -82,6 +92,8 @@ class GroundTruth:
             sim.close()
 
 
-def instance_truth(client, body: int, instance_id: int, label: str, name: str, mesh_local) -> InstanceTruth:
+def instance_truth(
+    client, body: int, instance_id: int, label: str, name: str, mesh_local, pieces=None
+) -> InstanceTruth:
     pos, quat = client.getBasePositionAndOrientation(body)
-    return InstanceTruth(instance_id, label, name, pose_to_matrix(np.array(pos), np.array(quat)), mesh_local)
+    return InstanceTruth(instance_id, label, name, pose_to_matrix(np.array(pos), np.array(quat)), mesh_local, pieces)

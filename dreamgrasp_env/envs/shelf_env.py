@@ -240,7 +240,7 @@ class ShelfEnv(gym.Env):
         c = self.sim.client
         return GroundTruth(
             {
-                i: instance_truth(c, o.body, i, o.label, o.asset.spec.name, o.asset.mesh)
+                i: instance_truth(c, o.body, i, o.label, o.asset.spec.name, o.asset.mesh, o.asset.collision_pieces)
                 for i, o in self.objects.items()
                 if i not in self.removed
             }

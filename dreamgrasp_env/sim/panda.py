@@ -251,27 +251,41 @@ def plan_joint_motion(
 def plan_through_waypoints(
     waypoints: np.ndarray, dt: float, segment_time: float, speed: float = 0.4
 ) -> JointTrajectory:
-    """Chain ruckig state-to-state segments through joint waypoints without stopping at each one.
+    """Follow a polyline of joint waypoints exactly, timed by a 1-DoF ruckig profile on its arc length.
 
-    Velocities at inner waypoints come from central differences over `segment_time`, so a dense
-    set of IK via-points along a straight line is followed smoothly.
+    Dense IK via-points of a straight Cartesian line, joined linearly in joint space, stay on that
+    line; the path parameter s(t) is time-optimal and jerk-limited (ruckig, state to state), and no
+    joint exceeds its share of the limits. `segment_time` caps the speed at one segment per that time.
     """
     waypoints = np.asarray(waypoints, dtype=float)
     if len(waypoints) < 2:
         return JointTrajectory(waypoints[:1].copy(), np.zeros((1, 7)), dt)
-    vel = np.zeros_like(waypoints)
-    vel[1:-1] = (waypoints[2:] - waypoints[:-2]) / (2.0 * segment_time)
-    vel = np.clip(vel, -VEL_LIMITS * speed * 0.9, VEL_LIMITS * speed * 0.9)
-    out: JointTrajectory | None = None
-    for i in range(len(waypoints) - 1):
-        try:
-            seg = plan_joint_motion(waypoints[i], waypoints[i + 1], dt, speed, vel[i], vel[i + 1], segment_time)
-        except RuntimeError:
-            vel[i + 1] = 0.0
-            seg = plan_joint_motion(waypoints[i], waypoints[i + 1], dt, speed, vel[i], vel[i + 1], segment_time)
-        out = seg if out is None else out.concat(seg)
-    assert out is not None
-    return out
+    seg = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+    s_knots = np.r_[0.0, np.cumsum(seg)]
+    length = float(s_knots[-1])
+    if length < 1e-9:
+        return JointTrajectory(waypoints[:1].copy(), np.zeros((1, 7)), dt)
+    # Limits on ds/dt such that every joint stays within its scaled limits on the steepest segment.
+    dirs = np.diff(waypoints, axis=0) / np.maximum(seg[:, None], 1e-12)
+    worst = np.max(np.abs(dirs), axis=0) + 1e-9
+    v_max = min(float(np.min(VEL_LIMITS * speed / worst)), float(np.mean(seg)) / segment_time)
+    a_max = float(np.min(ACC_LIMITS * speed * 0.5 / worst))
+    j_max = float(np.min(JERK_LIMITS * speed * 0.1 / worst))
+    otg, inp, traj = Ruckig(1), InputParameter(1), Trajectory(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [length], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v_max], [a_max], [j_max]
+    if otg.calculate(inp, traj) not in (Result.Working, Result.Finished):
+        raise RuntimeError("ruckig could not time-parametrise the path")
+    n = max(int(np.ceil(traj.duration / dt)), 1)
+    pos, vel = np.empty((n + 1, 7)), np.empty((n + 1, 7))
+    for i in range(n + 1):
+        sp, sv, _ = traj.at_time(min(i * dt, traj.duration))
+        k = int(np.clip(np.searchsorted(s_knots, sp[0], side="right") - 1, 0, len(seg) - 1))
+        u = (sp[0] - s_knots[k]) / max(seg[k], 1e-12)
+        pos[i] = waypoints[k] + (waypoints[k + 1] - waypoints[k]) * np.clip(u, 0.0, 1.0)
+        vel[i] = dirs[k] * sv[0]
+    return JointTrajectory(pos, vel, dt)
 
 
 class Panda:
