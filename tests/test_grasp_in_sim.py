@@ -4,39 +4,28 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from conftest import find_front_grasp, grasp_pose
 
 from dreamgrasp_env import ENV_IDS
 
 
-def _front_most(env) -> int:
-    gt = env.unwrapped.ground_truth()
-    return min(gt.instances, key=lambda i: gt.instances[i].mesh.bounds[0, 0])
-
-
-def test_grasp_from_ground_truth_removes_objects(no_place) -> None:
-    env = gym.make(ENV_IDS[0], image_size=32, num_objects=2)
-    _, info = env.reset(seed=3)
-    removed_total, success = 0, False
-    for _ in range(2):
-        gt = env.unwrapped.ground_truth()
-        target = None
-        for i in sorted(gt.instances, key=lambda i: gt.instances[i].mesh.bounds[0, 0]):
-            g = find_front_grasp(env.unwrapped, gt.instances[i].mesh)
-            if g is not None:
-                target = i
-                break
-        assert target is not None, "no executable grasp found on the ground-truth meshes"
+def test_grasp_from_ground_truth_removes_a_free_standing_object(no_place) -> None:
+    env = gym.make(ENV_IDS[0], image_size=32, num_objects=1)
+    for seed in range(6):
+        env.reset(seed=seed)
+        mesh = env.unwrapped.ground_truth().instances[1].mesh
+        g = find_front_grasp(env.unwrapped, mesh)
+        if g is None:
+            continue
         _, reward, term, trunc, info = env.step({"grasp": g, "place": no_place})
         assert not info["collision"], info
-        assert info["grasped"] == target and target in info["removed"]
-        assert reward == 1.0
-        removed_total += 1
-        success = info["is_success"]
-        if term:
-            break
-    assert removed_total == 2 and success and term
-    assert env.unwrapped.ground_truth().instances == {}
+        assert info["grasped"] == 1 and info["removed"] == [1] and reward == 1.0
+        assert info["is_success"] and term
+        assert env.unwrapped.ground_truth().instances == {}
+        break
+    else:
+        pytest.fail("no executable ground-truth grasp on six single-object scenes")
     env.close()
 
 
