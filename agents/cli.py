@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="one seeded episode of each env with the oracle agent, pictures and a summary")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=int, default=2)  # a declutter scene the oracle clears (see README)
     demo.add_argument("--objects", type=int, default=4)
     demo.add_argument("--image-size", type=int, default=256)
     ro = sub.add_parser("rollout", help="one episode: a PNG per step and a JSON log")
