@@ -30,6 +30,7 @@ def plan_declutter(
     t0 = time.perf_counter()
     cands = candidate_grasps(scene, rng, cfg.grasp)
     ik_ok: dict[int, bool] = {}  # IK depends on the shelf only, so results carry over between picks
+    paths_of: dict[int, list] = {}
     sequence, decisions = [], []
     remaining = scene
     while remaining.instances:
@@ -52,6 +53,8 @@ def plan_declutter(
                 checked += 1
                 paths = motion.grasp_paths(g.pose)
                 ik_ok[key] = paths is not None and carry_clear(world, remaining, g, motion.carry_poses(paths))
+                if ik_ok[key]:
+                    paths_of[key] = paths
             if ik_ok[key]:
                 chosen = g
                 break
@@ -66,6 +69,9 @@ def plan_declutter(
                 instance_id=None if chosen is None else chosen.instance_id,
                 grasp=None if chosen is None else chosen.action().round(5).tolist(),
                 note="" if chosen else "no collision-free, IK-feasible grasp left",
+                extra={}
+                if chosen is None
+                else {"motion_s": round(motion.trajectory(paths_of[id(chosen)]).duration, 2)},  # ruckig-timed
             )
         )
         if chosen is None:
