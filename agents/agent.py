@@ -35,12 +35,22 @@ NO_PLACE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
 class Agent:
-    """Base class: subclasses fill `decisions` and return env actions."""
+    """Base class: a perception, a seed, the agent's own motion model; subclasses fill `decisions`."""
 
     name = "agent"
 
-    def __init__(self) -> None:
+    def __init__(self, perception, seed: int = 0) -> None:
+        self.perception = perception
+        self.seed = seed
+        self.motion = None  # AgentMotion, built at the first reset from the published shelf
         self.decisions: list[Decision] = []
+
+    def _motion_for(self, shelf):
+        from agents.motion import AgentMotion
+
+        if self.motion is None:
+            self.motion = AgentMotion(shelf)
+        return self.motion
 
     def reset(self, obs: dict, info: dict) -> None:
         raise NotImplementedError
@@ -49,4 +59,6 @@ class Agent:
         raise NotImplementedError
 
     def close(self) -> None:
-        pass
+        if self.motion is not None:
+            self.motion.close()
+            self.motion = None

@@ -14,7 +14,7 @@ import numpy as np
 import trimesh
 
 from agents.gripper import MAX_OPENING, gripper_pieces
-from dreamgrasp_env.sim.motion import LIFT, PRE_GRASP_MIN
+from dreamgrasp_env.sim.motion import LIFT, approach_distance
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
 SWEEP_STEP = 0.02  # m between checked via-poses
@@ -127,16 +127,6 @@ class CollisionWorld:
         return hit
 
 
-def approach_distance(grasp: np.ndarray, shelf: ShelfGeometry, clearance: float = 0.06) -> float:
-    """How far back the straight approach starts (out of the open front), as the env's planner does."""
-    z = grasp[:3, 2]
-    front = shelf.interior_bounds[0, 0]
-    p = grasp[:3, 3]
-    if p[0] > front - clearance and z[0] > 0.2:
-        return max(PRE_GRASP_MIN, (p[0] - front + clearance) / z[0])
-    return PRE_GRASP_MIN
-
-
 def line_poses(
     T: np.ndarray, back: float, offset: np.ndarray | None = None, step: float = SWEEP_STEP
 ) -> list[np.ndarray]:
@@ -174,7 +164,7 @@ def check_grasp_trajectory(
     ignore: Iterable[str] = (),
 ) -> TrajectoryCheck:
     """Approach with the gripper open, then the lifted retreat holding the object's hull (Appendix D)."""
-    back = approach_distance(grasp, world.shelf)
+    back = approach_distance(grasp[:3, 3], grasp[:3, 2], world.shelf.interior_bounds[0, 0])  # as the env plans
     approach = world.hits(GripperBody(MAX_OPENING), line_poses(grasp, back), ignore)
     attached = None
     if carried_hull is not None:

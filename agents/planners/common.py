@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -20,13 +20,9 @@ def obstacle_name(instance_id: int) -> str:
 class PlannerConfig:
     """Settings shared by the planners (a named field per knob, as configs go)."""
 
-    grasp: GraspConfig = None  # type: ignore[assignment]
+    grasp: GraspConfig = field(default_factory=GraspConfig)
     check_target_vs_obstacles: bool = True  # the paper turns this off for the noisy baselines
     max_ik_checks: int = 25  # per decision: IK is the expensive part
-
-    def __post_init__(self) -> None:
-        if self.grasp is None:
-            self.grasp = GraspConfig()
 
 
 def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspConfig) -> dict[int, list[Grasp]]:

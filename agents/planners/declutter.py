@@ -88,18 +88,14 @@ class DeclutterAgent(Agent):
     name = "declutter"
 
     def __init__(self, perception: Perception, config: PlannerConfig | None = None, seed: int = 0) -> None:
-        super().__init__()
-        self.perception = perception
+        super().__init__(perception, seed)
         self.config = config or PlannerConfig()
-        self.seed = seed
-        self.motion: AgentMotion | None = None
         self.sequence: list[Grasp] = []
         self.stop_reason = ""
 
     def reset(self, obs: dict, info: dict) -> None:
         shelf = ShelfGeometry.from_dict(info["shelf"])
-        if self.motion is None:
-            self.motion = AgentMotion(shelf)
+        self._motion_for(shelf)
         rng = np.random.default_rng(self.seed)
         scene = self.perception.perceive(obs, info)
         if not scene.instances:
@@ -113,7 +109,3 @@ class DeclutterAgent(Agent):
         g = self.sequence[self._next]
         self._next += 1
         return {"grasp": g.action().astype(np.float32), "place": NO_PLACE.astype(np.float32)}
-
-    def close(self) -> None:
-        if self.motion is not None:
-            self.motion.close()

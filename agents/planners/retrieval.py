@@ -11,13 +11,12 @@ trajectory is collision-free, the target is grasped and carried out.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from agents.agent import Agent, Decision, NoPlan
 from agents.grasps import Grasp, GraspConfig
-from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
 from agents.planners.common import PlannerConfig, candidate_grasps, carry_clear, check, world_of
 from dreamgrasp_env.sim.shelf import ShelfGeometry
@@ -28,19 +27,15 @@ PLACE_DROP = 0.008  # release this far above the surface
 
 @dataclass
 class RetrievalConfig:
-    planner: PlannerConfig = None  # type: ignore[assignment]
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
     horizon: int = 2
     samples: int = 8
     target_trajectories: int = 8  # IK-feasible target grasps kept as the set P
-    obstacle_grasp: GraspConfig = None  # type: ignore[assignment]  # lighter sampling for obstacles
+    obstacle_grasp: GraspConfig = field(default_factory=GraspConfig)
     slots_x: tuple[float, ...] = (-0.09, 0.0, 0.09)  # placement grid on the side table, offsets from its centre
     slots_y: tuple[float, ...] = (0.06, -0.06)
 
     def __post_init__(self) -> None:
-        if self.planner is None:
-            self.planner = PlannerConfig()
-        if self.obstacle_grasp is None:
-            self.obstacle_grasp = GraspConfig()
         if self.horizon < 1 or self.samples < 1:
             raise ValueError("horizon and samples must be at least 1")
 
@@ -66,19 +61,15 @@ class RetrievalAgent(Agent):
     name = "retrieval"
 
     def __init__(self, perception: Perception, config: RetrievalConfig | None = None, seed: int = 0) -> None:
-        super().__init__()
-        self.perception = perception
+        super().__init__(perception, seed)
         self.config = config or RetrievalConfig()
-        self.seed = seed
-        self.motion: AgentMotion | None = None
 
     # ------------------------------------------------------------------ setup
     def reset(self, obs: dict, info: dict) -> None:
         if "target" not in info:
             raise ValueError("RetrievalAgent needs info['target'] (a TargetRetrieval env)")
         self.shelf = ShelfGeometry.from_dict(info["shelf"])
-        if self.motion is None:
-            self.motion = AgentMotion(self.shelf)
+        self._motion_for(self.shelf)
         self.info = info
         self.target = int(info["target"]["id"])
         self.rng = np.random.default_rng(self.seed)
@@ -194,7 +185,7 @@ class RetrievalAgent(Agent):
             predicted = scene.moved(first.grasp.instance_id, first.move)
             moved = {first.grasp.instance_id}
             for _ in range(self.config.horizon - 1):
-                if graspability_ok := self.graspability(predicted)[0] == 0:
+                if self.graspability(predicted)[0] == 0:
                     break
                 rest = [a for a in flat if a.grasp.instance_id not in moved]
                 if not rest:
@@ -203,7 +194,6 @@ class RetrievalAgent(Agent):
                 seq.append(nxt)
                 predicted = predicted.moved(nxt.grasp.instance_id, nxt.move)
                 moved.add(nxt.grasp.instance_id)
-            del graspability_ok
             value = self.graspability(predicted)[0] - 0.01 * len(seq)
             if best is None or value > best[0]:
                 best = (value, seq)
@@ -237,7 +227,3 @@ class RetrievalAgent(Agent):
             )
         )
         return {"grasp": grasp.astype(np.float32), "place": np.r_[p, q].astype(np.float32)}
-
-    def close(self) -> None:
-        if self.motion is not None:
-            self.motion.close()

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -47,13 +46,6 @@ def default_cameras(image_size: int = 256, baseline: float = 0.36) -> list[Camer
 
 def third_person_camera(width: int = 320, height: int = 240) -> CameraConfig:
     return CameraConfig("third_person", width, height, 50.0, eye=(-0.35, -1.25, 0.95), target=(0.4, 0.0, 0.3))
-
-
-@dataclass
-class _Side:
-    """The side table where retrieval may put obstacles down (outside the compartment)."""
-
-    box: ShelfBox
 
 
 class ShelfEnv(gym.Env):
@@ -388,10 +380,6 @@ class TargetRetrievalEnv(ShelfEnv):
         super().__init__(**kwargs)
         self.target_id: int | None = None
 
-    @property
-    def max_steps(self) -> int:
-        return self.max_steps_arg or 2 * len(self.objects or [0]) + 2
-
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
         graspable = [nm for nm in self.object_pool if self.library.footprint_radius(nm) <= self.TARGET_MAX_RADIUS]
         target = self.library.asset(graspable[int(rng.integers(len(graspable)))])
@@ -414,13 +402,11 @@ class TargetRetrievalEnv(ShelfEnv):
             r = assets[k].footprint_radius
             pl.xy[1] = float(np.clip(ty + spread + rng.uniform(-0.02, 0.02), lo[1] + r + 0.015, hi[1] - r - 0.015))
         rest[0] = placements[0]
-        for i, a in enumerate(rest):
-            for b in rest[i + 1 :]:
-                if (
-                    np.linalg.norm(a.xy - b.xy)
-                    < assets[rest.index(a)].footprint_radius + assets[rest.index(b)].footprint_radius + 0.008
-                ):
-                    return None
+        radii = [a.footprint_radius for a in assets]
+        for i in range(n):
+            for j in range(i + 1, n):
+                if np.linalg.norm(rest[i].xy - rest[j].xy) < radii[i] + radii[j] + 0.008:
+                    return None  # the screen made two footprints overlap
         objects = build_scene(self.sim.client, self.shelf, assets, rest, rng)
         gt = {o.instance_id: o for o in objects}
         c = self.sim.client

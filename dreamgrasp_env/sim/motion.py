@@ -21,6 +21,13 @@ FRONT_CLEARANCE = 0.06
 STAGE_BACKOFFS = (0.12, 0.06, 0.0)  # joint moves end this far behind a pre-pose (first reachable)
 
 
+def approach_distance(position: np.ndarray, approach: np.ndarray, front_x: float) -> float:
+    """How far back along -z the pre-grasp lies: out of the shelf's open front when the approach enters it."""
+    if position[0] > front_x - FRONT_CLEARANCE and approach[0] > 0.2:
+        return max(PRE_GRASP_MIN, (position[0] - front_x + FRONT_CLEARANCE) / approach[0])
+    return PRE_GRASP_MIN
+
+
 def flip_about_approach(quat: np.ndarray) -> np.ndarray:
     """The same parallel-jaw grasp turned 180 degrees about the approach axis."""
     R = quat_to_matrix(quat)
@@ -35,12 +42,8 @@ class MotionPlanner:
         self.shelf = shelf
 
     def approach_distance(self, position: np.ndarray, quat: np.ndarray) -> float:
-        """How far back along -z the pre-grasp lies: out of the shelf's open front when the approach enters it."""
-        z = quat_to_matrix(quat)[:, 2]
-        front = self.shelf.interior_bounds[0, 0]
-        if position[0] > front - FRONT_CLEARANCE and z[0] > 0.2:
-            return max(PRE_GRASP_MIN, (position[0] - front + FRONT_CLEARANCE) / z[0])
-        return PRE_GRASP_MIN
+        """`approach_distance` for this planner's shelf."""
+        return approach_distance(position, quat_to_matrix(quat)[:, 2], self.shelf.interior_bounds[0, 0])
 
     def line_ik(
         self, start: np.ndarray, end: np.ndarray, quat: np.ndarray, seed: np.ndarray, clear: bool = False
