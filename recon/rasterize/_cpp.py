@@ -1,0 +1,54 @@
+"""Build (once, cached) and load the C++/OpenMP rasterizer with torch.utils.cpp_extension."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import warnings
+from functools import lru_cache
+from pathlib import Path
+from types import ModuleType
+
+SOURCE = Path(__file__).parent / "csrc" / "gaussian_raster.cpp"
+
+
+def build_directory() -> Path:
+    """Where the compiled extension lives: $DREAMGRASP_CACHE/torch_ext/<source hash> or ~/.cache/dreamgrasp/..."""
+    root = Path(os.environ.get("DREAMGRASP_CACHE", Path.home() / ".cache" / "dreamgrasp"))
+    digest = hashlib.sha1(SOURCE.read_bytes()).hexdigest()[:12]
+    import torch
+
+    return root / "torch_ext" / f"gaussian_raster_{digest}_torch{torch.__version__.replace('+', '_')}"
+
+
+def _summary(error: Exception) -> str:
+    """The compiler's error lines (or the message's last line) of a failed build."""
+    lines = str(error).splitlines()
+    errors = [line.strip() for line in lines if "error" in line.lower() and not line.startswith("RuntimeError")]
+    return " | ".join(errors[:3])[:600] or (lines[-1][:600] if lines else repr(error))
+
+
+@lru_cache(maxsize=1)
+def load() -> ModuleType | None:
+    """The compiled module, or None (with a warning saying why) when no compiler or build works."""
+    try:
+        from torch.utils import cpp_extension
+
+        directory = build_directory()
+        directory.mkdir(parents=True, exist_ok=True)
+        return cpp_extension.load(
+            name="dreamgrasp_gaussian_raster",
+            sources=[str(SOURCE)],
+            extra_cflags=["-O3", "-fopenmp", "-march=native", "-fno-math-errno", "-fno-trapping-math"],
+            extra_ldflags=["-fopenmp"],
+            build_directory=str(directory),
+            verbose=False,
+        )
+    except Exception as error:  # noqa: BLE001 - any build failure means: fall back, and say so
+        warnings.warn(
+            f"could not build the C++ rasterizer ({type(error).__name__}): {_summary(error)}; "
+            "falling back to the slow pure-PyTorch backend",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None
