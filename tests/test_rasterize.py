@@ -121,3 +121,19 @@ def test_rasterize_rejects_bad_shapes():
         rasterize(**{**params, "quats": params["quats"][:, :3]}, **cams)
     with pytest.raises(ValueError, match="backend"):
         rasterize(**params, **cams, backend="vulkan")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_detached_feature_geometry_sends_feature_gradients_to_features_only(backend):
+    params, cams, weights = small_scene(n=30, size=16, seed=4)
+    leaves = {k: v.clone().requires_grad_() for k, v in params.items()}
+    out = rasterize(**leaves, **cams, backend=backend, detach_feature_geometry=True)
+    (out.features * weights[3]).sum().backward()
+    assert leaves["features"].grad.abs().max() > 0
+    for name in ("means", "quats", "scales", "opacities"):
+        assert leaves[name].grad is None or leaves[name].grad.abs().max() == 0, name
+    # Colour gradients still move the geometry.
+    leaves = {k: v.clone().requires_grad_() for k, v in params.items()}
+    out = rasterize(**leaves, **cams, backend=backend, detach_feature_geometry=True)
+    (out.rgb * weights[0]).sum().backward()
+    assert leaves["means"].grad.abs().max() > 0

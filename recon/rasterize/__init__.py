@@ -84,8 +84,13 @@ def rasterize(
     near: float = 0.01,
     eps2d: float = 0.3,
     tile_size: int = 16,
+    detach_feature_geometry: bool = False,
 ) -> RenderOutput:
-    """Render N Gaussians into V cameras (front-to-back alpha compositing of colour, depth, features)."""
+    """Render N Gaussians into V cameras (front-to-back alpha compositing of colour, depth, features).
+
+    detach_feature_geometry: losses on the feature image then reach only the features, not the
+    means, shapes or opacities (the paper's rule for its contrastive loss and SIFR).
+    """
     N = means.shape[0]
     _check("means", means, (None, 3))
     _check("quats", quats, (N, 4))
@@ -117,12 +122,21 @@ def rasterize(
                 means, quats, scales, opacities, viewmats[v], Ks[v], width, height, near, eps2d
             )
         chans = torch.cat([values[:, :3], z[:, None], values[:, 3:]], dim=1)
+        geom = 4 if (detach_feature_geometry and features is not None) else chans.shape[1]
         if name == "cpp":
-            acc, T = cpp_backend.composite(ext, means2d, conics, opacities, chans, z, radii, width, height, tile_size)
+            acc, T = cpp_backend.composite(
+                ext, means2d, conics, opacities, chans, z, radii, width, height, tile_size, geom
+            )
         else:
             acc, T = torch_backend.composite_tiles(
-                means2d, conics, opacities, chans, z, radii, width, height, tile_size
+                means2d, conics, opacities, chans[:, :geom], z, radii, width, height, tile_size
             )
+            if geom < chans.shape[1]:
+                acc_f, _ = torch_backend.composite_tiles(
+                    means2d.detach(), conics.detach(), opacities.detach(), chans[:, geom:], z, radii,
+                    width, height, tile_size,
+                )  # fmt: skip
+                acc = torch.cat([acc, acc_f], dim=-1)
         alpha = 1 - T
         rgbs.append(acc[..., :3] + T[..., None] * background)
         depths.append(torch.where(alpha > 1e-6, acc[..., 3] / alpha.clamp(min=1e-6), torch.zeros_like(alpha)))

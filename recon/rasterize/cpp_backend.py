@@ -31,11 +31,11 @@ class _Project(torch.autograd.Function):
 
 class _Composite(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, ext, means2d, conics, opacities, values, depths, radii, width, height, tile_size):
+    def forward(ctx, ext, means2d, conics, opacities, values, depths, radii, width, height, tile_size, geom_channels):
         out, final_T, n_contrib, offsets, ids = ext.composite_forward(
             means2d, conics, opacities, values, depths, radii, width, height, tile_size
         )
-        ctx.ext, ctx.shape = ext, (width, height, tile_size)
+        ctx.ext, ctx.shape, ctx.geom_channels = ext, (width, height, tile_size), geom_channels
         ctx.save_for_backward(means2d, conics, opacities, values, offsets, ids, final_T, n_contrib)
         return out, final_T
 
@@ -45,9 +45,9 @@ class _Composite(torch.autograd.Function):
         width, height, tile_size = ctx.shape
         v_means2d, v_conics, v_opac, v_values = ctx.ext.composite_backward(
             means2d, conics, opacities, values, offsets, ids, final_T, n_contrib,
-            v_out.contiguous(), v_T.contiguous(), width, height, tile_size,
+            v_out.contiguous(), v_T.contiguous(), ctx.geom_channels, width, height, tile_size,
         )  # fmt: skip
-        return None, v_means2d, v_conics, v_opac, v_values, None, None, None, None, None
+        return None, v_means2d, v_conics, v_opac, v_values, None, None, None, None, None, None
 
 
 def project(ext: ModuleType, means, quats, scales, opacities, viewmat, K, width, height, near, eps2d):
@@ -56,9 +56,11 @@ def project(ext: ModuleType, means, quats, scales, opacities, viewmat, K, width,
 
 
 def composite(
-    ext: ModuleType, means2d, conics, opacities, values, depths, radii, width, height, tile_size
+    ext: ModuleType, means2d, conics, opacities, values, depths, radii, width, height, tile_size, geom_channels=None
 ) -> tuple[Tensor, Tensor]:
+    """geom_channels: only the first that many channels send gradients into means2d, conics, opacities."""
     return _Composite.apply(
         ext, means2d.contiguous(), conics.contiguous(), opacities.contiguous(), values.contiguous(),
         depths.detach().contiguous(), radii.contiguous(), int(width), int(height), int(tile_size),
+        int(values.shape[1] if geom_channels is None else geom_channels),
     )  # fmt: skip

@@ -343,7 +343,7 @@ void composite_forward_impl(const T* means2d, const T* conics, const T* opac, co
 template <typename T, int CT>
 void composite_backward_impl(const T* means2d, const T* conics, const T* opac, const T* values, const Binning& b,
                              const T* final_T, const int32_t* n_contrib, const T* v_out, const T* v_T, int C_runtime,
-                             int W,
+                             int C_geom, int W,
                              int H, int ts, int64_t N, T* v_means2d, T* v_conics, T* v_opac, T* v_values) {
   const int C = CT > 0 ? CT : C_runtime;
   const int tiles_x = (W + ts - 1) / ts, tiles_y = (H + ts - 1) / ts;
@@ -394,8 +394,9 @@ void composite_backward_impl(const T* means2d, const T* conics, const T* opac, c
         T* ac = accum.data() + size_t(p) * C;
         const T* go = gout.data() + size_t(p) * C;
         T v_alpha = 0;
-        for (int c = 0; c < C; ++c) {
-          row[6 + c] += w * go[c];
+        for (int c = 0; c < C; ++c) row[6 + c] += w * go[c];
+        // Only the first C_geom channels send gradients into the geometry (mean2d, conic, opacity).
+        for (int c = 0; c < C_geom; ++c) {
           v_alpha += go[c] * (val[c] - ac[c]);
           ac[c] = alpha * val[c] + (1 - alpha) * ac[c];
         }
@@ -516,7 +517,8 @@ std::vector<torch::Tensor> composite_forward(torch::Tensor means2d, torch::Tenso
 std::vector<torch::Tensor> composite_backward(torch::Tensor means2d, torch::Tensor conics, torch::Tensor opacities,
                                               torch::Tensor values, torch::Tensor offsets, torch::Tensor ids,
                                               torch::Tensor final_T, torch::Tensor n_contrib, torch::Tensor v_out,
-                                              torch::Tensor v_T, int64_t width, int64_t height, int64_t tile_size) {
+                                              torch::Tensor v_T, int64_t geom_channels, int64_t width, int64_t height,
+                                              int64_t tile_size) {
   const int64_t N = values.size(0), C = values.size(1);
   Binning b;
   b.offsets.assign(offsets.data_ptr<int64_t>(), offsets.data_ptr<int64_t>() + offsets.numel());
@@ -530,7 +532,7 @@ std::vector<torch::Tensor> composite_backward(torch::Tensor means2d, torch::Tens
     composite_backward_impl<scalar_t, decltype(ct)::value>(
         means2d.data_ptr<scalar_t>(), conics.data_ptr<scalar_t>(), opacities.data_ptr<scalar_t>(),
         values.data_ptr<scalar_t>(), b, final_T.data_ptr<scalar_t>(), n_contrib.data_ptr<int32_t>(),
-        v_out.data_ptr<scalar_t>(), v_T.data_ptr<scalar_t>(), int(C), int(width), int(height), int(tile_size), N,
+        v_out.data_ptr<scalar_t>(), v_T.data_ptr<scalar_t>(), int(C), int(std::min(geom_channels, C)), int(width), int(height), int(tile_size), N,
         v_means2d.data_ptr<scalar_t>(), v_conics.data_ptr<scalar_t>(), v_opac.data_ptr<scalar_t>(),
         v_values.data_ptr<scalar_t>());
     });

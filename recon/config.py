@@ -1,0 +1,173 @@
+"""Reconstruction configs: typed dataclasses, YAML presets, strict keys.
+
+Every hyperparameter of the paper's Appendix B (coarse stage) has a named field. A preset is a
+YAML file under `configs/recon/` (by name) or any path; unknown keys are errors that name the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+PRESET_DIR = Path(__file__).resolve().parents[1] / "configs" / "recon"
+
+
+@dataclass
+class ModelConfig:
+    """The Gaussian model and how it starts."""
+
+    num_gaussians: int = 30000
+    feature_dim: int = 8  # D_f, the instance-feature dimension
+    init: str = "visual_hull"  # "visual_hull" (inside every view's masks) or "random" (uniform in the workspace)
+    init_opacity: float = 0.1
+    init_scale_factor: float = 1.0  # initial scale = factor x mean distance to the 3 nearest neighbours
+
+
+@dataclass
+class OptimConfig:
+    """Adam learning rates per parameter group (metres for means, log-space for scales)."""
+
+    lr_means: float = 5e-4
+    lr_scales: float = 5e-3
+    lr_quats: float = 1e-3
+    lr_opacities: float = 5e-2
+    lr_colors: float = 1e-2
+    lr_features: float = 5e-2
+
+
+@dataclass
+class StrategyConfig:
+    """Densification and pruning (3DGS rules), as a strategy object runs them."""
+
+    refine_start: int = 100
+    refine_stop: int = 700
+    refine_every: int = 100
+    grad_threshold: float = 0.0002  # mean screen-space gradient norm (normalised image coordinates)
+    clone_scale: float = 0.01  # fraction of the workspace extent: smaller Gaussians clone, larger split
+    prune_opacity: float = 0.005
+    prune_scale: float = 0.1  # fraction of the workspace extent
+    max_gaussians: int = 60000
+    prune_outside_workspace: bool = True
+
+
+@dataclass
+class CoarseConfig:
+    """The coarse stage's schedule (Appendix B): render-weight ramp, feature losses switched on late."""
+
+    iterations: int = 1000
+    render_weight_start: float = 500.0
+    render_weight_end: float = 1000.0
+    render_ramp_begin: int = 100
+    render_ramp_end: int = 400
+    mask_weight: float = 500.0  # alpha against the union of the instance masks
+    feature_losses_start: int = 500
+    contrastive_weight: float = 0.001
+    sifr_weight: float = 0.0001
+    spatial_weight: float = 0.0  # CGC's spatial-similarity regulariser (the CGC baseline turns it on)
+    guidance_weight: float = 0.1  # lambda_Zero123 for a Guidance that is not NoGuidance
+    contrastive_pixels: int = 4096  # pixels sampled per view for the contrastive loss
+    include_background: bool = False  # background pixels as a contrastive class (they render no Gaussians here)
+    sifr_metric_d: float = 100.0  # G = R diag(d, 1, 1) R^T
+    # SIFR is evaluated in coordinates of this length (metres). The paper's scenes are normalised;
+    # in metres dF/dx is ~1/(2 mm) and SIFR swamps the contrastive loss by ~1e4 at the paper's weights.
+    sifr_length_unit: float = 0.01
+    sifr_neighbours: int = 16
+    sifr_samples: int = 2048  # centres per iteration at which SIFR is evaluated
+    spatial_samples: int = 512
+    spatial_neighbours: int = 5
+    knn_every: int = 50  # iterations between neighbour-list rebuilds
+    background: str = "random"  # "random" per iteration, or "black" / "white"
+
+
+@dataclass
+class SegmentationConfig:
+    """3D instance segmentation (Section 3.2) and cross-view mask matching (Appendix C)."""
+
+    representative_view: int = 0
+    similarity_threshold: float = 0.9  # delta
+    min_opacity: float = 0.05
+    match_max_distance: float = 1.0  # ||f_k - f_jl|| above this leaves a mask unmatched
+
+
+@dataclass
+class ExportConfig:
+    """TSDF fusion of depth renders from views around each instance."""
+
+    views: int = 32
+    resolution: int = 96
+    voxel_size: float = 0.003
+    truncation: float = 0.012
+    alpha_threshold: float = 0.5
+    scene_voxel_size: float = 0.005
+
+
+@dataclass
+class ReconConfig:
+    """Everything `recon.reconstruct` needs besides the views."""
+
+    name: str = "custom"
+    seed: int = 0
+    resolution: int = 256  # long side of the training images (inputs are resized)
+    backend: str = "auto"  # rasterizer: auto, cpp, torch, gsplat
+    device: str = "auto"  # auto (CUDA when available), cpu, cuda
+    guidance: str = "none"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    strategy: StrategyConfig = field(default_factory=StrategyConfig)
+    coarse: CoarseConfig = field(default_factory=CoarseConfig)
+    segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def from_dict(cls: type, data: dict[str, Any], where: str = "config") -> Any:
+    """Build dataclass `cls` from nested dicts, refusing keys it does not have."""
+    if not isinstance(data, dict):
+        raise TypeError(f"{where} must be a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        if key not in names:
+            close = difflib.get_close_matches(key, names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise KeyError(f"unknown config key {where}.{key}{hint}")
+        kind = hints[key]
+        if dataclasses.is_dataclass(kind):
+            kwargs[key] = from_dict(kind, value, f"{where}.{key}")
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+def available_presets() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def load_preset(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> ReconConfig:
+    """A preset by name (configs/recon/<name>.yaml) or path, with optional nested overrides."""
+    path = Path(name_or_path)
+    if path.suffix not in (".yaml", ".yml"):
+        path = PRESET_DIR / f"{name_or_path}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"no recon preset {str(name_or_path)!r}; available: {', '.join(available_presets())}")
+    data = yaml.safe_load(path.read_text()) or {}
+    data.setdefault("name", path.stem)
+    if overrides:
+        data = merge(data, overrides)
+    return from_dict(ReconConfig, data, "recon")
+
+
+def merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in extra.items():
+        out[key] = merge(out.get(key, {}), value) if isinstance(value, dict) else value
+    return out

@@ -1,0 +1,176 @@
+"""The Gaussian model: parameters, activations, initialisation in the workspace, PLY export."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.spatial import cKDTree
+from torch import Tensor, nn
+
+from recon.views import ReconInputError, Views, Workspace
+
+PARAM_NAMES = ("means", "log_scales", "quats", "opacity_logits", "color_logits", "features")
+SH_C0 = 0.28209479177387814  # degree-0 spherical-harmonic constant of the 3DGS PLY layout
+
+
+class GaussianModel(nn.Module):
+    """N Gaussians (means, log-scales, quaternions xyzw, opacity and colour logits, instance features)."""
+
+    def __init__(self, means, log_scales, quats, opacity_logits, color_logits, features) -> None:
+        super().__init__()
+        self.params = nn.ParameterDict(
+            {
+                "means": nn.Parameter(means),  # [N, 3]
+                "log_scales": nn.Parameter(log_scales),  # [N, 3]
+                "quats": nn.Parameter(quats),  # [N, 4] xyzw
+                "opacity_logits": nn.Parameter(opacity_logits),  # [N]
+                "color_logits": nn.Parameter(color_logits),  # [N, 3]
+                "features": nn.Parameter(features),  # [N, D]
+            }
+        )
+
+    def __len__(self) -> int:
+        return self.params["means"].shape[0]
+
+    @property
+    def means(self) -> Tensor:
+        return self.params["means"]
+
+    @property
+    def scales(self) -> Tensor:
+        return torch.exp(self.params["log_scales"])
+
+    @property
+    def quats(self) -> Tensor:
+        return self.params["quats"]
+
+    @property
+    def opacities(self) -> Tensor:
+        return torch.sigmoid(self.params["opacity_logits"])
+
+    @property
+    def colors(self) -> Tensor:
+        return torch.sigmoid(self.params["color_logits"])
+
+    @property
+    def features(self) -> Tensor:
+        """Unit instance features (the paper normalises each Gaussian's feature)."""
+        return F.normalize(self.params["features"], dim=-1)
+
+    def subset(self, index: Tensor) -> GaussianModel:
+        """A detached copy holding the Gaussians at `index` (a bool mask or indices)."""
+        return GaussianModel(*(self.params[k].detach()[index].clone() for k in PARAM_NAMES))
+
+    @staticmethod
+    def concat(models: list[GaussianModel]) -> GaussianModel:
+        return GaussianModel(*(torch.cat([m.params[k].detach() for m in models]) for k in PARAM_NAMES))
+
+    def save_ply(self, path: str | Path) -> None:
+        """Binary PLY in the standard 3DGS layout (x y z, normals, f_dc, opacity, scale, rot wxyz) + feat_i."""
+        p = {k: v.detach().cpu().float().numpy() for k, v in self.params.items()}
+        n = len(self)
+        quats = p["quats"] / np.linalg.norm(p["quats"], axis=1, keepdims=True)
+        columns = [
+            ("x", p["means"][:, 0]), ("y", p["means"][:, 1]), ("z", p["means"][:, 2]),
+            ("nx", np.zeros(n)), ("ny", np.zeros(n)), ("nz", np.zeros(n)),
+        ]  # fmt: skip
+        rgb = 1.0 / (1.0 + np.exp(-p["color_logits"]))
+        columns += [(f"f_dc_{i}", (rgb[:, i] - 0.5) / SH_C0) for i in range(3)]
+        columns += [("opacity", p["opacity_logits"])]
+        columns += [(f"scale_{i}", p["log_scales"][:, i]) for i in range(3)]
+        columns += [(f"rot_{i}", quats[:, j]) for i, j in enumerate((3, 0, 1, 2))]  # 3DGS stores wxyz
+        columns += [(f"feat_{i}", p["features"][:, i]) for i in range(p["features"].shape[1])]
+        header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
+        header += [f"property float {name}" for name, _ in columns] + ["end_header"]
+        data = np.stack([np.asarray(c, dtype=np.float32) for _, c in columns], axis=1)
+        with open(path, "wb") as f:
+            f.write(("\n".join(header) + "\n").encode())
+            f.write(data.astype("<f4").tobytes())
+
+    @classmethod
+    def load_ply(cls, path: str | Path) -> GaussianModel:
+        """Read back what `save_ply` wrote."""
+        raw = Path(path).read_bytes()
+        end = raw.index(b"end_header\n") + len(b"end_header\n")
+        names = [line.split()[-1] for line in raw[:end].decode().splitlines() if line.startswith("property")]
+        data = np.frombuffer(raw[end:], dtype="<f4").reshape(-1, len(names))
+        col = {name: torch.from_numpy(data[:, i].copy()) for i, name in enumerate(names)}
+        stack = lambda keys: torch.stack([col[k] for k in keys], 1)  # noqa: E731
+        rgb = stack([f"f_dc_{i}" for i in range(3)]) * SH_C0 + 0.5
+        feats = sorted((k for k in col if k.startswith("feat_")), key=lambda k: int(k[5:]))
+        return cls(
+            stack(["x", "y", "z"]),
+            stack([f"scale_{i}" for i in range(3)]),
+            stack(["rot_1", "rot_2", "rot_3", "rot_0"]),
+            col["opacity"],
+            torch.logit(rgb.clamp(1e-4, 1 - 1e-4)),
+            stack(feats) if feats else torch.zeros(len(col["x"]), 1),
+        )
+
+
+def project_points(points: Tensor, views: Views) -> tuple[Tensor, Tensor, Tensor]:
+    """World points [P,3] -> pixel coords [V,P,2], depth [V,P], inside-frame flags [V,P]."""
+    viewmats = views.viewmats
+    cam = points[None] @ viewmats[:, :3, :3].transpose(1, 2) + viewmats[:, None, :3, 3]
+    z = cam[..., 2]
+    uv = cam[..., :2] / z.clamp(min=1e-6)[..., None]
+    pix = uv * torch.stack([views.K[:, 0, 0], views.K[:, 1, 1]], -1)[:, None] + views.K[:, None, :2, 2]
+    W, H = views.size
+    inside = (z > 1e-3) & (pix[..., 0] >= 0) & (pix[..., 0] < W) & (pix[..., 1] >= 0) & (pix[..., 1] < H)
+    return pix, z, inside
+
+
+def initial_points(
+    views: Views, workspace: Workspace, count: int, method: str, generator: torch.Generator
+) -> tuple[Tensor, Tensor]:
+    """`count` points in the workspace and their colours: inside every view's object masks, or uniform."""
+    lower = torch.tensor(workspace.lower, dtype=torch.float32)
+    upper = torch.tensor(workspace.upper, dtype=torch.float32)
+    if method not in ("visual_hull", "random"):
+        raise KeyError(f"unknown model.init {method!r}; choose visual_hull or random")
+    kept: list[Tensor] = []
+    n_kept, tries = 0, 0
+    while n_kept < count and tries < 200:
+        tries += 1
+        cand = lower + (upper - lower) * torch.rand(max(count * 4, 20000), 3, generator=generator)
+        if method == "visual_hull":
+            pix, _, inside = project_points(cand, views)
+            W, H = views.size
+            col = pix[..., 0].long().clamp(0, W - 1)
+            row = pix[..., 1].long().clamp(0, H - 1)
+            in_mask = torch.stack([views.masks[v, row[v], col[v]] > 0 for v in range(views.count)])
+            cand = cand[(inside & in_mask).all(0)]
+        kept.append(cand)
+        n_kept += len(cand)
+    points = torch.cat(kept)[:count]
+    if len(points) < min(count, 100):
+        raise ReconInputError(
+            "the masks' visual hull inside the workspace is (nearly) empty: do the cameras, masks and workspace agree?"
+        )
+    pix, _, inside = project_points(points, views)
+    W, H = views.size
+    col = pix[..., 0].long().clamp(0, W - 1)
+    row = pix[..., 1].long().clamp(0, H - 1)
+    colours = torch.stack([views.rgb[v, row[v], col[v]] for v in range(views.count)])  # [V, P, 3]
+    weight = inside.float()[..., None]
+    colours = (colours * weight).sum(0) / weight.sum(0).clamp(min=1)
+    colours = torch.where(weight.sum(0) > 0, colours, torch.full_like(colours, 0.5))
+    return points, colours
+
+
+def init_model(views: Views, workspace: Workspace, config, generator: torch.Generator) -> GaussianModel:
+    """A model of `config.num_gaussians` Gaussians (config: ModelConfig) placed by `config.init`."""
+    points, colours = initial_points(views, workspace, config.num_gaussians, config.init, generator)
+    n = len(points)
+    dist, _ = cKDTree(points.numpy()).query(points.numpy(), k=4)
+    spacing = torch.from_numpy(dist[:, 1:].mean(1)).float().clamp(min=1e-4)
+    log_scales = torch.log(spacing * config.init_scale_factor)[:, None].repeat(1, 3)
+    quats = torch.zeros(n, 4)
+    quats[:, 3] = 1.0
+    opacity_logits = torch.full((n,), float(np.log(config.init_opacity / (1 - config.init_opacity))))
+    color_logits = torch.logit(colours.clamp(0.02, 0.98))
+    features = torch.randn(n, config.feature_dim, generator=generator)
+    return GaussianModel(points, log_scales, quats, opacity_logits, color_logits, features)

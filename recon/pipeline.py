@@ -1,0 +1,229 @@
+"""`reconstruct`: posed RGB views + instance masks + labels -> instance-wise Gaussians, meshes and hulls."""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import trimesh
+
+from recon.coarse import CoarseResult, render_model, train_coarse
+from recon.config import ReconConfig, from_dict, load_preset
+from recon.gaussians import GaussianModel, init_model
+from recon.guidance import make_guidance
+from recon.segment import Segmentation, segment
+from recon.tsdf import tsdf_fuse, views_around_box
+from recon.views import Views, Workspace, make_views
+
+
+@dataclass
+class ReconInstance:
+    """One reconstructed object: its id (the representative view's mask id), label, Gaussians, mesh and hull."""
+
+    id: int
+    label: str
+    gaussians: GaussianModel
+    mesh: trimesh.Trimesh | None
+    hull: trimesh.Trimesh | None
+
+    @property
+    def lost(self) -> bool:
+        """True when no Gaussian or no surface was left for this instance."""
+        return self.mesh is None or len(self.mesh.faces) == 0
+
+
+@dataclass
+class Reconstruction:
+    instances: list[ReconInstance]
+    scene_mesh: trimesh.Trimesh | None
+    model: GaussianModel
+    segmentation: Segmentation
+    views: Views  # the (resized) views the model was fitted to
+    workspace: Workspace
+    config: ReconConfig
+    timings: dict[str, float]
+    backend: str
+    device: str
+    guidance: str
+    coarse: CoarseResult
+    versions: dict[str, str] = field(default_factory=dict)
+
+    def instance(self, instance_id: int) -> ReconInstance:
+        for inst in self.instances:
+            if inst.id == instance_id:
+                return inst
+        raise KeyError(f"no instance {instance_id}; have {[i.id for i in self.instances]}")
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "config": self.config.to_dict(),
+            "seed": self.config.seed,
+            "backend": self.backend,
+            "device": self.device,
+            "guidance": self.guidance,
+            "timings_s": self.timings,
+            "versions": self.versions,
+            "workspace": self.workspace.as_dict(),
+            "gaussians": len(self.model),
+            "instances": [
+                {
+                    "id": inst.id,
+                    "label": inst.label,
+                    "gaussians": len(inst.gaussians),
+                    "lost": inst.lost,
+                    "mesh_vertices": 0 if inst.mesh is None else len(inst.mesh.vertices),
+                    "hull_volume_m3": None if inst.hull is None else float(inst.hull.volume),
+                    "bounds": None if inst.lost else inst.mesh.bounds.tolist(),
+                }
+                for inst in self.instances
+            ],  # fmt: skip
+            "mask_matching": [{str(k): v for k, v in m.items()} for m in self.segmentation.matching],
+            "unmatched_masks": self.segmentation.unmatched,
+            "densification": self.coarse.densify,
+            "history": self.coarse.history,
+        }
+
+    def save(self, out: str | Path, overwrite: bool = False) -> Path:
+        """Write gaussians.ply (3DGS layout), per-instance PLY/OBJ/hull OBJ, scene.obj, summary.json, views.png."""
+        out = Path(out)
+        if (out / "summary.json").exists() and not overwrite:
+            raise FileExistsError(f"{out} already holds a reconstruction; pass overwrite=True (or --overwrite)")
+        (out / "instances").mkdir(parents=True, exist_ok=True)
+        self.model.save_ply(out / "gaussians.ply")
+        for inst in self.instances:
+            stem = out / "instances" / f"{inst.id:03d}_{inst.label.replace(' ', '_')}"
+            inst.gaussians.save_ply(f"{stem}.ply")
+            if not inst.lost:
+                inst.mesh.export(f"{stem}.obj")
+                inst.hull.export(f"{stem}_hull.obj")
+        if self.scene_mesh is not None and len(self.scene_mesh.faces):
+            self.scene_mesh.export(out / "scene.obj")
+        (out / "summary.json").write_text(json.dumps(self.summary(), indent=1))
+        from recon.figures import save_views_figure
+
+        save_views_figure(self, out / "views.png")
+        return out
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("dreamgrasp", "torch", "numpy", "scipy", "trimesh", "scikit-image"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "missing"
+    return out
+
+
+def resolve_config(config: ReconConfig | str | dict | None) -> ReconConfig:
+    if config is None:
+        return load_preset("cgc_fast")
+    if isinstance(config, ReconConfig):
+        return config
+    if isinstance(config, dict):
+        return from_dict(ReconConfig, config, "recon")
+    return load_preset(config)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name not in ("cpu", "cuda"):
+        raise ValueError(f"unknown device {name!r}; choose auto, cpu or cuda")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device 'cuda' requested but CUDA is not available")
+    return torch.device(name)
+
+
+@torch.no_grad()
+def render_instance_masks(instances: list[ReconInstance], Ks, viewmats, width: int, height: int, backend: str,
+                          alpha_threshold: float = 0.5) -> torch.Tensor:  # fmt: skip
+    """Instance-id images [V,H,W]: per pixel the nearest instance whose alpha exceeds the threshold."""
+    V = viewmats.shape[0]
+    best = torch.full((V, height, width), float("inf"))
+    ids = torch.zeros((V, height, width), dtype=torch.long)
+    for inst in instances:
+        if len(inst.gaussians) == 0:
+            continue
+        out = render_model(inst.gaussians, viewmats, Ks, width, height, backend, features=False)
+        hit = (out.alpha > alpha_threshold) & (out.depth < best)
+        best = torch.where(hit, out.depth, best)
+        ids = torch.where(hit, torch.full_like(ids, inst.id), ids)
+    return ids
+
+
+@torch.no_grad()
+def gaussians_to_mesh(
+    gaussians: GaussianModel, lower: np.ndarray, upper: np.ndarray, cfg, backend: str, voxel_size: float
+) -> trimesh.Trimesh:
+    """Depth renders from views all around the box, fused with TSDF."""
+    Ks, viewmats = views_around_box(lower, upper, cfg.views, cfg.resolution)
+    Ks_t, V_t = torch.tensor(Ks, dtype=torch.float32), torch.tensor(viewmats, dtype=torch.float32)
+    out = render_model(gaussians, V_t, Ks_t, cfg.resolution, cfg.resolution, backend, features=False)
+    depth = torch.where(out.alpha > cfg.alpha_threshold, out.depth, torch.zeros_like(out.depth)).numpy()
+    return tsdf_fuse(depth, Ks, viewmats, lower, upper, voxel_size, cfg.truncation)
+
+
+def reconstruct(
+    views,
+    labels: dict[int, str] | None,
+    workspace,
+    config: ReconConfig | str | dict | None = None,
+    progress: bool = True,
+) -> Reconstruction:
+    """Fit Gaussians to the views (coarse stage), segment instances, and export meshes and hulls.
+
+    views: dict or Views with rgb [V,H,W,3] (uint8 or float), masks [V,H,W] (0 = background),
+    K [V,3,3], cam2world [V,4,4]; labels: mask id -> text; workspace: (lower, upper) box or dict.
+    """
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    config = resolve_config(config)
+    views_in, labels = make_views(views, labels)
+    ws = Workspace.from_any(workspace)
+    device = resolve_device(config.device)
+    fitted = views_in.resized(config.resolution).to(device)
+    generator = torch.Generator().manual_seed(config.seed)
+    torch.manual_seed(config.seed)
+    guidance = make_guidance(config.guidance)
+    model = init_model(fitted.to("cpu"), ws, config.model, generator).to(device)
+    timings["init"] = time.perf_counter() - t0
+    t = time.perf_counter()
+    model, coarse = train_coarse(model, fitted, ws, config, guidance, generator, progress)
+    timings["coarse"] = time.perf_counter() - t
+    t = time.perf_counter()
+    seg = segment(model, fitted, labels, config.segmentation, config.backend)
+    timings["segment"] = time.perf_counter() - t
+    t = time.perf_counter()
+    instances = []
+    model_cpu = model.to("cpu")
+    for k, inst_id in enumerate(seg.instance_ids):
+        members = model_cpu.subset(seg.assignment.cpu() == k)
+        mesh = hull = None
+        if len(members) > 0:
+            pts = members.means.detach().numpy()
+            margin = 3 * float(members.scales.detach().max(dim=1).values.median())
+            lower = np.maximum(np.quantile(pts, 0.005, axis=0) - margin, ws.lower)
+            upper = np.minimum(np.quantile(pts, 0.995, axis=0) + margin, ws.upper)
+            mesh = gaussians_to_mesh(members, lower, upper, config.export, config.backend, config.export.voxel_size)
+            hull = mesh.convex_hull if len(mesh.faces) else None
+        instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull))
+    timings["export_instances"] = time.perf_counter() - t
+    t = time.perf_counter()
+    visible = model_cpu.subset(model_cpu.opacities.detach() > config.segmentation.min_opacity)
+    scene = gaussians_to_mesh(visible, ws.lower, ws.upper, config.export, config.backend,
+                              config.export.scene_voxel_size) if len(visible) else None  # fmt: skip
+    timings["export_scene"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    return Reconstruction(
+        instances, scene, model_cpu, seg, fitted.to("cpu"), ws, config, timings, coarse.backend, str(device),
+        guidance.name, coarse, _versions(),
+    )  # fmt: skip
