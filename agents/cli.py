@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 
 def _versions() -> dict[str, str]:
     import importlib.metadata as md
@@ -125,6 +127,59 @@ def _plot(summary: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _reconstruct(args) -> int:
+    from recon.coarse import ReconDiverged
+    from recon.config import load_preset
+    from recon.io import read_views_folder
+    from recon.pipeline import reconstruct
+    from recon.views import ReconInputError
+
+    try:
+        config = load_preset(args.preset, {"seed": args.seed} if args.seed is not None else None)
+        views, labels, workspace = read_views_folder(args.input)
+    except (ReconInputError, FileNotFoundError, KeyError, TypeError) as error:
+        raise SystemExit(f"dreamgrasp reconstruct: {error}") from None
+    if (args.out / "summary.json").exists() and not args.overwrite:
+        raise SystemExit(f"{args.out} already holds a reconstruction; pass --overwrite to replace it")
+    try:
+        result = reconstruct(views, labels, workspace, config)
+    except ReconInputError as error:
+        raise SystemExit(f"dreamgrasp reconstruct: {error}") from None
+    except ReconDiverged as error:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "error.json").write_text(json.dumps({"error": str(error), "config": config.to_dict()}, indent=1))
+        raise SystemExit(f"dreamgrasp reconstruct: {error}; nothing in {args.out} was replaced") from None
+    result.save(args.out, overwrite=args.overwrite)
+    for inst in result.instances:
+        state = "LOST" if inst.lost else f"{len(inst.mesh.vertices)} mesh vertices"
+        print(f"instance {inst.id} ({inst.label}): {len(inst.gaussians)} Gaussians, {state}")
+    t = result.timings
+    print(f"backend {result.backend} on {result.device}, guidance {result.guidance}; "
+          f"coarse {t['coarse']:.1f} s, total {t['total']:.1f} s")  # fmt: skip
+    print(f"wrote {args.out.resolve()} (gaussians.ply, instances/, scene.obj, summary.json, views.png)")
+    return 0
+
+
+def _capture(args) -> int:
+    import gymnasium as gym
+
+    import dreamgrasp_env
+    from recon.io import write_views_folder
+
+    if args.env not in dreamgrasp_env.ENV_IDS:
+        raise SystemExit(f"unknown env {args.env!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
+    env = gym.make(args.env, num_objects=args.objects, image_size=args.image_size, object_split=args.split)
+    try:
+        obs, info = env.reset(seed=args.seed)
+        lower, upper = np.asarray(info["shelf"]["interior_bounds"], dtype=float)  # the shelf's free inner space
+        write_views_folder(args.out, obs["rgb"], obs["masks"], obs["intrinsic_cv"], obs["cam2world"],
+                           info["labels"], {"lower": lower, "upper": upper})  # fmt: skip
+    finally:
+        env.close()
+    print(f"wrote {len(obs['rgb'])} views of {args.env} seed {args.seed} to {args.out.resolve()}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dreamgrasp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -152,7 +207,26 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--workers", type=int, default=2)
     ev.add_argument("--overwrite", action="store_true")
     ev.add_argument("--out", type=Path, required=True)
+    rc = sub.add_parser(
+        "reconstruct", help="recon from a views folder: Gaussians (PLY), instance meshes, summary, picture"
+    )
+    rc.add_argument("--input", type=Path, required=True, help="folder with cameras.json, labels.json, *_rgb/_mask.png")
+    rc.add_argument("--preset", default="cgc_fast", help="a name under configs/recon/ or a YAML path")
+    rc.add_argument("--seed", type=int, default=None)
+    rc.add_argument("--out", type=Path, required=True)
+    rc.add_argument("--overwrite", action="store_true")
+    cap = sub.add_parser("capture", help="write an env observation as a views folder for `reconstruct`")
+    cap.add_argument("--env", default="DreamGrasp/ShelfDeclutter-v0")
+    cap.add_argument("--seed", type=int, default=0)
+    cap.add_argument("--objects", type=int, default=4)
+    cap.add_argument("--split", default="test")
+    cap.add_argument("--image-size", type=int, default=256)
+    cap.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    if args.command == "reconstruct":
+        return _reconstruct(args)
+    if args.command == "capture":
+        return _capture(args)
     if args.command == "demo":
         import dreamgrasp_env
         from agents.rollout import EpisodeSpec, run_episode
