@@ -26,6 +26,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/env_speed.py
 	$(PY) benchmarks/collision.py
+	$(PY) benchmarks/rasterizer.py
+	$(PY) benchmarks/recon_time.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

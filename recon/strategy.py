@@ -56,10 +56,11 @@ class DensifyStrategy:
             self.grad_sum = torch.zeros(n, device=model.means.device)
             self.grad_count = torch.zeros(n, device=model.means.device)
         W, H = size
-        for v, m in enumerate(out.means2d):
-            if m.grad is None:
-                continue
-            g = m.grad.detach() * torch.tensor([W / 2.0, H / 2.0], device=m.device)  # pixels -> NDC units
+        grads = [m.grad for m in out.means2d if m.grad is not None]
+        # One [N,2] gradient per camera (cpp/torch backends), or one [V,N,2] tensor (gsplat).
+        per_view = torch.cat([g[None] if g.dim() == 2 else g for g in grads]) if grads else torch.zeros(0, n, 2)
+        for v in range(per_view.shape[0]):
+            g = per_view[v].detach() * torch.tensor([W / 2.0, H / 2.0], device=per_view.device)  # px -> NDC units
             visible = out.radii[v] > 0
             self.grad_sum += torch.where(visible, g.norm(dim=-1), torch.zeros_like(self.grad_sum))
             self.grad_count += visible.float()

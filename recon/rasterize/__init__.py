@@ -108,7 +108,7 @@ def rasterize(
         background = means.new_zeros(3)
     if name == "gsplat":
         return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, width, height, features,
-                                 background, near, eps2d)  # fmt: skip
+                                 background, near, eps2d, detach_feature_geometry)  # fmt: skip
     ext = _cpp.load() if name == "cpp" else None
     values = colors if features is None else torch.cat([colors, features], dim=1)
     rgbs, depths, alphas, feats, means2d_all, radii_all = [], [], [], [], [], []
@@ -156,26 +156,41 @@ def rasterize(
 
 
 def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, width, height, features, background,
-                      near, eps2d) -> RenderOutput:  # fmt: skip
-    """gsplat's CUDA rasterizer (quaternions converted to its wxyz order). Not exercised on CPU machines."""
+                      near, eps2d, detach_feature_geometry) -> RenderOutput:  # fmt: skip
+    """gsplat's CUDA rasterizer (quaternions converted to its wxyz order). Not exercised on CPU machines.
+
+    `means2d` holds one [V,N,2] tensor (gsplat projects all cameras at once); the densification
+    strategy reads its gradient per camera.
+    """
     from gsplat import rasterization
 
-    values = colors if features is None else torch.cat([colors, features], dim=1)
     V = viewmats.shape[0]
-    render, alpha, meta = rasterization(
-        means, quats[:, [3, 0, 1, 2]], scales, opacities, values, viewmats, Ks, width, height,
-        near_plane=near, eps2d=eps2d, render_mode="RGB+ED", packed=False,
-        backgrounds=torch.cat([background, background.new_zeros(values.shape[1] - 3)]).expand(V, -1),
-    )  # fmt: skip
-    alpha = alpha[..., 0]
-    means2d = meta["means2d"]
+    wxyz = quats[:, [3, 0, 1, 2]]
+
+    def run(values, bg, m, q, s, o):
+        return rasterization(
+            m, q, s, o, values, viewmats, Ks, width, height, near_plane=near, eps2d=eps2d,
+            render_mode="RGB+ED", packed=False, backgrounds=bg.expand(V, -1),
+        )  # fmt: skip
+
+    joint = features is not None and not detach_feature_geometry
+    values = torch.cat([colors, features], dim=1) if joint else colors
+    bg = torch.cat([background, background.new_zeros(values.shape[1] - 3)])
+    render, alpha, meta = run(values, bg, means, wxyz, scales, opacities)
+    feats = render[..., 3:-1] if joint else None
+    if features is not None and not joint:
+        # A second pass with detached geometry, so feature losses reach only the features.
+        f_render, _, _ = run(features, features.new_zeros(features.shape[1]), means.detach(), wxyz.detach(),
+                             scales.detach(), opacities.detach())  # fmt: skip
+        feats = f_render[..., :-1]
+    radii = meta["radii"]
     return RenderOutput(
         rgb=render[..., :3],
         depth=render[..., -1],
-        alpha=alpha,
-        features=render[..., 3:-1] if features is not None else None,
-        means2d=[means2d[v] for v in range(V)],
-        radii=meta["radii"].reshape(V, means.shape[0], -1).amax(-1),
+        alpha=alpha[..., 0],
+        features=feats,
+        means2d=[meta["means2d"]],
+        radii=radii.reshape(V, means.shape[0], -1).amax(-1),
         backend="gsplat",
     )
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import warnings
 from functools import lru_cache
 from pathlib import Path
@@ -15,10 +16,22 @@ SOURCE = Path(__file__).parent / "csrc" / "gaussian_raster.cpp"
 def build_directory() -> Path:
     """Where the compiled extension lives: $DREAMGRASP_CACHE/torch_ext/<source hash> or ~/.cache/dreamgrasp/..."""
     root = Path(os.environ.get("DREAMGRASP_CACHE", Path.home() / ".cache" / "dreamgrasp"))
-    digest = hashlib.sha1(SOURCE.read_bytes()).hexdigest()[:12]
     import torch
 
-    return root / "torch_ext" / f"gaussian_raster_{digest}_torch{torch.__version__.replace('+', '_')}"
+    # Built with -march=native: key the cache by the source, torch and this CPU's instruction set.
+    key = SOURCE.read_bytes() + torch.__version__.encode() + platform.machine().encode() + _cpu_flags().encode()
+    digest = hashlib.sha1(key).hexdigest()[:12]
+    return root / "torch_ext" / f"gaussian_raster_{digest}"
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def _summary(error: Exception) -> str:

@@ -1,0 +1,72 @@
+"""Time per reconstruction stage on a 4-object two-view shelf scene from the env.
+
+    python benchmarks/recon_time.py [--preset cgc_fast] [--seed 2] [--objects 4]
+
+Prints a table (seconds per stage, ms per coarse iteration, Gaussians, instance IoU at the input
+views) and writes runs/bench/recon_time.{md,json} plus the reconstruction under runs/bench/recon/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import dreamgrasp_env  # noqa: E402,F401
+from recon.pipeline import reconstruct, render_instance_masks  # noqa: E402
+from recon.segment import mask_iou  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--preset", default="cgc_fast")
+    ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--objects", type=int, default=4)
+    args = ap.parse_args()
+    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=args.objects, image_size=256, object_split="test")
+    obs, info = env.reset(seed=args.seed)
+    env.close()
+    lower, upper = np.asarray(info["shelf"]["interior_bounds"])
+    views = {"rgb": obs["rgb"], "masks": obs["masks"], "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
+    result = reconstruct(views, info["labels"], {"lower": lower, "upper": upper}, args.preset)
+    v = result.views
+    W, H = v.size
+    ids = render_instance_masks(result.instances, v.K, v.viewmats, W, H, result.backend).numpy()
+    ious = {
+        inst.id: [round(mask_iou(ids[j] == inst.id, v.masks[j].numpy() == inst.id), 3) for j in range(v.count)]
+        for inst in result.instances
+    }
+    t = result.timings
+    iters = result.config.coarse.iterations
+    rows = [
+        ("init (visual hull)", t["init"]), ("coarse stage", t["coarse"]), ("segmentation", t["segment"]),
+        ("instance TSDF export", t["export_instances"]), ("scene TSDF export", t["export_scene"]),
+        ("total", t["total"]),
+    ]  # fmt: skip
+    lines = [f"preset {args.preset}: {iters} iterations at {W}x{H}, backend {result.backend}, "
+             f"{len(result.model)} Gaussians at the end", "", "| stage | s |", "|---|---|"]  # fmt: skip
+    lines += [f"| {name} | {sec:.2f} |" for name, sec in rows]
+    lines += ["", f"ms per coarse iteration: {1e3 * t['coarse'] / iters:.1f}", "",
+              "| instance | label | Gaussians | IoU view 0 | IoU view 1 |", "|---|---|---|---|---|"]  # fmt: skip
+    lines += [f"| {i.id} | {i.label} | {len(i.gaussians)} | {ious[i.id][0]} | {ious[i.id][1]} |"
+              for i in result.instances]  # fmt: skip
+    table = "\n".join(lines)
+    print(table)
+    out = Path("runs/bench")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "recon_time.md").write_text(table + "\n")
+    record = {"timings_s": t, "ious": ious, "preset": args.preset, "seed": args.seed, "versions": result.versions}
+    (out / "recon_time.json").write_text(json.dumps(record, indent=1))
+    shutil.rmtree(out / "recon", ignore_errors=True)
+    result.save(out / "recon")
+
+
+if __name__ == "__main__":
+    main()
