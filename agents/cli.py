@@ -35,14 +35,18 @@ def _eval(args) -> int:
     from tqdm import tqdm
 
     import dreamgrasp_env
-    from agents.rollout import AGENTS, ROW_FIELDS, EpisodeSpec, read_rows, run_specs, summarize
+    from agents.rollout import ROW_FIELDS, EpisodeSpec, check_agent_name, read_rows, run_specs, summarize
 
     if args.env not in dreamgrasp_env.ENV_IDS:
         raise SystemExit(f"unknown env {args.env!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
-    if args.agent not in AGENTS:
-        raise SystemExit(f"unknown agent {args.agent!r}; known: {', '.join(AGENTS)}")
+    try:
+        check_agent_name(args.agent)
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
     if args.episodes < 1 or not args.objects:
         raise SystemExit("need at least one episode and one object count")
+    if args.image_size is None:
+        args.image_size = 64 if args.agent == "oracle" else 256
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     config = {
@@ -202,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--episodes", type=int, default=20)
     ev.add_argument("--seed0", type=int, default=0)
     ev.add_argument("--split", default="test")
-    ev.add_argument("--image-size", type=int, default=64)
+    ev.add_argument("--image-size", type=int, default=None, help="default: 64 for oracle, 256 for recon agents")
     ev.add_argument("--backend", choices=["serial", "process", "ray"], default="serial")
     ev.add_argument("--workers", type=int, default=2)
     ev.add_argument("--overwrite", action="store_true")
@@ -222,7 +226,26 @@ def main(argv: list[str] | None = None) -> int:
     cap.add_argument("--split", default="test")
     cap.add_argument("--image-size", type=int, default=256)
     cap.add_argument("--out", type=Path, required=True)
+    rb = sub.add_parser("recon-bench", help="the paper's recognition benchmark: depth accuracy and mask IoU")
+    rb.add_argument("--preset", required=True, help="a recon preset, or oracle / oracle_shifted (ruler checks)")
+    rb.add_argument("--objects", type=int, nargs="+", default=[2, 3, 4, 5])
+    rb.add_argument("--scenes", type=int, default=20)
+    rb.add_argument("--image-size", type=int, default=128, help="novel-view render size")
+    rb.add_argument("--pictures", type=int, default=1, help="scenes per object count with pictures")
+    rb.add_argument("--overwrite", action="store_true")
+    rb.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    if args.command == "recon-bench":
+        from agents.recon_bench import BenchSettings, run_bench
+
+        try:
+            settings = BenchSettings(image_size=args.image_size)
+            table = run_bench(args.preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
+        except ValueError as error:
+            raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
+        print(table)
+        print(f"rows in {args.out / 'scenes.csv'}, summary.md/json and pictures/ in {args.out.resolve()}")
+        return 0
     if args.command == "reconstruct":
         return _reconstruct(args)
     if args.command == "capture":

@@ -74,3 +74,41 @@ class OraclePerception:
         gt = self.env.ground_truth()
         instances = {i: InstanceEstimate(i, t.label, t.mesh, t.mesh.convex_hull) for i, t in gt.instances.items()}
         return SceneEstimate(instances, source=self.name)
+
+
+class ReconPerception:
+    """Two RGB views -> `recon.reconstruct` -> one mesh and hull per instance (the DreamGrasp interface).
+
+    The observation's masks and the env's labels are recon's input (as the paper does in
+    simulation); the shelf's inner space is the workspace. Instances recon could not separate or
+    lost are listed in `SceneEstimate.lost`, never silently dropped. The last reconstruction is
+    kept in `last` (timings, backend, Gaussians) for logs and pictures.
+    """
+
+    def __init__(self, preset: str = "cgc", overrides: dict | None = None, progress: bool = False) -> None:
+        from recon.config import load_preset
+
+        self.config = load_preset(preset, overrides)  # fails now, with the list of presets, if unknown
+        self.name = f"recon:{self.config.name}"
+        self.progress = progress
+        self.last = None
+
+    def perceive(self, obs: dict, info: dict) -> SceneEstimate:
+        from recon import reconstruct
+
+        if "masks" not in obs:
+            raise ValueError("ReconPerception needs instance masks in the observation (obs_mode='rgb+masks')")
+        lower, upper = np.asarray(info["shelf"]["interior_bounds"], dtype=float)
+        views = {"rgb": obs["rgb"], "masks": obs["masks"], "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
+        present = sorted(set(np.unique(obs["masks"]).tolist()) - {0})
+        labels = {i: info["labels"].get(i, "object") for i in present}
+        result = reconstruct(views, labels, (lower, upper), self.config, progress=self.progress)
+        self.last = result
+        instances, lost = {}, []
+        for inst in result.instances:
+            if inst.lost or inst.id not in labels:
+                lost.append(inst.id)
+                continue
+            instances[inst.id] = InstanceEstimate(inst.id, inst.label, inst.mesh, inst.hull)
+        lost += [i for i in present if i not in instances and i not in lost]
+        return SceneEstimate(instances, source=self.name, lost=sorted(lost))

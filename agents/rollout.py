@@ -7,6 +7,7 @@ do not depend on order, worker count or backend.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-AGENTS = ("oracle",)
+AGENTS = ("oracle", "cgc")  # and "recon:<preset>" for any preset in configs/recon/
 ROW_FIELDS = [
     "env",
     "agent",
@@ -35,17 +36,46 @@ ROW_FIELDS = [
 ]
 
 
-def make_agent(name: str, env, seed: int):
-    """An agent by command-line name, for the env's task."""
-    from agents.perception import OraclePerception
-    from agents.planners.declutter import DeclutterAgent
-    from agents.planners.retrieval import RetrievalAgent
+def check_agent_name(name: str) -> None:
+    """Refuse an unknown agent name (with the list), before any episode starts."""
+    if name in AGENTS:
+        return
+    if name.startswith("recon:"):
+        from recon.config import available_presets
 
-    if name not in AGENTS:
-        raise ValueError(f"unknown agent {name!r}; known: {', '.join(AGENTS)}")
-    perception = OraclePerception(env)
+        if name[6:] in available_presets():
+            return
+        raise ValueError(f"unknown recon preset {name[6:]!r}; available: {', '.join(available_presets())}")
+    raise ValueError(f"unknown agent {name!r}; known: {', '.join(AGENTS)}, recon:<preset>")
+
+
+def make_perception(name: str, env):
+    from agents.perception import OraclePerception, ReconPerception
+
+    check_agent_name(name)
+    if name == "oracle":
+        return OraclePerception(env)
+    return ReconPerception("cgc" if name == "cgc" else name[6:])
+
+
+def make_agent(name: str, env, seed: int):
+    """An agent by command-line name, for the env's task.
+
+    Reconstruction-based agents plan without target-vs-obstacle checks (the paper's setting for its
+    baselines: their noisy instances collide falsely); the oracle checks them. The setting is in the
+    agent's `config` and in every decision log.
+    """
+    from agents.planners.common import PlannerConfig
+    from agents.planners.declutter import DeclutterAgent
+    from agents.planners.retrieval import RetrievalAgent, RetrievalConfig
+
+    perception = make_perception(name, env)
+    checks = name == "oracle"
     task = env.unwrapped.task_name
-    return DeclutterAgent(perception, seed=seed) if task == "declutter" else RetrievalAgent(perception, seed=seed)
+    if task == "declutter":
+        return DeclutterAgent(perception, PlannerConfig(check_target_vs_obstacles=checks), seed=seed)
+    return RetrievalAgent(perception, RetrievalConfig(planner=PlannerConfig(check_target_vs_obstacles=checks)),
+                          seed=seed)  # fmt: skip
 
 
 @dataclass
@@ -92,6 +122,8 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
         if out:
             _save_step(out, 0, obs, env.render(), None)
         agent = make_agent(spec.agent, env, spec.seed)
+        log["perception"] = agent.perception.name
+        log["planner_config"] = dataclasses.asdict(agent.config)
         done = False
         t = time.perf_counter()
         try:
@@ -133,6 +165,11 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
         row["mean_plan_s"] = float(np.mean([d["planning_time"] for d in decisions])) if decisions else 0.0
         log["decisions"] = decisions
         log["row"] = row
+        recon_result = getattr(agent.perception, "last", None) if agent is not None else None
+        if recon_result is not None:
+            log["recon"] = {"timings_s": recon_result.timings, "backend": recon_result.backend,
+                            "guidance": recon_result.guidance, "gaussians": len(recon_result.model),
+                            "instances": [i.id for i in recon_result.instances if not i.lost]}  # fmt: skip
         if agent is not None:
             agent.close()
         env.close()

@@ -13,7 +13,7 @@ import trimesh
 
 from dreamgrasp_env.sim.bullet import BulletSim
 from dreamgrasp_env.sim.camera import CameraConfig, render
-from dreamgrasp_env.utils.transforms import matrix_to_pose, pose_to_matrix
+from dreamgrasp_env.utils.transforms import pose_to_matrix
 
 
 @dataclass
@@ -65,31 +65,35 @@ class GroundTruth:
         unknown = set(ids) - set(self.instances)
         if unknown:
             raise KeyError(f"unknown instance ids {sorted(unknown)}; known: {sorted(self.instances)}")
-        sim = BulletSim()
-        try:
-            c = sim.client
-            body_to_id = {}
-            for i in ids:
-                inst = self.instances[i]
-                m = inst.mesh_local
-                vis = c.createVisualShape(
-                    c.GEOM_MESH, vertices=m.vertices.tolist(), indices=m.faces.reshape(-1).tolist()
-                )
-                T = inst.pose
-                pos, quat = matrix_to_pose(T)
-                body = c.createMultiBody(0.0, -1, vis, basePosition=pos.tolist(), baseOrientation=quat.tolist())
-                body_to_id[body] = i
-            depths, masks = [], []
-            for cam in cameras:
-                img = render(c, cam)
-                mask = np.zeros(img.body_ids.shape, dtype=np.int32)
-                for body, i in body_to_id.items():
-                    mask[img.body_ids == body] = i
-                depths.append(np.where(mask > 0, img.depth, 0.0).astype(np.float32))
-                masks.append(mask)
-            return GroundTruthViews(np.stack(depths), np.stack(masks))
-        finally:
-            sim.close()
+        return render_meshes({i: self.instances[i].mesh for i in ids}, cameras)
+
+
+def render_meshes(meshes: dict[int, trimesh.Trimesh], cameras: list[CameraConfig]) -> GroundTruthViews:
+    """Depth and instance masks of world-frame meshes (id -> mesh) alone, with the env's renderer.
+
+    The same path renders the simulator's ground truth and any predicted meshes, so metrics compare
+    like with like.
+    """
+    sim = BulletSim()
+    try:
+        c = sim.client
+        body_to_id = {}
+        for i, m in meshes.items():
+            if m is None or len(m.faces) == 0:
+                continue
+            vis = c.createVisualShape(c.GEOM_MESH, vertices=m.vertices.tolist(), indices=m.faces.reshape(-1).tolist())
+            body_to_id[c.createMultiBody(0.0, -1, vis)] = i
+        depths, masks = [], []
+        for cam in cameras:
+            img = render(c, cam)
+            mask = np.zeros(img.body_ids.shape, dtype=np.int32)
+            for body, i in body_to_id.items():
+                mask[img.body_ids == body] = i
+            depths.append(np.where(mask > 0, img.depth, 0.0).astype(np.float32))
+            masks.append(mask)
+        return GroundTruthViews(np.stack(depths), np.stack(masks))
+    finally:
+        sim.close()
 
 
 def instance_truth(

@@ -1,0 +1,94 @@
+"""The recognition benchmark's ruler: metric functions with known answers, oracle and shifted rows,
+and reconstruction-based perception on an env scene."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from recon.metrics import depth_accuracy, instance_ious, match_instances
+
+
+def test_depth_accuracy_on_hand_made_maps():
+    gt = np.zeros((4, 4))
+    gt[:2, :2] = 1.0  # 4 object pixels at 1 m
+    pred = np.zeros((4, 4))
+    pred[0, 0] = 1.03  # within 5 %
+    pred[0, 1] = 1.08  # within 10 % only
+    pred[1, 0] = 0.0  # missed
+    pred[1, 1] = 1.5  # far off
+    pred[3, 3] = 1.0  # predicted where nothing is
+    assert depth_accuracy(pred, gt, 0.05) == pytest.approx(1 / 5)
+    assert depth_accuracy(pred, gt, 0.10) == pytest.approx(2 / 5)
+    assert depth_accuracy(pred, gt, 0.05, relative=False) == pytest.approx(1 / 5)
+    assert depth_accuracy(gt, gt, 0.05) == 1.0
+    assert depth_accuracy(np.zeros((4, 4)), gt, 0.2) == 0.0  # empty prediction
+    assert depth_accuracy(pred, np.zeros((4, 4)), 0.2) == 0.0  # empty ground truth
+    assert math.isnan(depth_accuracy(np.zeros((4, 4)), np.zeros((4, 4)), 0.2))
+    with pytest.raises(ValueError, match="shape"):
+        depth_accuracy(np.zeros((3, 3)), gt, 0.1)
+
+
+def test_instance_matching_and_iou_when_ids_differ():
+    gt = np.zeros((1, 4, 4), int)
+    gt[0, :2, :2] = 1
+    gt[0, 2:, 2:] = 2
+    pred = np.zeros_like(gt)
+    pred[0, :2, :2] = 7  # instance 1 under another id
+    pred[0, 2:, 3:] = 9  # half of instance 2
+    mapping = match_instances(pred, gt)
+    assert mapping == {1: 7, 2: 9}
+    ious = instance_ious(pred, gt, mapping)
+    assert ious[1] == 1.0 and ious[2] == pytest.approx(0.5)
+    assert instance_ious(np.zeros_like(gt), gt) == {1: 0.0, 2: 0.0}
+
+
+def test_oracle_row_scores_one_and_shifted_row_scores_low():
+    from agents.recon_bench import BenchSettings, run_scene
+
+    s = BenchSettings(image_size=48, azimuths=6, input_size=64)
+    oracle = run_scene("oracle", 2, 0, s)[0]
+    shifted = run_scene("oracle_shifted", 2, 0, s)[0]
+    for key in ("scene_rel_0.05", "inst_rel_0.05", "iou"):
+        assert oracle[key] > 0.99, (key, oracle[key])
+        assert shifted[key] < 0.4, (key, shifted[key])
+
+
+def test_recon_perception_finds_both_objects_of_a_scene():
+    """The fast CGC preset on a 2-object scene (about 20 s)."""
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+    from agents.perception import ReconPerception
+
+    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=2, image_size=128, object_split="test")
+    try:
+        obs, info = env.reset(seed=0)
+        truth = env.unwrapped.ground_truth()
+        scene = ReconPerception("cgc_fast").perceive(obs, info)
+    finally:
+        env.close()
+    assert sorted(scene.instances) == sorted(truth.instances) and scene.lost == []
+    for i, inst in scene.instances.items():
+        assert inst.label == info["labels"][i]
+        # The hull overlaps the true object: it holds the object's centre of volume and a good part
+        # of its surface (two front views leave the back open, so not all of it).
+        mesh = truth.instances[i].mesh
+        assert inst.hull.contains([mesh.bounds.mean(0)])[0], i
+        inside = inst.hull.contains(mesh.sample(300, seed=0)).mean()
+        assert inside > 0.25, (i, inside)
+
+
+def test_bench_refuses_bad_input(tmp_path):
+    from agents.recon_bench import BenchSettings, run_bench
+
+    with pytest.raises(ValueError, match="unknown preset"):
+        run_bench("nope", [2], 1, tmp_path / "a", BenchSettings())
+    with pytest.raises(ValueError, match="at least 1"):
+        run_bench("oracle", [2], 0, tmp_path / "b", BenchSettings())
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "config.json").write_text('{"kind": "eval"}')
+    with pytest.raises(ValueError, match="another run"):
+        run_bench("oracle", [2], 1, tmp_path / "c", BenchSettings())
