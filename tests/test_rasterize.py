@@ -137,3 +137,21 @@ def test_detached_feature_geometry_sends_feature_gradients_to_features_only(back
     out = rasterize(**leaves, **cams, backend=backend, detach_feature_geometry=True)
     (out.rgb * weights[0]).sum().backward()
     assert leaves["means"].grad.abs().max() > 0
+
+
+def test_cam2world_input_gives_the_same_image():
+    params, cams, _ = small_scene(n=20, size=12)
+    a = rasterize(**params, **cams)
+    c2w = torch.linalg.inv(cams["viewmats"])
+    b = rasterize(**params, **{**cams, "viewmats": None}, cam2worlds=c2w)
+    torch.testing.assert_close(a.rgb, b.rgb)
+
+
+def test_falls_back_to_torch_with_a_warning_when_no_compiler(monkeypatch):
+    from recon import rasterize as rz
+
+    monkeypatch.setattr(rz._cpp, "load", lambda: None)
+    with pytest.warns(RuntimeWarning, match="pure-PyTorch"):
+        assert rz.resolve_backend("auto", torch.device("cpu")) == "torch"
+    with pytest.raises(RuntimeError, match="could not be built"):
+        rz.resolve_backend("cpp", torch.device("cpu"))

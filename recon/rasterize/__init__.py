@@ -74,11 +74,12 @@ def rasterize(
     scales: Tensor,  # [N, 3] standard deviations (metres)
     opacities: Tensor,  # [N] in (0, 1)
     colors: Tensor,  # [N, 3]
-    viewmats: Tensor,  # [V, 4, 4] world-to-camera (OpenCV)
+    viewmats: Tensor | None,  # [V, 4, 4] world-to-camera (OpenCV); or None and give cam2worlds
     Ks: Tensor,  # [V, 3, 3]
     width: int,
     height: int,
     features: Tensor | None = None,  # [N, D]
+    cam2worlds: Tensor | None = None,  # [V, 4, 4] camera-to-world, instead of viewmats
     background: Tensor | None = None,  # [3] colour behind the Gaussians (default black)
     backend: str = "auto",
     near: float = 0.01,
@@ -91,6 +92,11 @@ def rasterize(
     detach_feature_geometry: losses on the feature image then reach only the features, not the
     means, shapes or opacities (the paper's rule for its contrastive loss and SIFR).
     """
+    if (viewmats is None) == (cam2worlds is None):
+        raise ValueError("give exactly one of viewmats (world-to-camera) and cam2worlds")
+    if viewmats is None:
+        _check("cam2worlds", cam2worlds, (None, 4, 4))
+        viewmats = torch.linalg.inv(cam2worlds)
     N = means.shape[0]
     _check("means", means, (None, 3))
     _check("quats", quats, (N, 4))
