@@ -285,6 +285,28 @@ inline bool alpha_at(const T* m2, const T* co, T opacity, T px, T py, T& alpha, 
   return alpha >= T(kAlphaMin);
 }
 
+// Visits the pixels of a tile [x0,x1) x [y0,y1) (width tw) that Gaussian (m2, co, opacity) reaches
+// with alpha >= 1/255: skip(p) is asked first (cheap state checks), then visit(p, alpha, gauss, dx, dy).
+// Forward and backward share it, so both passes cover exactly the same pixels.
+template <typename T, typename Skip, typename Visit>
+inline void for_each_pixel(const T* m2, const T* co, T opacity, int x0, int y0, int x1, int y1, int tw, Skip&& skip,
+                           Visit&& visit) {
+  int j0, j1, i0, i1;
+  if (!pixel_box(m2, co, opacity, x0, y0, x1, y1, j0, j1, i0, i1)) return;
+  const T e2 = 2 * std::log(opacity / T(kAlphaMin));
+  for (int pi = i0; pi <= i1; ++pi) {
+    int c0, c1;
+    if (!row_range(m2, co, e2, pi + T(0.5), j0, j1, c0, c1)) continue;
+    for (int pj = c0; pj <= c1; ++pj) {
+      const int p = (pi - y0) * tw + (pj - x0);
+      if (skip(p)) continue;
+      T alpha, gauss, dx, dy;
+      if (!alpha_at(m2, co, opacity, pj + T(0.5), pi + T(0.5), alpha, gauss, dx, dy)) continue;
+      visit(p, alpha, gauss, dx, dy);
+    }
+  }
+}
+
 template <typename T, int CT>
 void composite_forward_impl(const T* means2d, const T* conics, const T* opac, const T* values, const Binning& b,
                             int C_runtime, int W, int H, int ts, T* out, T* final_T, int32_t* n_contrib) {
@@ -305,31 +327,21 @@ void composite_forward_impl(const T* means2d, const T* conics, const T* opac, co
       const T* m2 = means2d + 2 * g;
       const T* co = conics + 3 * g;
       const T* val = values + g * C;
-      int j0, j1, i0, i1;
-      if (!pixel_box(m2, co, opac[g], x0, y0, x1, y1, j0, j1, i0, i1)) continue;
-      const T e2 = 2 * std::log(opac[g] / T(kAlphaMin));
-      for (int pi = i0; pi <= i1; ++pi) {
-        int c0, c1;
-        if (!row_range(m2, co, e2, pi + T(0.5), j0, j1, c0, c1)) continue;
-        for (int pj = c0; pj <= c1; ++pj) {
-        const int p = (pi - y0) * tw + (pj - x0);
-        if (done[p]) continue;
-        const T px = pj + T(0.5), py = pi + T(0.5);
-        T alpha, gauss, dx, dy;
-        if (!alpha_at(m2, co, opac[g], px, py, alpha, gauss, dx, dy)) continue;
-        const T nextT = Tpix[p] * (1 - alpha);
-        if (nextT < T(kTransmittanceMin)) {
-          done[p] = 1;
-          ++n_done;
-          continue;
-        }
-        const T w = alpha * Tpix[p];
-        T* a = acc.data() + size_t(p) * C;
-        for (int c = 0; c < C; ++c) a[c] += w * val[c];
-        Tpix[p] = nextT;
-        last[p] = int32_t(k - b.offsets[t] + 1);
-        }
-      }
+      for_each_pixel(
+          m2, co, opac[g], x0, y0, x1, y1, tw, [&](int p) { return done[p] != 0; },
+          [&](int p, T alpha, T, T, T) {
+            const T nextT = Tpix[p] * (1 - alpha);
+            if (nextT < T(kTransmittanceMin)) {
+              done[p] = 1;
+              ++n_done;
+              return;
+            }
+            const T w = alpha * Tpix[p];
+            T* a = acc.data() + size_t(p) * C;
+            for (int c = 0; c < C; ++c) a[c] += w * val[c];
+            Tpix[p] = nextT;
+            last[p] = int32_t(k - b.offsets[t] + 1);
+          });
     }
     for (int p = 0; p < np; ++p) {
       const int64_t pix = int64_t(y0 + p / tw) * W + x0 + p % tw;
@@ -375,43 +387,33 @@ void composite_backward_impl(const T* means2d, const T* conics, const T* opac, c
       T row[6 + kMaxChannels];
       std::fill(row, row + R, T(0));
       bool touched = false;
-      int j0, j1, i0, i1;
-      if (!pixel_box(m2, co, opac[g], x0, y0, x1, y1, j0, j1, i0, i1)) continue;
-      const T e2 = 2 * std::log(opac[g] / T(kAlphaMin));
-      for (int pi = i0; pi <= i1; ++pi) {
-        int c0, c1;
-        if (!row_range(m2, co, e2, pi + T(0.5), j0, j1, c0, c1)) continue;
-        for (int pj = c0; pj <= c1; ++pj) {
-        const int p = (pi - y0) * tw + (pj - x0);
-        if (k >= last[p]) continue;
-        const T px = pj + T(0.5), py = pi + T(0.5);
-        T alpha, gauss, dx, dy;
-        if (!alpha_at(m2, co, opac[g], px, py, alpha, gauss, dx, dy)) continue;
-        const T inv_one_minus = 1 / (1 - alpha);
-        const T Ti = Tcur[p] * inv_one_minus;
-        touched = true;
-        const T w = alpha * Ti;
-        T* ac = accum.data() + size_t(p) * C;
-        const T* go = gout.data() + size_t(p) * C;
-        T v_alpha = 0;
-        for (int c = 0; c < C; ++c) row[6 + c] += w * go[c];
-        // Only the first C_geom channels send gradients into the geometry (mean2d, conic, opacity).
-        for (int c = 0; c < C_geom; ++c) {
-          v_alpha += go[c] * (val[c] - ac[c]);
-          ac[c] = alpha * val[c] + (1 - alpha) * ac[c];
-        }
-        v_alpha = v_alpha * Ti - gT[p] * Tfin[p] * inv_one_minus;
-        Tcur[p] = Ti;
-        if (opac[g] * gauss > T(kAlphaMax)) continue;  // clamped: alpha does not depend on the inputs
-        row[5] += v_alpha * gauss;
-        const T v_power = v_alpha * alpha;
-        row[0] += -v_power * (co[0] * dx + co[1] * dy);
-        row[1] += -v_power * (co[1] * dx + co[2] * dy);
-        row[2] += T(-0.5) * v_power * dx * dx;
-        row[3] += -v_power * dx * dy;
-        row[4] += T(-0.5) * v_power * dy * dy;
-        }
-      }
+      for_each_pixel(
+          m2, co, opac[g], x0, y0, x1, y1, tw, [&](int p) { return k >= last[p]; },
+          [&](int p, T alpha, T gauss, T dx, T dy) {
+            const T inv_one_minus = 1 / (1 - alpha);
+            const T Ti = Tcur[p] * inv_one_minus;
+            touched = true;
+            const T w = alpha * Ti;
+            T* ac = accum.data() + size_t(p) * C;
+            const T* go = gout.data() + size_t(p) * C;
+            T v_alpha = 0;
+            for (int c = 0; c < C; ++c) row[6 + c] += w * go[c];
+            // Only the first C_geom channels send gradients into the geometry (mean2d, conic, opacity).
+            for (int c = 0; c < C_geom; ++c) {
+              v_alpha += go[c] * (val[c] - ac[c]);
+              ac[c] = alpha * val[c] + (1 - alpha) * ac[c];
+            }
+            v_alpha = v_alpha * Ti - gT[p] * Tfin[p] * inv_one_minus;
+            Tcur[p] = Ti;
+            if (opac[g] * gauss > T(kAlphaMax)) return;  // clamped: alpha does not depend on the inputs
+            row[5] += v_alpha * gauss;
+            const T v_power = v_alpha * alpha;
+            row[0] += -v_power * (co[0] * dx + co[1] * dy);
+            row[1] += -v_power * (co[1] * dx + co[2] * dy);
+            row[2] += T(-0.5) * v_power * dx * dx;
+            row[3] += -v_power * dx * dy;
+            row[4] += T(-0.5) * v_power * dy * dy;
+          });
       if (touched) std::copy(row, row + R, rows.data() + size_t(pair) * R);
     }
   }
