@@ -292,7 +292,8 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     cfg_path.write_text(json.dumps(config, indent=1))
     rows = read_rows(out / "scenes.csv")
     done = {(r["preset"], int(r["objects"]), int(r["seed"])) for r in rows}
-    todo = [(n, s) for n in object_counts for s in range(scenes) if (preset, n, s) not in done]
+    # Seed-major order: an interrupted run still covers every object count evenly (and resumes).
+    todo = [(n, s) for s in range(scenes) for n in object_counts if (preset, n, s) not in done]
     for n, s in tqdm(todo, desc=f"recon-bench {preset}", disable=not progress):
         pics = out / "pictures" if s < pictures_per_count else None
         new = run_scene(preset, n, s, settings, pics)
