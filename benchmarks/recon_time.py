@@ -20,8 +20,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import dreamgrasp_env  # noqa: E402,F401
+from recon.metrics import iou as mask_iou  # noqa: E402
 from recon.pipeline import reconstruct, render_instance_masks  # noqa: E402
-from recon.segment import mask_iou  # noqa: E402
 
 
 def main() -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
@@ -85,8 +84,3 @@ def segment(
     ok = (best >= config.similarity_threshold) & (model.opacities >= config.min_opacity)
     assignment = torch.where(ok, arg, torch.full_like(arg, -1))
     return Segmentation(ids, {i: labels.get(i, "object") for i in ids}, mean_features, assignment, matching, unmatched)
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 1.0

@@ -88,9 +88,6 @@ class Views:
         K[:, 1] *= h / H
         return Views(rgb.permute(0, 2, 3, 1).contiguous(), masks, K, self.cam2world)
 
-    def instance_ids(self) -> list[int]:
-        return sorted(int(i) for i in torch.unique(self.masks).tolist() if i != 0)
-
 
 def _is_rigid(T: np.ndarray, atol: float = 1e-4) -> bool:
     R = T[:3, :3]

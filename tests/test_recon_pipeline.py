@@ -13,8 +13,9 @@ from recon.coarse import ReconDiverged
 from recon.config import load_preset
 from recon.gaussians import GaussianModel
 from recon.io import write_views_folder
+from recon.metrics import iou as mask_iou
 from recon.pipeline import reconstruct, render_instance_masks
-from recon.segment import mask_iou, segment
+from recon.segment import segment
 from recon.synthetic import SHELF_WORKSPACE, demo_primitives, front_views
 from recon.views import ReconInputError, Views
 
