@@ -1,6 +1,6 @@
 """Reconstruction configs: typed dataclasses, YAML presets, strict keys.
 
-Every hyperparameter of the paper's Appendix B (coarse stage) has a named field. A preset is a
+Every hyperparameter of the paper's Appendices B and C (coarse and refinement stages) has a named field. A preset is a
 YAML file under `configs/recon/` (by name) or any path; unknown keys are errors that name the key.
 """
 
@@ -86,6 +86,67 @@ class CoarseConfig:
 
 
 @dataclass
+class PriorConfig:
+    """The built-in shelf prior (recon.priors.shelf): symmetric belief solids, free space, support."""
+
+    start: int = 100  # iteration (counted across both stages) from which the prior acts
+    views: int = 2  # novel cameras per iteration
+    resolution: int = 64
+    fov_deg: float = 40.0
+    camera_margin: float = 1.15  # camera distance = margin x belief radius / sin(fov / 2)
+    elevation_range_deg: list[float] = field(default_factory=lambda: [0.0, 60.0])
+    alpha_weight: float = 1000.0  # novel-view alpha MSE against the belief render
+    depth_weight: float = 100.0  # relative depth L1 where model and belief are both opaque
+    free_space_weight: float = 100.0  # opacity of Gaussians an input view sees as background
+    support_weight: float = 100.0  # opacity x distance (in length_unit) below the board / outside the walls
+    length_unit: float = 0.01
+    symmetry: str = "rotational"  # "rotational" (vertical axis) or "mirror" (plane through the axis facing the cameras)
+    grid_cell: float = 0.002  # metres: cross-sections are computed on this grid
+    slice_height: float = 0.01
+    sample_spacing: float = 0.005  # metres between belief surface samples
+    min_radius: float = 0.004  # a slice whose cross-section holds no circle this large is not solid
+    floor_z: float | None = None  # the board height; None = the workspace's lower z
+
+
+@dataclass
+class DiffusionConfig:
+    """Zero123 (view-conditioned) and Stable Diffusion (text) score distillation from local folders."""
+
+    zero123_path: str | None = None  # diffusers layout; None = $DREAMGRASP_ZERO123
+    zero123_variant: str = "zero123"  # "zero123": [d polar, sin d azim, cos d azim, d radius]; "stable": 4th = polar
+    zero123_guidance_scale: float = 3.0
+    zero123_fov_deg: float = 20.0  # the camera Zero123 was trained with; inputs are cropped to it
+    text_path: str | None = None  # diffusers layout; None = $DREAMGRASP_TEXT_SD
+    text_guidance_scale: float = 10.0
+    prompt: str = "an image of a single {label}"
+    resolution: int = 256  # novel-view render size fed to the VAE
+    elevation_range_deg: list[float] = field(default_factory=lambda: [-10.0, 80.0])
+    t_min: float = 0.02
+    t_max: float = 0.98
+    schedule_steps: int = 1000  # the deterministic t schedule spans this many calls
+    dtype: str = "float32"  # "float16" on a GPU halves memory
+
+
+@dataclass
+class RefineConfig:
+    """The instance-wise refinement stage (Section 3.2, Appendix C); iterations 0 = no refinement."""
+
+    iterations: int = 0
+    render_weight: float = 1000.0  # scene-level RGB render loss
+    mask_weight: float = 500.0
+    instance_render_weight: float = 1000.0
+    guidance_weight: float = 0.1  # lambda_Zero123 (or the built-in prior at scene level)
+    instance_guidance_weight_start: float = 0.1  # lambda_instance_SDS for the first `..._switch` iterations
+    instance_guidance_weight_end: float = 0.01
+    instance_guidance_switch: int = 100
+    dbscan_every: int = 500
+    dbscan_eps: float = 0.04
+    dbscan_min_samples: int = 1
+    lr_scale: float = 1.0  # learning rates of the coarse stage times this
+    background: str = "random"
+
+
+@dataclass
 class SegmentationConfig:
     """3D instance segmentation (Section 3.2) and cross-view mask matching (Appendix C)."""
 
@@ -116,12 +177,16 @@ class ReconConfig:
     resolution: int = 256  # long side of the training images (inputs are resized)
     backend: str = "auto"  # rasterizer: auto, cpp, torch, gsplat
     device: str = "auto"  # auto (CUDA when available), cpu, cuda
-    guidance: str = "none"
+    guidance: str = "none"  # scene-level prior: "none", "builtin" (recon.priors.shelf) or "zero123"
+    instance_guidance: str = "none"  # refinement prior per instance: "none", "builtin" or "text"
     model: ModelConfig = field(default_factory=ModelConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     strategy: StrategyConfig = field(default_factory=StrategyConfig)
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
 
     def to_dict(self) -> dict[str, Any]:
@@ -159,11 +224,31 @@ def load_preset(name_or_path: str | Path, overrides: dict[str, Any] | None = Non
         path = PRESET_DIR / f"{name_or_path}.yaml"
     if not path.is_file():
         raise FileNotFoundError(f"no recon preset {str(name_or_path)!r}; available: {', '.join(available_presets())}")
-    data = yaml.safe_load(path.read_text()) or {}
-    data.setdefault("name", path.stem)
+    data = _preset_data(path, set())
+    data["name"] = path.stem if "name" not in (yaml.safe_load(path.read_text()) or {}) else data["name"]
     if overrides:
         data = merge(data, overrides)
     return from_dict(ReconConfig, data, "recon")
+
+
+def _preset_data(path: Path, seen: set[Path]) -> dict[str, Any]:
+    """A preset's YAML with its `base:` chain (a preset name or a path relative to it) merged underneath."""
+    if path in seen:
+        raise ValueError(f"recon preset {path} inherits from itself")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise TypeError(f"recon preset {path} must be a mapping")
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    base_path = Path(base) if str(base).endswith((".yaml", ".yml")) else PRESET_DIR / f"{base}.yaml"
+    if not base_path.is_absolute() and not base_path.is_file():
+        base_path = path.parent / base_path
+    if not base_path.is_file():
+        raise FileNotFoundError(f"recon preset {path.name}: base {base!r} not found")
+    parent = _preset_data(base_path, seen | {path})
+    parent.pop("name", None)
+    return merge(parent, data)
 
 
 def merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:

@@ -1,7 +1,8 @@
 """The Guidance hook: a loss on renders from novel views (score distillation lives behind it).
 
-`NoGuidance` is the only implementation here; the diffusion priors (Zero123, text SDS) and the
-built-in shelf prior plug in later through the same interface.
+Implementations: `NoGuidance` (the CGC baseline), the built-in shelf prior
+(`recon.priors.shelf.ShelfPrior`), Zero123 and text-conditioned Stable Diffusion score distillation
+(`recon.priors.zero123`, `recon.priors.text`). `make_guidance` builds one by name.
 """
 
 from __future__ import annotations
@@ -72,7 +73,12 @@ def hemisphere_cameras(
 
 
 class Guidance(Protocol):
-    """A prior on unseen views: `loss(model, render, step)` -> scalar (0 when it has nothing to say)."""
+    """A prior on unseen views: `loss(model, render, step)` -> scalar (0 when it has nothing to say).
+
+    A prior that also acts per instance in the refinement stage has
+    `instance_loss(render_instance, instance_id, label, step) -> Tensor | None`, and optionally
+    `prepare(model, step)`, called once per refinement iteration before the instance losses.
+    """
 
     name: str
 
@@ -88,10 +94,30 @@ class NoGuidance:
         return model.means.sum() * 0.0
 
 
-GUIDANCES = {"none": NoGuidance}
+SCENE_GUIDANCES = ("none", "builtin", "zero123")
+INSTANCE_GUIDANCES = ("none", "builtin", "text")
 
 
-def make_guidance(name: str, **kwargs) -> Guidance:
-    if name not in GUIDANCES:
-        raise KeyError(f"unknown guidance {name!r}; known: {', '.join(GUIDANCES)}")
-    return GUIDANCES[name](**kwargs)
+def make_guidance(name: str, config=None, views=None, workspace=None, generator=None, role: str = "scene"):
+    """The prior `name` for `role` ("scene": coarse + refinement; "instance": refinement per instance).
+
+    config: the ReconConfig; views: the fitted Views; workspace: the Workspace box.
+    """
+    known = SCENE_GUIDANCES if role == "scene" else INSTANCE_GUIDANCES
+    if name not in known:
+        key = "guidance" if role == "scene" else "instance_guidance"
+        raise KeyError(f"unknown {key} {name!r}; known: {', '.join(known)}")
+    if name == "none":
+        return NoGuidance()
+    generator = generator or torch.Generator().manual_seed(0)
+    if name == "builtin":
+        from recon.priors.shelf import ShelfPrior
+
+        return ShelfPrior(config.prior, views, workspace, config.backend, generator)
+    if name == "zero123":
+        from recon.priors.zero123 import Zero123Guidance
+
+        return Zero123Guidance.from_config(config.diffusion, views, workspace, config.backend, generator)
+    from recon.priors.text import TextGuidance
+
+    return TextGuidance.from_config(config.diffusion, config.backend, generator)

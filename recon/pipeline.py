@@ -17,6 +17,7 @@ from recon.coarse import CoarseResult, render_model, train_coarse
 from recon.config import ReconConfig, from_dict, load_preset
 from recon.gaussians import GaussianModel, init_model
 from recon.guidance import make_guidance
+from recon.refine import RefineResult, train_refine
 from recon.segment import Segmentation, segment
 from recon.tsdf import tsdf_fuse, views_around_box
 from recon.views import Views, Workspace, make_views
@@ -53,6 +54,9 @@ class Reconstruction:
     guidance: str
     coarse: CoarseResult
     versions: dict[str, str] = field(default_factory=dict)
+    instance_guidance: str = "none"
+    refine: RefineResult | None = None
+    priors: dict[str, Any] = field(default_factory=dict)  # what each prior ran with (beliefs, weights folder)
 
     def instance(self, instance_id: int) -> ReconInstance:
         for inst in self.instances:
@@ -67,6 +71,8 @@ class Reconstruction:
             "backend": self.backend,
             "device": self.device,
             "guidance": self.guidance,
+            "instance_guidance": self.instance_guidance,
+            "priors": self.priors,
             "timings_s": self.timings,
             "versions": self.versions,
             "workspace": self.workspace.as_dict(),
@@ -87,6 +93,8 @@ class Reconstruction:
             "unmatched_masks": self.segmentation.unmatched,
             "densification": self.coarse.densify,
             "history": self.coarse.history,
+            "refine_history": [] if self.refine is None else self.refine.history,
+            "outlier_removal": [] if self.refine is None else self.refine.outlier_removal,
         }
 
     def save(self, out: str | Path, overwrite: bool = False) -> Path:
@@ -115,7 +123,17 @@ def _versions() -> dict[str, str]:
     import importlib.metadata as md
 
     out = {"python": platform.python_version()}
-    for pkg in ("dreamgrasp", "torch", "numpy", "scipy", "trimesh", "scikit-image"):
+    for pkg in (
+        "dreamgrasp",
+        "torch",
+        "numpy",
+        "scipy",
+        "trimesh",
+        "scikit-image",
+        "scikit-learn",
+        "diffusers",
+        "transformers",
+    ):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
@@ -193,7 +211,17 @@ def reconstruct(
     fitted = views_in.resized(config.resolution).to(device)
     generator = torch.Generator().manual_seed(config.seed)
     torch.manual_seed(config.seed)
-    guidance = make_guidance(config.guidance)
+    guidance = make_guidance(config.guidance, config, fitted, ws, generator, role="scene")
+    instance_guidance = None
+    if config.refine.iterations > 0:
+        if config.instance_guidance == config.guidance == "builtin":
+            instance_guidance = guidance  # one belief serves both roles
+        else:
+            instance_guidance = make_guidance(config.instance_guidance, config, fitted, ws, generator, role="instance")
+    if progress:
+        inst_name = instance_guidance.name if instance_guidance is not None else "-"
+        stages = f"coarse {config.coarse.iterations} + refine {config.refine.iterations} iterations"
+        print(f"recon {config.name}: scene prior {guidance.name}, instance prior {inst_name}, {stages}", flush=True)
     model = init_model(fitted.to("cpu"), ws, config.model, generator).to(device)
     timings["init"] = time.perf_counter() - t0
     t = time.perf_counter()
@@ -202,11 +230,23 @@ def reconstruct(
     t = time.perf_counter()
     seg = segment(model, fitted, labels, config.segmentation, config.backend)
     timings["segment"] = time.perf_counter() - t
+    refined = None
+    assignment = seg.assignment
+    if config.refine.iterations > 0:
+        t = time.perf_counter()
+        model, assignment, refined = train_refine(model, seg, fitted, config, guidance, instance_guidance, generator,
+                                                  progress, step_offset=config.coarse.iterations)  # fmt: skip
+        seg.assignment = assignment
+        timings["refine"] = time.perf_counter() - t
+    priors = {}
+    for role, prior in (("scene", guidance), ("instance", instance_guidance)):
+        if prior is not None and hasattr(prior, "summary"):
+            priors[role] = prior.summary()
     t = time.perf_counter()
     instances = []
     model_cpu = model.to("cpu")
     for k, inst_id in enumerate(seg.instance_ids):
-        members = model_cpu.subset(seg.assignment.cpu() == k)
+        members = model_cpu.subset(assignment.cpu() == k)
         mesh = hull = None
         if len(members) > 0:
             pts = members.means.detach().numpy()
@@ -225,5 +265,6 @@ def reconstruct(
     timings["total"] = time.perf_counter() - t0
     return Reconstruction(
         instances, scene, model_cpu, seg, fitted.to("cpu"), ws, config, timings, coarse.backend, str(device),
-        guidance.name, coarse, _versions(),
+        guidance.name, coarse, _versions(), "none" if instance_guidance is None else instance_guidance.name, refined,
+        priors,
     )  # fmt: skip

@@ -1,0 +1,287 @@
+"""The built-in shelf prior: a belief about each object's unseen back, with no weights and little compute.
+
+What the diffusion prior supplies in the paper (what the back of an object looks like) is supplied
+here by facts that hold on a shelf:
+- rays through background pixels reach the shelf surface unobstructed: that space is free;
+- objects rest on the board and stay inside the walls (the workspace box);
+- upright household objects are mostly rotationally symmetric about a vertical axis, or
+  mirror-symmetric, so the seen front predicts the back.
+
+A symmetric solid is fitted to each instance's silhouettes once (`silhouette_beliefs`: the masks are
+exact, and on uniformly coloured objects silhouettes are the only reliable depth cue), and its
+surface is sampled as small opaque Gaussians. The loss
+renders the model and the belief from novel cameras around each instance (most of them behind or
+beside it) and matches alpha and depth: the model is carved where the belief is empty and pulled
+to the believed back surface where it is not.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy import ndimage
+from torch import Tensor
+
+from recon.config import PriorConfig
+from recon.gaussians import GaussianModel, project_points
+from recon.guidance import NovelCameras, hemisphere_cameras
+from recon.rasterize import RenderOutput, rasterize
+from recon.views import Views, Workspace
+
+SYMMETRIES = ("rotational", "mirror")
+
+
+@dataclass
+class Belief:
+    """The believed solid of one instance: surface samples, how they were made, and the solid's box."""
+
+    instance_id: int
+    points: np.ndarray  # [P, 3] surface samples (world)
+    spacing: float  # sample spacing (metres): the belief Gaussians' size
+    kind: str  # "rotational" or "mirror"
+    axis_xy: np.ndarray  # [2] the vertical symmetry axis
+    lower: np.ndarray  # [3]
+    upper: np.ndarray  # [3]
+    slices: int  # height slices whose cross-section held a circle of min_radius
+
+    @property
+    def centre(self) -> np.ndarray:
+        return 0.5 * (self.lower + self.upper)
+
+    @property
+    def radius(self) -> float:
+        return float(0.5 * np.linalg.norm(self.upper - self.lower))
+
+    def as_dict(self) -> dict:
+        return {
+            "id": self.instance_id, "kind": self.kind, "axis_xy": self.axis_xy.tolist(),
+            "lower": self.lower.tolist(), "upper": self.upper.tolist(), "slices": self.slices,
+            "samples": len(self.points),
+        }  # fmt: skip
+
+
+def _boundary_points(region: np.ndarray, xs: np.ndarray, ys: np.ndarray, stride: int) -> np.ndarray:
+    """Centres of a 2D region's boundary cells (every `stride`-th along each axis), as [P, 2] xy."""
+    inner = ndimage.binary_erosion(region)
+    edge = region & ~inner
+    ii, jj = np.nonzero(edge)
+    pts = np.stack([xs[ii], ys[jj]], -1)
+    if stride > 1 and len(pts) > 8:
+        key = (ii // stride) * 100003 + jj // stride  # one point per stride x stride block
+        _, first = np.unique(key, return_index=True)
+        pts = pts[first]
+    return pts
+
+
+def _fill_points(region: np.ndarray, xs: np.ndarray, ys: np.ndarray, stride: int) -> np.ndarray:
+    ii, jj = np.nonzero(region[::stride, ::stride])
+    return np.stack([xs[::stride][ii], ys[::stride][jj]], -1)
+
+
+def plane_labels(views: Views, xs: np.ndarray, ys: np.ndarray, z: float) -> np.ndarray:
+    """[V, nx, ny] mask id seen at each cell of the plane at height z (-1 where outside a view's frame)."""
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    pts = torch.tensor(np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], -1), dtype=torch.float32)
+    pix, _, inside = project_points(pts, views.to("cpu"))
+    W, H = views.size
+    col, row = pix[..., 0].long().clamp(0, W - 1), pix[..., 1].long().clamp(0, H - 1)
+    masks = views.masks.cpu()
+    lab = torch.stack([masks[v, row[v], col[v]] for v in range(views.count)])
+    lab = torch.where(inside, lab, torch.full_like(lab, -1))
+    return lab.reshape(views.count, len(xs), len(ys)).numpy()
+
+
+def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: PriorConfig) -> dict[int, Belief]:
+    """Believed solids of every instance from the input silhouettes, the board and vertical-axis symmetry.
+
+    For each height slice the region where every view sees an object and some view sees instance k
+    is the visual hull's cross-section for k (generous where k is occluded). A body of revolution is
+    tangent to the silhouette rays of every view, so its cross-section is the largest circle inside
+    that region: the vertical axis is the median centre of those circles over the slices, the radius
+    at each height the distance from the axis to the region's edge. "mirror" keeps, instead of the
+    disc, the region intersected with its reflection through the plane through the axis that faces the
+    cameras. The solid reaches down to the board (objects rest on it; their feet are often hidden).
+    """
+    if cfg.symmetry not in SYMMETRIES:
+        raise KeyError(f"unknown prior.symmetry {cfg.symmetry!r}; choose one of {SYMMETRIES}")
+    cell = cfg.grid_cell
+    xs = np.arange(workspace.lower[0] + cell / 2, workspace.upper[0], cell)
+    ys = np.arange(workspace.lower[1] + cell / 2, workspace.upper[1], cell)
+    zs = np.arange(floor_z + cfg.slice_height / 2, workspace.upper[2], cfg.slice_height)
+    ids = sorted(int(i) for i in torch.unique(views.masks).tolist() if i > 0)
+    dist: dict[int, list[np.ndarray]] = {i: [] for i in ids}
+    regions: dict[int, list[np.ndarray]] = {i: [] for i in ids}
+    for z in zs:
+        lab = plane_labels(views, xs, ys, float(z))
+        objects = (lab != 0).all(0)
+        for i in ids:
+            region = objects & (lab == i).any(0)
+            regions[i].append(region)
+            # distance to the region's edge; the workspace's edge counts as an edge too
+            dist[i].append(ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1] * cell)
+    eyes = views.cam2world[:, :3, 3].detach().cpu().numpy()
+    camera_xy = eyes[:, :2].mean(0)
+    stride = max(1, round(cfg.sample_spacing / cell))
+    beliefs: dict[int, Belief] = {}
+    for i in ids:
+        d = np.stack(dist[i])  # [Z, nx, ny]
+        best = d.reshape(len(zs), -1).max(1)
+        usable = best >= cfg.min_radius
+        if not usable.any():
+            continue
+        flat = d.reshape(len(zs), -1).argmax(1)
+        cx, cy = xs[flat // len(ys)], ys[flat % len(ys)]
+        w = best * usable
+        axis = np.array([_weighted_median(cx, w), _weighted_median(cy, w)])
+        ai = int(np.clip(np.round((axis[0] - xs[0]) / cell), 0, len(xs) - 1))
+        aj = int(np.clip(np.round((axis[1] - ys[0]) / cell), 0, len(ys) - 1))
+        radius = d[:, ai, aj]
+        solid = np.flatnonzero(radius >= cfg.min_radius)
+        if len(solid) == 0:
+            continue
+        top = solid.max()
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        towards = axis - camera_xy
+        towards /= max(np.linalg.norm(towards), 1e-9)
+        rows_per_slice = max(1, math.ceil(cfg.slice_height / cfg.sample_spacing))
+        samples, sections = [], []
+        for b in range(top + 1):  # slices below the lowest solid one take its radius: resting on the board
+            r = radius[b] if radius[b] >= cfg.min_radius else radius[solid.min()] if b < solid.min() else 0.0
+            if r <= 0:
+                continue
+            disc = (gx - axis[0]) ** 2 + (gy - axis[1]) ** 2 <= r * r
+            if cfg.symmetry == "mirror":
+                region = regions[i][b]
+                depth = (gx - axis[0]) * towards[0] + (gy - axis[1]) * towards[1]
+                mx, my = gx - 2 * depth * towards[0], gy - 2 * depth * towards[1]
+                mi = np.clip(np.round((mx - xs[0]) / cell).astype(int), 0, len(xs) - 1)
+                mj = np.clip(np.round((my - ys[0]) / cell).astype(int), 0, len(ys) - 1)
+                section = region & region[mi, mj]
+                section = section if section.any() else disc
+            else:
+                section = disc
+            sections.append((b, section))
+            ring = _boundary_points(section, xs, ys, stride)
+            for k in range(rows_per_slice):
+                zr = zs[b] - cfg.slice_height / 2 + (k + 0.5) * cfg.slice_height / rows_per_slice
+                samples.append(np.concatenate([ring, np.full((len(ring), 1), zr)], -1))
+        b_top, top_section = sections[-1]
+        cap = _fill_points(top_section, xs, ys, stride)
+        samples.append(np.concatenate([cap, np.full((len(cap), 1), zs[b_top] + cfg.slice_height / 2)], -1))
+        pts = np.concatenate(samples)
+        spacing = max(cfg.sample_spacing, cell)
+        beliefs[i] = Belief(i, pts, spacing, cfg.symmetry, axis, pts.min(0), pts.max(0), int(usable.sum()))
+    return beliefs
+
+
+def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    order = np.argsort(values)
+    c = np.cumsum(weights[order])
+    return float(values[order][np.searchsorted(c, 0.5 * c[-1])])
+
+
+class ShelfPrior:
+    """The built-in prior (see the module docstring); `loss` for the scene, `instance_loss` per instance."""
+
+    name = "builtin"
+
+    def __init__(
+        self, cfg: PriorConfig, views: Views, workspace: Workspace, backend: str, generator: torch.Generator
+    ) -> None:
+        if cfg.symmetry not in SYMMETRIES:
+            raise KeyError(f"unknown prior.symmetry {cfg.symmetry!r}; choose one of {SYMMETRIES}")
+        self.cfg, self.views, self.workspace, self.backend = cfg, views, workspace, backend
+        self.rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
+        self.beliefs: dict[int, Belief] = {}
+        self.updated_at = -1
+        self.floor_z = float(workspace.lower[2]) if cfg.floor_z is None else float(cfg.floor_z)
+
+    # -- belief -------------------------------------------------------------------------------
+    def update(self, model: GaussianModel | None = None, step: int = 0) -> None:
+        """Fit the beliefs (from the silhouettes: they do not depend on the model, so once)."""
+        self.beliefs = silhouette_beliefs(self.views, self.workspace, self.floor_z, self.cfg)
+        self.updated_at = step
+
+    def summary(self) -> dict:
+        beliefs = [b.as_dict() for b in self.beliefs.values()]
+        return {"name": self.name, "symmetry": self.cfg.symmetry, "beliefs": beliefs}
+
+    def _belief_render(self, beliefs: list[Belief], cams: NovelCameras) -> RenderOutput:
+        pts = torch.tensor(np.concatenate([b.points for b in beliefs]), dtype=torch.float32)
+        scale = torch.full((len(pts), 3), 0.6 * beliefs[0].spacing)
+        quats = torch.zeros(len(pts), 4)
+        quats[:, 3] = 1
+        return rasterize(pts, quats, scale, torch.full((len(pts),), 0.98), torch.zeros(len(pts), 3), cams.viewmats,
+                         cams.Ks, cams.width, cams.height, backend=self.backend)  # fmt: skip
+
+    def cameras_around(self, belief: Belief, count: int) -> NovelCameras:
+        """Cameras on a hemisphere around the believed solid, at a distance that fits it in view."""
+        fov = self.cfg.fov_deg
+        distance = self.cfg.camera_margin * belief.radius / math.sin(math.radians(fov) / 2)
+        return hemisphere_cameras(belief.centre, distance, count, self.cfg.resolution, fov, self.rng,
+                                  tuple(self.cfg.elevation_range_deg))  # fmt: skip
+
+    def match_terms(self, render: RenderOutput, target: RenderOutput) -> Tensor:
+        """Alpha MSE everywhere plus relative depth L1 where both are opaque."""
+        alpha_t = target.alpha.detach()
+        term = self.cfg.alpha_weight * torch.mean((render.alpha - alpha_t) ** 2)
+        both = (alpha_t > 0.5) & (render.alpha.detach() > 0.5)
+        if both.any():
+            rel = (render.depth[both] - target.depth.detach()[both]).abs() / target.depth.detach()[both]
+            term = term + self.cfg.depth_weight * rel.mean()
+        return term
+
+    # -- losses -------------------------------------------------------------------------------
+    def free_space_and_support(self, model: GaussianModel) -> Tensor:
+        """Opacity of Gaussians whose centre an input view sees as background, below the board or outside the walls."""
+        means, opac = model.means, model.opacities
+        pix, _, inside = project_points(means.detach(), self.views)
+        W, H = self.views.size
+        col, row = pix[..., 0].long().clamp(0, W - 1), pix[..., 1].long().clamp(0, H - 1)
+        background = torch.stack([(self.views.masks[v, row[v], col[v]] == 0) & inside[v]
+                                  for v in range(self.views.count)]).any(0)  # fmt: skip
+        lower = torch.tensor(self.workspace.lower, dtype=means.dtype, device=means.device)
+        upper = torch.tensor(self.workspace.upper, dtype=means.dtype, device=means.device)
+        lower = torch.cat([lower[:2], lower.new_tensor([self.floor_z])])
+        outside = (torch.relu(lower - means) + torch.relu(means - upper)).sum(-1) / self.cfg.length_unit
+        free = (opac * background.float()).mean()
+        support = (opac.detach() * outside).mean()
+        return self.cfg.free_space_weight * free + self.cfg.support_weight * support
+
+    def prepare(self, model: GaussianModel, step: int) -> None:
+        """Fit the beliefs on first use."""
+        if self.updated_at < 0:
+            self.update(model, step)
+
+    def loss(self, model: GaussianModel, render, step: int) -> Tensor:
+        """Scene level (coarse and refinement stages): belief views of random instances + free space."""
+        zero = model.means.sum() * 0.0
+        if step < self.cfg.start:
+            return zero
+        self.prepare(model, step)
+        total = zero + self.free_space_and_support(model)
+        if not self.beliefs:
+            return total
+        ids = list(self.beliefs)
+        all_beliefs = list(self.beliefs.values())
+        for _ in range(self.cfg.views):
+            belief = self.beliefs[ids[self.rng.integers(len(ids))]]
+            cams = self.cameras_around(belief, 1)
+            out = render(model, cams.viewmats, cams.Ks, cams.width, cams.height, self.backend, features=False)
+            total = total + self.match_terms(out, self._belief_render(all_beliefs, cams)) / self.cfg.views
+        return total
+
+    def instance_loss(self, render_instance, instance_id: int, label: str, step: int) -> Tensor | None:
+        """Instance level (refinement): the instance alone against its own belief from cameras around it.
+
+        render_instance(viewmats, Ks, width, height) renders that instance's Gaussians only.
+        """
+        belief = self.beliefs.get(instance_id)
+        if belief is None:
+            return None
+        cams = self.cameras_around(belief, self.cfg.views)
+        out = render_instance(cams.viewmats, cams.Ks, cams.width, cams.height)
+        return self.match_terms(out, self._belief_render([belief], cams))

@@ -1,0 +1,197 @@
+"""The instance-wise refinement stage (Section 3.2, Appendix C).
+
+After the coarse stage and the feature segmentation, only Gaussians assigned to an instance are
+kept, and each instance is refined against the input views on its own:
+- instance render loss: instance k rendered alone must reproduce the input pixels of the mask
+  matched to k (masks matched across views by the segmentation's bipartite matching) and be
+  transparent over the background; pixels of other objects are left out, since what lies behind
+  an occluder is unknown;
+- the scene render loss (all instances together) and the scene-level prior (Zero123 or built-in);
+- an instance-level prior (text SDS or the built-in belief) with weight 0.1 for the first 100
+  iterations, then 0.01;
+- DBSCAN on each instance's Gaussian centres every 500 iterations, keeping the largest cluster.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from sklearn.cluster import DBSCAN
+from tqdm import tqdm
+
+from recon.coarse import ReconDiverged, make_optimizer, render_model
+from recon.config import ReconConfig, RefineConfig
+from recon.gaussians import GaussianModel
+from recon.guidance import Guidance, NoGuidance
+from recon.losses import mask_loss, render_loss
+from recon.rasterize import rasterize
+from recon.segment import Segmentation
+from recon.strategy import _edit_params
+from recon.views import Views
+
+UNKNOWN = -2  # pixels of objects not matched to any instance
+BACKGROUND = -1
+
+
+def largest_cluster(points: np.ndarray, eps: float, min_samples: int = 1) -> np.ndarray:
+    """Bool [N]: the points of the largest DBSCAN cluster (noise, label -1, is never kept)."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=bool)
+    labels = DBSCAN(eps=eps, min_samples=min_samples).fit(points).labels_
+    valid = labels[labels >= 0]
+    if len(valid) == 0:
+        return np.zeros(len(points), dtype=bool)
+    return labels == np.bincount(valid).argmax()
+
+
+def instance_index_images(views: Views, seg: Segmentation) -> torch.Tensor:
+    """[V,H,W] long: per pixel the index (into seg.instance_ids) of its matched instance, -1 background, -2 unknown."""
+    out = torch.full_like(views.masks, UNKNOWN)
+    out[views.masks == 0] = BACKGROUND
+    for v in range(views.count):
+        mapping = seg.matching[v] if v < len(seg.matching) else {}
+        for mask_id, inst_id in mapping.items():
+            if inst_id in seg.instance_ids:
+                out[v][views.masks[v] == mask_id] = seg.instance_ids.index(inst_id)
+    return out
+
+
+def instance_weight(cfg: RefineConfig, step: int) -> float:
+    early = step < cfg.instance_guidance_switch
+    return cfg.instance_guidance_weight_start if early else cfg.instance_guidance_weight_end
+
+
+def _render_index(model: GaussianModel, index: torch.Tensor, viewmats, Ks, width, height, backend, background=None):
+    """Render the Gaussians at `index` with gradients to the full model's parameters."""
+    m = model
+    return rasterize(m.means[index], m.quats[index], m.scales[index], m.opacities[index], m.colors[index],
+                     viewmats, Ks, width, height, background=background, backend=backend)  # fmt: skip
+
+
+@dataclass
+class RefineResult:
+    history: list[dict] = field(default_factory=list)
+    outlier_removal: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def train_refine(
+    model: GaussianModel,
+    seg: Segmentation,
+    views: Views,
+    config: ReconConfig,
+    guidance: Guidance | None = None,
+    instance_guidance=None,
+    generator: torch.Generator | None = None,
+    progress: bool = True,
+    step_offset: int = 0,
+) -> tuple[GaussianModel, torch.Tensor, RefineResult]:
+    """Refine the segmented instances; returns the model (assigned Gaussians only), its instance index [N], history.
+
+    step_offset: the priors see iteration step_offset + step (their schedules span both stages).
+    """
+    cfg = config.refine
+    guidance = guidance or NoGuidance()
+    generator = generator or torch.Generator().manual_seed(config.seed)
+    keep = seg.assignment >= 0
+    model = model.subset(keep.cpu()).to(views.rgb.device)
+    for p in model.parameters():
+        p.requires_grad_(True)
+    instance = seg.assignment[keep].to(views.rgb.device).clone()
+    optimizer = make_optimizer(model, config)
+    for group in optimizer.param_groups:
+        group["lr"] *= cfg.lr_scale
+    index_images = instance_index_images(views, seg)
+    W, H = views.size
+    viewmats, Ks = views.viewmats, views.K
+    object_mask = (views.masks > 0).float()[..., None]
+    result = RefineResult()
+    start = time.perf_counter()
+    K = len(seg.instance_ids)
+
+    def remove_outliers(step: int) -> None:
+        nonlocal instance
+        keep_all = torch.ones(len(model), dtype=torch.bool)
+        record = {"step": step, "removed": {}}
+        for k in range(K):
+            idx = torch.nonzero(instance == k).flatten().cpu()
+            if len(idx) == 0:
+                continue
+            kept = largest_cluster(model.means.detach()[idx].cpu().numpy(), cfg.dbscan_eps, cfg.dbscan_min_samples)
+            keep_all[idx[~torch.from_numpy(kept)]] = False
+            record["removed"][seg.instance_ids[k]] = int((~kept).sum())
+        if not keep_all.all():
+            _edit_params(model, optimizer, keep_all.to(model.means.device), {})
+            instance = instance[keep_all.to(instance.device)]
+        result.outlier_removal.append(record)
+
+    bar = tqdm(range(cfg.iterations), desc="refine", disable=not progress, leave=False)
+    for step in bar:
+        if step > 0 and step % cfg.dbscan_every == 0:
+            remove_outliers(step)
+        if cfg.background == "random":
+            background = torch.rand(3, generator=generator).to(views.rgb.device)
+        else:
+            background = torch.full((3,), 1.0 if cfg.background == "white" else 0.0, device=views.rgb.device)
+        target = views.rgb * object_mask + background * (1 - object_mask)
+        out = render_model(model, viewmats, Ks, W, H, config.backend, background, features=False)
+        terms = {
+            "render": cfg.render_weight * render_loss(out.rgb, target),
+            "mask": cfg.mask_weight * mask_loss(out.alpha, views.masks),
+        }
+        inst_terms = []
+        inst_prior = []
+        use_instance_prior = instance_guidance is not None and not isinstance(instance_guidance, NoGuidance)
+        if use_instance_prior and hasattr(instance_guidance, "prepare"):
+            instance_guidance.prepare(model, step_offset + step)
+        for k in range(K):
+            idx = torch.nonzero(instance == k).flatten()
+            if len(idx) == 0:
+                continue
+            own = index_images == k
+            valid = own | (index_images == BACKGROUND)  # other objects' pixels: unknown behind them
+            if own.any():
+                out_k = _render_index(model, idx, viewmats, Ks, W, H, config.backend, background)
+                target_k = torch.where(own[..., None], views.rgb, background.expand_as(views.rgb))
+                err = ((out_k.rgb - target_k) ** 2).mean(-1) + (out_k.alpha - own.float()) ** 2
+                inst_terms.append(err[valid].mean())
+            if use_instance_prior:
+
+                def render_instance(vm, ks, w, h, _idx=idx):
+                    return _render_index(model, _idx, vm, ks, w, h, config.backend)
+
+                inst_id = seg.instance_ids[k]
+                term = instance_guidance.instance_loss(
+                    render_instance, inst_id, seg.labels[inst_id], step_offset + step
+                )
+                if term is not None:
+                    inst_prior.append(term)
+        if inst_terms:
+            terms["instance_render"] = cfg.instance_render_weight * torch.stack(inst_terms).mean()
+        if inst_prior:
+            terms["instance_guidance"] = instance_weight(cfg, step) * torch.stack(inst_prior).sum()
+        if not isinstance(guidance, NoGuidance):
+            terms["guidance"] = cfg.guidance_weight * guidance.loss(model, render_model, step_offset + step)
+        loss = sum(terms.values())
+        if not torch.isfinite(loss):
+            bad = [k for k, v in terms.items() if not torch.isfinite(v)]
+            raise ReconDiverged(f"refinement stage diverged at iteration {step}: non-finite {', '.join(bad)} loss")
+        loss.backward()
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        with torch.no_grad():
+            model.params["quats"].data = torch.nn.functional.normalize(model.params["quats"].data, dim=-1)
+        if step % 10 == 0 or step == cfg.iterations - 1:
+            mse = torch.nn.functional.mse_loss(out.rgb.detach(), target).item()
+            record = {"step": step, "n": len(model), "psnr": -10 * math.log10(max(mse, 1e-10))}
+            record.update({k: float(v.detach()) for k, v in terms.items()})
+            result.history.append(record)
+            bar.set_postfix(n=len(model), psnr=f"{record['psnr']:.1f}")
+    if cfg.iterations > 0:
+        remove_outliers(cfg.iterations)
+    result.seconds = time.perf_counter() - start
+    return model, instance, result
