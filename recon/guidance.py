@@ -76,7 +76,7 @@ class Guidance(Protocol):
     """A prior on unseen views: `loss(model, render, step)` -> scalar (0 when it has nothing to say).
 
     A prior that also acts per instance in the refinement stage has
-    `instance_loss(render_instance, instance_id, label, step) -> Tensor | None`, and optionally
+    `instance_loss(render_instance, means, instance_id, label, step) -> Tensor | None`, and optionally
     `prepare(model, step)`, called once per refinement iteration before the instance losses.
     """
 
@@ -120,4 +120,4 @@ def make_guidance(name: str, config=None, views=None, workspace=None, generator=
         return Zero123Guidance.from_config(config.diffusion, views, workspace, config.backend, generator)
     from recon.priors.text import TextGuidance
 
-    return TextGuidance.from_config(config.diffusion, config.backend, generator)
+    return TextGuidance.from_config(config.diffusion, config.backend, generator, views.rgb.device)

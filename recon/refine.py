@@ -161,12 +161,12 @@ def train_refine(
                 inst_terms.append(err[valid].mean())
             if use_instance_prior:
 
-                def render_instance(vm, ks, w, h, _idx=idx):
-                    return _render_index(model, _idx, vm, ks, w, h, config.backend)
+                def render_instance(vm, ks, w, h, bg=None, _idx=idx):
+                    return _render_index(model, _idx, vm, ks, w, h, config.backend, bg)
 
                 inst_id = seg.instance_ids[k]
                 term = instance_guidance.instance_loss(
-                    render_instance, inst_id, seg.labels[inst_id], step_offset + step
+                    render_instance, model.means[idx], inst_id, seg.labels[inst_id], step_offset + step
                 )
                 if term is not None:
                     inst_prior.append(term)

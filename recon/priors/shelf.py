@@ -274,10 +274,10 @@ class ShelfPrior:
             total = total + self.match_terms(out, self._belief_render(all_beliefs, cams)) / self.cfg.views
         return total
 
-    def instance_loss(self, render_instance, instance_id: int, label: str, step: int) -> Tensor | None:
+    def instance_loss(self, render_instance, means: Tensor, instance_id: int, label: str, step: int) -> Tensor | None:
         """Instance level (refinement): the instance alone against its own belief from cameras around it.
 
-        render_instance(viewmats, Ks, width, height) renders that instance's Gaussians only.
+        render_instance(viewmats, Ks, width, height, background=None) renders that instance's Gaussians only.
         """
         belief = self.beliefs.get(instance_id)
         if belief is None:

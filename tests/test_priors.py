@@ -1,0 +1,281 @@
+"""Priors: Zero123 and text SDS from tiny local diffusers folders, the intrinsics crop, the built-in
+shelf prior on a symmetric object, DBSCAN outlier removal and the refinement stage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from recon import load_preset, reconstruct
+from recon.config import DiffusionConfig
+from recon.guidance import look_at_viewmat
+from recon.synthetic import SHELF_WORKSPACE, Primitive, camera_intrinsics, front_views, render_primitives
+from recon.views import Workspace, make_views
+
+pytest.importorskip("diffusers")
+pytest.importorskip("transformers")
+
+LABELS = {1: "sphere", 2: "box", 3: "cylinder"}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small models on 2 cores stall for seconds per step with default OpenMP settings."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    from tiny_diffusion import build_text_sd, build_zero123
+
+    root = tmp_path_factory.mktemp("weights")
+    return {"zero123": build_zero123(root / "zero123"), "sd": build_text_sd(root / "sd"),
+            "cc": build_zero123(root / "zero123_cc", projection_name="cc_projection")}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def views():
+    from recon.synthetic import demo_primitives
+
+    scene = front_views(demo_primitives(), size=64)
+    v, _ = make_views({k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}, LABELS)
+    return v
+
+
+def _check_sds(result, latents_fn, image, expected_eps_hat):
+    """dL/dimage == VJP of the encoder with w(t) (eps_hat - eps) / B, and eps_hat as recomputed."""
+    assert torch.isfinite(image.grad).all() and image.grad.abs().sum() > 0
+    torch.testing.assert_close(result.eps_hat, expected_eps_hat, rtol=1e-4, atol=1e-5)
+    grad = result.weight * (expected_eps_hat - result.noise)
+    torch.testing.assert_close(result.grad, grad, rtol=1e-4, atol=1e-5)
+    x = image.detach().clone().requires_grad_(True)
+    (vjp,) = torch.autograd.grad(latents_fn(x), x, grad_outputs=grad / x.shape[0])
+    torch.testing.assert_close(image.grad, vjp, rtol=1e-3, atol=1e-4 * float(vjp.abs().max()))
+
+
+def test_zero123_sds_gradient_is_the_weighted_noise_residual_through_the_encoder(weights, views):
+    from recon.priors.zero123 import Zero123Guidance, camera_embedding, reference_weights
+
+    cfg = DiffusionConfig(resolution=32)
+    g = Zero123Guidance.load(weights["zero123"], views, Workspace.from_any(SHELF_WORKSPACE), cfg, "torch",
+                             torch.Generator().manual_seed(0))  # fmt: skip
+    assert len(g.references) == 2 and g.references[0].latent.shape == (1, 4, 16, 16)
+    _, _, novel, direction = g.novel_camera()
+    image = torch.rand(1, 3, 32, 32, generator=torch.Generator().manual_seed(1)).requires_grad_(True)
+    noise = torch.randn(1, 4, 16, 16, generator=torch.Generator().manual_seed(2))
+    result, latents = g.sds_image(image, novel, direction, step=250, noise=noise)
+    result.loss.backward()
+    assert result.t < 979  # the schedule has moved on from t_max by call 250
+    # eps_hat recomputed from the documented recipe: both references, CFG 3 by zeroing both conditions
+    d = g.diffusion
+    z_t = d.alphas_cumprod[result.t].sqrt() * latents.detach() + (1 - d.alphas_cumprod[result.t]).sqrt() * noise
+    w = reference_weights(direction, np.stack([r.direction for r in g.references]))
+    assert np.isclose(np.linalg.norm(w), 1.0)
+    total = torch.zeros_like(noise)
+    for w_j, ref in zip(w, g.references, strict=True):
+        T = camera_embedding(novel, ref.camera, "zero123")[None]
+        token = g.projection(torch.cat([ref.embedding, T], -1))[:, None]
+        ts = torch.tensor([result.t])
+        with torch.no_grad():
+            cond = d.unet(torch.cat([z_t, ref.latent], 1), ts, encoder_hidden_states=token).sample
+            uncond = d.unet(torch.cat([z_t, torch.zeros_like(ref.latent)], 1), ts,
+                            encoder_hidden_states=torch.zeros_like(token)).sample  # fmt: skip
+        total += float(w_j) * (uncond + 3.0 * (cond - uncond))
+    # the summed gradient is sum_j w_j w(t) (eps_hat_j - eps): compare per unit of reference weight
+    result.eps_hat, result.grad = total / w.sum(), result.grad / w.sum()
+    image.grad /= w.sum()
+    _check_sds(result, d.encode, image, total / w.sum())
+
+
+def test_stable_zero123_camera_puts_the_reference_polar_fourth():
+    from recon.priors.zero123 import camera_embedding
+
+    novel, ref = (1.0, 0.5, 2.0), (1.2, 0.1, 1.5)
+    plain, stable = camera_embedding(novel, ref, "zero123"), camera_embedding(novel, ref, "stable")
+    torch.testing.assert_close(plain, torch.tensor([-0.2, np.sin(0.4), np.cos(0.4), 0.5], dtype=torch.float32))
+    assert stable[3].item() == pytest.approx(1.2) and torch.equal(plain[:3], stable[:3])
+    with pytest.raises(ValueError, match="zero123_variant"):
+        camera_embedding(novel, ref, "xl")
+
+
+def test_community_cc_projection_folder_loads_the_same(weights, views):
+    from recon.priors.zero123 import Zero123Guidance
+
+    g = Zero123Guidance.load(weights["cc"], views, Workspace.from_any(SHELF_WORKSPACE), DiffusionConfig(resolution=32),
+                             "torch", torch.Generator().manual_seed(0))  # fmt: skip
+    assert g.projection.proj.in_features == 20 and g.projection.proj.out_features == 16
+
+
+def test_text_sds_gradient_and_offline_tokenizer(weights):
+    from recon.priors.text import TextGuidance
+
+    g = TextGuidance.load(weights["sd"], DiffusionConfig(resolution=32), "torch", torch.Generator().manual_seed(0))
+    assert g.tokenizer.model_max_length == 16  # capped at the text model's position embeddings
+    assert g.prompt("mug") == "an image of a single mug"
+    image = torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(3)).requires_grad_(True)
+    noise = torch.randn(2, 4, 16, 16, generator=torch.Generator().manual_seed(4))
+    result, latents = g.sds_image(image, "mug", step=0, noise=noise)
+    result.loss.backward()
+    d = g.diffusion
+    z_t = d.alphas_cumprod[result.t].sqrt() * latents.detach() + (1 - d.alphas_cumprod[result.t]).sqrt() * noise
+    tok = g.tokenizer(["an image of a single mug", ""], padding="max_length", max_length=16, return_tensors="pt")
+    with torch.no_grad():
+        hidden = g.text_encoder(input_ids=tok.input_ids).last_hidden_state
+        ts = torch.tensor([result.t] * 2)
+        cond = d.unet(z_t, ts, encoder_hidden_states=hidden[:1].expand(2, -1, -1)).sample
+        uncond = d.unet(z_t, ts, encoder_hidden_states=hidden[1:].expand(2, -1, -1)).sample
+    _check_sds(result, d.encode, image, uncond + 10.0 * (cond - uncond))
+
+
+def test_presets_that_need_weights_name_the_missing_folder(views, tmp_path, monkeypatch):
+    from recon.priors.sds import MissingWeightsError
+
+    monkeypatch.delenv("DREAMGRASP_ZERO123", raising=False)
+    scene = {"rgb": views.rgb.numpy(), "masks": views.masks.numpy(), "K": views.K.numpy(),
+             "cam2world": views.cam2world.numpy()}  # fmt: skip
+    with pytest.raises(MissingWeightsError, match=r"diffusion.zero123_path.*\$DREAMGRASP_ZERO123(.|\n)*unet/"):
+        reconstruct(scene, LABELS, SHELF_WORKSPACE, "dreamgrasp_fast", progress=False)
+    (tmp_path / "unet").mkdir()
+    (tmp_path / "model_index.json").write_text("{}")
+    with pytest.raises(MissingWeightsError, match="lacks vae/, image_encoder/"):
+        reconstruct(scene, LABELS, SHELF_WORKSPACE, load_preset("zero123star_fast", {"diffusion": {
+            "zero123_path": str(tmp_path)}}), progress=False)  # fmt: skip
+
+
+def test_dreamgrasp_preset_runs_end_to_end_on_tiny_weights(weights, views):
+    """Zero123 in both stages and text SDS per instance, through `reconstruct`, with the real loaders."""
+    scene = {"rgb": views.rgb.numpy(), "masks": views.masks.numpy(), "K": views.K.numpy(),
+             "cam2world": views.cam2world.numpy()}  # fmt: skip
+    config = load_preset("dreamgrasp_fast", {
+        "resolution": 64, "model": {"num_gaussians": 600}, "coarse": {"iterations": 4, "feature_losses_start": 2},
+        "refine": {"iterations": 3, "dbscan_every": 2},
+        "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},  # 4 iterations train no features
+        "diffusion": {"zero123_path": str(weights["zero123"]), "text_path": str(weights["sd"]), "resolution": 32},
+    })  # fmt: skip
+    result = reconstruct(scene, LABELS, SHELF_WORKSPACE, config, progress=False)
+    summary = result.summary()
+    assert summary["guidance"] == "zero123" and summary["instance_guidance"] == "text"
+    assert {"guidance", "instance_render"} <= set(summary["refine_history"][-1])
+    assert np.isfinite(summary["refine_history"][-1]["guidance"])
+    assert summary["priors"]["scene"]["variant"] == "zero123"
+    assert summary["priors"]["instance"]["prompts"]["1"] == "an image of a single sphere"
+
+
+# -- the intrinsics crop ------------------------------------------------------------------------------
+def test_crop_to_zero123_camera_maps_pixels_to_the_same_rays():
+    from recon.priors.zero123 import crop_to_intrinsics, zero123_intrinsics
+
+    W, H = 160, 120
+    K = np.array([[110.0, 0, 83.0], [0, 112.0, 58.0], [0, 0, 1]])
+    u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    coords = torch.tensor(np.stack([u, v]), dtype=torch.float32)  # each pixel holds its own coordinates
+    size = 48
+    K_new = zero123_intrinsics(size, 20.0)
+    for centre in (None, (95.0, 40.0)):
+        cropped = crop_to_intrinsics(coords, K, K_new, size, centre)
+        cx, cy = (K[0, 2], K[1, 2]) if centre is None else centre
+        for i, j in ((0, 0), (10, 37), (47, 47), (24, 24)):
+            # the ray through the new camera's pixel centre (j, i), seen by the real camera
+            x = (j + 0.5 - K_new[0, 2]) / K_new[0, 0]
+            y = (i + 0.5 - K_new[1, 2]) / K_new[1, 1]
+            expected = (K[0, 0] * x + cx, K[1, 1] * y + cy)
+            assert cropped[0, i, j].item() == pytest.approx(expected[0], abs=1e-3)
+            assert cropped[1, i, j].item() == pytest.approx(expected[1], abs=1e-3)
+    # the same pose with both intrinsics: a 3D point lands on corresponding pixels
+    point = np.array([0.03, -0.02, 0.6])
+    p_real, p_new = K @ point / point[2], K_new @ point / point[2]
+    cropped = crop_to_intrinsics(coords, K, K_new, size)
+    j, i = int(p_new[0]), int(p_new[1])
+    assert abs(cropped[0, i, j].item() - p_real[0]) < K[0, 0] / K_new[0, 0]  # within one new pixel
+    assert abs(cropped[1, i, j].item() - p_real[1]) < K[1, 1] / K_new[1, 1]
+
+
+# -- the built-in shelf prior ----------------------------------------------------------------------
+def _back_depth_accuracy(model, prims) -> float:
+    """Fraction of object pixels, seen from behind and the sides, within 5 % of the true depth."""
+    from recon.coarse import render_model
+
+    K = camera_intrinsics(64, 50.0)
+    target = np.array([0.66, 0.0, 0.22])
+    scores = []
+    for eye in (np.array([1.2, 0.0, 0.40]), np.array([0.66, 0.5, 0.3]), np.array([0.66, -0.5, 0.3])):
+        vm = look_at_viewmat(eye, target)
+        _, ids, depth = render_primitives(prims, K, np.linalg.inv(vm), 64, 64)
+        with torch.no_grad():
+            out = render_model(model, torch.tensor(vm[None], dtype=torch.float32),
+                               torch.tensor(K[None], dtype=torch.float32), 64, 64, "auto", features=False)  # fmt: skip
+        d = torch.where(out.alpha[0] > 0.5, out.depth[0], torch.zeros(64, 64)).numpy()
+        gt = np.where(ids > 0, depth, 0.0)
+        ok = (gt > 0) & (d > 0) & (np.abs(d - gt) < 0.05 * np.maximum(gt, 1e-6))
+        scores.append(ok.sum() / ((gt > 0) | (d > 0)).sum())
+    return float(np.mean(scores))
+
+
+def test_builtin_prior_brings_the_unseen_back_of_a_symmetric_object_closer_to_the_truth():
+    """A cylinder seen from the front only: without a prior its back is the visual hull's long wedge."""
+    prims = [Primitive("cylinder", (0.66, 0.0, 0.215), (0.035, 0.055), (0.2, 0.4, 0.85))]
+    scene = front_views(prims, size=96)
+    inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
+    small = {"resolution": 96, "model": {"num_gaussians": 3000}, "coarse": {"iterations": 120},
+             "strategy": {"refine_start": 30, "refine_stop": 90, "refine_every": 30}}  # fmt: skip
+    plain = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("cgc_fast", small), progress=False)
+    prior = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("zero123star_builtin_fast", small),
+                        progress=False)  # fmt: skip
+    a_plain, a_prior = _back_depth_accuracy(plain.model, prims), _back_depth_accuracy(prior.model, prims)
+    assert prior.guidance == "builtin" and prior.priors["scene"]["beliefs"][0]["kind"] == "rotational"
+    belief = prior.priors["scene"]["beliefs"][0]
+    assert np.allclose(belief["axis_xy"], [0.66, 0.0], atol=0.012)  # the axis is found from the silhouettes
+    assert a_prior > a_plain + 0.15, (a_plain, a_prior)
+
+
+def test_belief_of_a_cylinder_matches_its_radius_and_rests_on_the_board():
+    from recon.config import PriorConfig
+    from recon.priors.shelf import silhouette_beliefs
+
+    prims = [Primitive("cylinder", (0.70, 0.05, 0.21), (0.03, 0.05), (0.8, 0.2, 0.2))]
+    scene = front_views(prims, size=128)
+    v, _ = make_views({k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}, {1: "can"})
+    (belief,) = silhouette_beliefs(v, Workspace.from_any(SHELF_WORKSPACE), 0.16, PriorConfig()).values()
+    radial = np.hypot(belief.points[:, 0] - belief.axis_xy[0], belief.points[:, 1] - belief.axis_xy[1])
+    side = belief.points[:, 2] < belief.upper[2] - 0.01
+    assert np.median(radial[side]) == pytest.approx(0.03, abs=0.004)
+    assert belief.lower[2] == pytest.approx(0.16, abs=0.006) and belief.upper[2] == pytest.approx(0.26, abs=0.012)
+
+
+# -- DBSCAN and refinement ---------------------------------------------------------------------------
+def test_dbscan_keeps_the_object_and_drops_a_detached_cluster():
+    from recon.refine import largest_cluster
+
+    rng = np.random.default_rng(0)
+    body = rng.normal([0.7, 0.0, 0.22], 0.015, (400, 3))
+    stray = rng.normal([0.7, 0.2, 0.3], 0.005, (40, 3))
+    keep = largest_cluster(np.concatenate([body, stray]), eps=0.04)
+    assert keep[:400].all() and not keep[400:].any()
+
+
+def test_refinement_removes_a_planted_cluster_and_keeps_instances(views):
+    from recon.gaussians import GaussianModel
+    from recon.refine import train_refine
+    from recon.segment import Segmentation
+
+    config = load_preset("dreamgrasp_builtin_fast", {"refine": {"iterations": 4, "dbscan_every": 2}})
+    rng = torch.Generator().manual_seed(0)
+    body = torch.tensor([0.70, 0.09, 0.205]) + 0.012 * torch.randn(300, 3, generator=rng)
+    stray = torch.tensor([0.62, -0.2, 0.35]) + 0.004 * torch.randn(20, 3, generator=rng)
+    means = torch.cat([body, stray])
+    n = len(means)
+    quats = torch.zeros(n, 4)
+    quats[:, 3] = 1
+    model = GaussianModel(means, torch.full((n, 3), -5.0), quats, torch.zeros(n), torch.zeros(n, 3),
+                          torch.randn(n, 4, generator=rng))  # fmt: skip
+    seg = Segmentation([1], {1: "sphere"}, torch.ones(1, 4) / 2, torch.zeros(n, dtype=torch.long),
+                       [{1: 1}, {1: 1}], [[], []])  # fmt: skip
+    refined, instance, result = train_refine(model, seg, views, config, progress=False)
+    kept = refined.means.detach()
+    assert len(kept) == 300 and (torch.linalg.norm(kept - torch.tensor([0.62, -0.2, 0.35]), dim=1) > 0.05).all()
+    assert result.outlier_removal[0]["removed"][1] == 20 and (instance == 0).all()
+    assert "instance_render" in result.history[-1]
