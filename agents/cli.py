@@ -1,6 +1,7 @@
 """The `dreamgrasp` command line.
 
-`dreamgrasp demo` runs one seeded episode of each env with the oracle agent and saves the views
+`dreamgrasp demo` runs one seeded episode of each env with the DreamGrasp agent (built-in prior, CPU-fast
+preset: no weights, no GPU) and saves the views
 (grasps drawn), third-person frames and a JSON log; `rollout` runs one episode; `eval` runs many
 seeded episodes on a backend (serial, process, ray) and writes CSV rows, a summary and a plot.
 """
@@ -187,7 +188,8 @@ def _capture(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dreamgrasp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="one seeded episode of each env with the oracle agent, pictures and a summary")
+    demo = sub.add_parser("demo", help="one seeded episode of each env with the DreamGrasp agent, pictures, a summary")
+    demo.add_argument("--agent", default="dreamgrasp", help="oracle, cgc, zero123star, dreamgrasp or recon:<preset>")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--seed", type=int, default=2)  # a declutter scene the oracle clears (see README)
     demo.add_argument("--objects", type=int, default=4)
@@ -252,11 +254,15 @@ def main(argv: list[str] | None = None) -> int:
         return _capture(args)
     if args.command == "demo":
         import dreamgrasp_env
-        from agents.rollout import EpisodeSpec, run_episode
+        from agents.rollout import EpisodeSpec, check_agent_name, run_episode
 
+        try:
+            check_agent_name(args.agent)
+        except ValueError as error:
+            raise SystemExit(str(error)) from None
         for env_id in dreamgrasp_env.ENV_IDS:
             out = args.out / env_id.split("/")[1]
-            row = run_episode(EpisodeSpec(env_id, "oracle", args.objects, args.seed), out, args.image_size)
+            row = run_episode(EpisodeSpec(env_id, args.agent, args.objects, args.seed), out, args.image_size)
             print(
                 f"{env_id}: success={row['success']} steps={row['steps']} reason={row['reason'] or '-'} "
                 f"planning {row['planning_s']:.1f} s, execution {row['execution_s']:.1f} s"

@@ -18,7 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-AGENTS = ("oracle", "cgc")  # and "recon:<preset>" for any preset in configs/recon/
+# Command-line agent -> recon preset ("recon:<preset>" names any preset in configs/recon/). The
+# Zero123* and DreamGrasp agents use the built-in prior and the CPU-fast presets: no weights needed.
+AGENT_PRESETS = {"cgc": "cgc", "zero123star": "zero123star_builtin_fast", "dreamgrasp": "dreamgrasp_builtin_fast"}
+AGENTS = ("oracle", *AGENT_PRESETS)
 ROW_FIELDS = [
     "env",
     "agent",
@@ -55,22 +58,37 @@ def make_perception(name: str, env):
     check_agent_name(name)
     if name == "oracle":
         return OraclePerception(env)
-    return ReconPerception("cgc" if name == "cgc" else name[6:])
+    return ReconPerception(preset_of(name))
+
+
+def preset_of(name: str) -> str:
+    """The recon preset behind a reconstruction-based agent name."""
+    return AGENT_PRESETS.get(name, name[6:] if name.startswith("recon:") else name)
+
+
+def checks_target_vs_obstacles(name: str) -> bool:
+    """The paper's setting: the oracle and methods with the refinement stage check the carried target
+    against the other objects; the baselines (no refinement, noisy instances) do not."""
+    if name == "oracle":
+        return True
+    from recon.config import load_preset
+
+    return load_preset(preset_of(name)).refine.iterations > 0
 
 
 def make_agent(name: str, env, seed: int):
     """An agent by command-line name, for the env's task.
 
-    Reconstruction-based agents plan without target-vs-obstacle checks (the paper's setting for its
-    baselines: their noisy instances collide falsely); the oracle checks them. The setting is in the
-    agent's `config` and in every decision log.
+    Baselines without a refinement stage plan without target-vs-obstacle checks (the paper's setting:
+    their noisy instances collide falsely); the oracle and DreamGrasp check them. The setting is in
+    the agent's `config` and in every decision log.
     """
     from agents.planners.common import PlannerConfig
     from agents.planners.declutter import DeclutterAgent
     from agents.planners.retrieval import RetrievalAgent, RetrievalConfig
 
     perception = make_perception(name, env)
-    checks = name == "oracle"
+    checks = checks_target_vs_obstacles(name)
     task = env.unwrapped.task_name
     if task == "declutter":
         return DeclutterAgent(perception, PlannerConfig(check_target_vs_obstacles=checks), seed=seed)
