@@ -1,6 +1,6 @@
 """Time per reconstruction stage on a 4-object two-view shelf scene from the env.
 
-    python benchmarks/recon_time.py [--preset cgc_fast] [--seed 2] [--objects 4]
+    python benchmarks/recon_time.py [--preset cgc_fast dreamgrasp_builtin_fast] [--seed 2] [--objects 4]
 
 Prints a table (seconds per stage, ms per coarse iteration, Gaussians, instance IoU at the input
 views) and writes runs/bench/recon_time.{md,json} plus the reconstruction under runs/bench/recon/.
@@ -26,7 +26,7 @@ from recon.pipeline import reconstruct, render_instance_masks  # noqa: E402
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--preset", default="cgc_fast")
+    ap.add_argument("--preset", nargs="+", default=["cgc_fast", "dreamgrasp_builtin_fast"])
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--objects", type=int, default=4)
     args = ap.parse_args()
@@ -35,7 +35,12 @@ def main() -> None:
     env.close()
     lower, upper = np.asarray(info["shelf"]["interior_bounds"])
     views = {"rgb": obs["rgb"], "masks": obs["masks"], "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
-    result = reconstruct(views, info["labels"], {"lower": lower, "upper": upper}, args.preset)
+    for preset in args.preset:
+        time_preset(preset, views, info["labels"], lower, upper, args.seed)
+
+
+def time_preset(preset: str, views: dict, labels: dict, lower, upper, seed: int) -> None:
+    result = reconstruct(views, labels, {"lower": lower, "upper": upper}, preset)
     v = result.views
     W, H = v.size
     ids = render_instance_masks(result.instances, v.K, v.viewmats, W, H, result.backend).numpy()
@@ -47,13 +52,19 @@ def main() -> None:
     iters = result.config.coarse.iterations
     rows = [
         ("init (visual hull)", t["init"]), ("coarse stage", t["coarse"]), ("segmentation", t["segment"]),
+        ("refinement stage", t.get("refine", 0.0)),
         ("instance TSDF export", t["export_instances"]), ("scene TSDF export", t["export_scene"]),
         ("total", t["total"]),
     ]  # fmt: skip
-    lines = [f"preset {args.preset}: {iters} iterations at {W}x{H}, backend {result.backend}, "
-             f"{len(result.model)} Gaussians at the end", "", "| stage | s |", "|---|---|"]  # fmt: skip
+    refine_iters = result.config.refine.iterations
+    lines = [f"preset {preset}: {iters} + {refine_iters} iterations at {W}x{H}, backend {result.backend}, "
+             f"priors {result.guidance} / {result.instance_guidance}, {len(result.model)} Gaussians at the end",
+             "", "| stage | s |", "|---|---|"]  # fmt: skip
     lines += [f"| {name} | {sec:.2f} |" for name, sec in rows]
-    lines += ["", f"ms per coarse iteration: {1e3 * t['coarse'] / iters:.1f}", "",
+    lines += ["", f"ms per coarse iteration: {1e3 * t['coarse'] / iters:.1f}"]
+    if refine_iters:
+        lines += [f"ms per refinement iteration: {1e3 * t['refine'] / refine_iters:.1f}"]
+    lines += ["",
               "| instance | label | Gaussians | IoU view 0 | IoU view 1 |", "|---|---|---|---|---|"]  # fmt: skip
     lines += [f"| {i.id} | {i.label} | {len(i.gaussians)} | {ious[i.id][0]} | {ious[i.id][1]} |"
               for i in result.instances]  # fmt: skip
@@ -61,11 +72,12 @@ def main() -> None:
     print(table)
     out = Path("runs/bench")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "recon_time.md").write_text(table + "\n")
-    record = {"timings_s": t, "ious": ious, "preset": args.preset, "seed": args.seed, "versions": result.versions}
-    (out / "recon_time.json").write_text(json.dumps(record, indent=1))
-    shutil.rmtree(out / "recon", ignore_errors=True)
-    result.save(out / "recon")
+    (out / f"recon_time_{preset}.md").write_text(table + "\n")
+    record = {"timings_s": t, "ious": ious, "preset": preset, "seed": seed, "versions": result.versions,
+              "config": result.config.to_dict()}  # fmt: skip
+    (out / f"recon_time_{preset}.json").write_text(json.dumps(record, indent=1))
+    shutil.rmtree(out / f"recon_{preset}", ignore_errors=True)
+    result.save(out / f"recon_{preset}")
 
 
 if __name__ == "__main__":
