@@ -1,0 +1,136 @@
+"""Time coarse and refinement iterations with full-size diffusion priors (random weights) on a GPU.
+
+    python benchmarks/gpu_priors.py                 # full-size Zero123 / SD-1.5 architectures, gsplat on CUDA
+    python benchmarks/gpu_priors.py --tiny          # toy widths: a smoke test that runs on a CPU
+
+Builds random-weight models in the diffusers layouts (no downloads), saves them to a temporary
+folder, and runs `recon.reconstruct` with the `dreamgrasp` preset (Zero123 in both stages, text SDS
+per instance) for a few iterations per stage on a synthetic three-object shelf scene, through the
+real loaders. Prints a table (s and ms per iteration per stage, backend, device, peak GPU memory)
+and writes it to runs/bench/gpu_priors.{md,json}. This is the prepared device check of DEVELOPERS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tiny model builders live in tests/
+
+
+def _full_unet(in_channels: int):
+    from diffusers import UNet2DConditionModel
+
+    return UNet2DConditionModel(
+        sample_size=32, in_channels=in_channels, out_channels=4, layers_per_block=2,
+        block_out_channels=(320, 640, 1280, 1280),
+        down_block_types=("CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "DownBlock2D"),
+        up_block_types=("UpBlock2D", "CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "CrossAttnUpBlock2D"),
+        cross_attention_dim=768, attention_head_dim=8,
+    )  # fmt: skip
+
+
+def _full_vae():
+    from diffusers import AutoencoderKL
+
+    return AutoencoderKL(
+        in_channels=3, out_channels=3, latent_channels=4, block_out_channels=(128, 256, 512, 512), layers_per_block=2,
+        down_block_types=("DownEncoderBlock2D",) * 4, up_block_types=("UpDecoderBlock2D",) * 4, sample_size=256,
+    )  # fmt: skip
+
+
+def build_full(root: Path, dtype: torch.dtype) -> tuple[Path, Path]:
+    """Zero123 (SD-1.5 UNet with 8 input channels, ViT-L/14 image encoder) and SD-1.5 text folders."""
+    from safetensors.torch import save_file
+    from transformers import CLIPTextConfig, CLIPTextModel, CLIPVisionConfig, CLIPVisionModelWithProjection
+
+    import tests.tiny_diffusion as tiny
+
+    z, s = root / "zero123", root / "sd"
+    for folder, channels in ((z, 8), (s, 4)):
+        folder.mkdir(parents=True)
+        _full_unet(channels).to(dtype).save_pretrained(folder / "unet")
+        _full_vae().to(dtype).save_pretrained(folder / "vae")
+        tiny._scheduler(folder)
+        tiny._index(folder, "Pipeline", {})
+    vision = CLIPVisionConfig(hidden_size=1024, intermediate_size=4096, num_hidden_layers=24, num_attention_heads=16,
+                              image_size=224, patch_size=14, projection_dim=768)  # fmt: skip
+    CLIPVisionModelWithProjection(vision).to(dtype).save_pretrained(z / "image_encoder")
+    (z / "feature_extractor").mkdir()
+    (z / "feature_extractor" / "preprocessor_config.json").write_text(json.dumps({"crop_size": 224}))
+    (z / "clip_camera_projection").mkdir()
+    linear = torch.nn.Linear(772, 768)
+    save_file({"proj.weight": linear.weight.detach().contiguous(), "proj.bias": linear.bias.detach()},
+              str(z / "clip_camera_projection" / "diffusion_pytorch_model.safetensors"))  # fmt: skip
+    tiny._tokenizer_files(s / "tokenizer")
+    vocab = len(json.loads((s / "tokenizer" / "vocab.json").read_text()))
+    text = CLIPTextConfig(vocab_size=vocab, hidden_size=768, intermediate_size=3072, num_hidden_layers=12,
+                          num_attention_heads=12, max_position_embeddings=77, bos_token_id=vocab - 2,
+                          eos_token_id=vocab - 1, pad_token_id=vocab - 1)  # fmt: skip
+    CLIPTextModel(text).to(dtype).save_pretrained(s / "text_encoder")
+    return z, s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--tiny", action="store_true", help="toy model widths (a CPU smoke test)")
+    ap.add_argument("--iterations", type=int, default=20, help="iterations timed per stage")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench"))
+    args = ap.parse_args()
+    import numpy as np
+
+    from recon import load_preset, reconstruct
+    from recon.synthetic import SHELF_WORKSPACE, demo_primitives, front_views
+
+    cuda = torch.cuda.is_available()
+    dtype = torch.float16 if cuda and not args.tiny else torch.float32
+    scene = front_views(demo_primitives(), size=256)
+    views = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
+    labels = {1: "ball", 2: "box", 3: "can"}
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        if args.tiny:
+            from tests.tiny_diffusion import build_text_sd, build_zero123
+
+            z, s = build_zero123(Path(tmp) / "zero123"), build_text_sd(Path(tmp) / "sd")
+        else:
+            z, s = build_full(Path(tmp), dtype)
+        build_s = time.perf_counter() - t0
+        n = args.iterations
+        config = load_preset("dreamgrasp", {
+            "coarse": {"iterations": n, "feature_losses_start": n // 2},
+            "refine": {"iterations": n, "dbscan_every": max(1, n // 2)},
+            "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},  # untrained features: keep all
+            "diffusion": {"zero123_path": str(z), "text_path": str(s), "dtype": str(dtype).split(".")[1],
+                          "resolution": 64 if args.tiny else 256},
+        })  # fmt: skip
+        if cuda:
+            torch.cuda.reset_peak_memory_stats()
+        result = reconstruct(views, labels, SHELF_WORKSPACE, config, progress=True)
+    t = result.timings
+    rows = [("build + save random weights", build_s, None), ("coarse stage", t["coarse"], n),
+            ("refinement stage", t.get("refine", 0.0), n), ("total reconstruct", t["total"], None)]  # fmt: skip
+    peak = torch.cuda.max_memory_allocated() / 2**30 if cuda else float("nan")
+    device = torch.cuda.get_device_name() if cuda else platform.processor() or "cpu"
+    size = "tiny" if args.tiny else "full-size"
+    lines = [f"models {size} ({dtype}), rasterizer {result.backend} on {result.device} ({device}), "
+             f"peak GPU memory {peak:.1f} GiB", "", "| stage | s | ms / iteration |", "|---|---|---|"]  # fmt: skip
+    lines += [f"| {name} | {sec:.2f} | {'' if it is None else f'{1e3 * sec / it:.0f}'} |" for name, sec, it in rows]
+    table = "\n".join(lines)
+    print(table)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "gpu_priors.md").write_text(table + "\n")
+    record = {"rows": [{"stage": r[0], "s": r[1], "iterations": r[2]} for r in rows], "backend": result.backend,
+              "device": device, "peak_gib": None if np.isnan(peak) else peak, "versions": result.versions}  # fmt: skip
+    (args.out / "gpu_priors.json").write_text(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()
