@@ -53,6 +53,30 @@ def render_model(
     )  # fmt: skip
 
 
+def check_finite(terms: dict[str, torch.Tensor], stage: str, step: int) -> torch.Tensor:
+    """The summed loss, or ReconDiverged naming the stage, the iteration and the non-finite terms."""
+    loss = sum(terms.values())
+    if not torch.isfinite(loss):
+        bad = [k for k, v in terms.items() if not torch.isfinite(v)]
+        raise ReconDiverged(f"{stage} stage diverged at iteration {step}: non-finite {', '.join(bad)} loss")
+    return loss
+
+
+def normalise_quats(model: GaussianModel) -> None:
+    with torch.no_grad():
+        model.params["quats"].data = torch.nn.functional.normalize(model.params["quats"].data, dim=-1)
+
+
+def log_step(history: list[dict], step: int, last: int, model: GaussianModel, rgb, target, terms, bar) -> None:
+    """Every 10th and the last iteration: Gaussian count, input-view PSNR and each loss term."""
+    if step % 10 == 0 or step == last:
+        mse = torch.nn.functional.mse_loss(rgb.detach(), target).item()
+        record = {"step": step, "n": len(model), "psnr": -10 * math.log10(max(mse, 1e-10))}
+        record.update({k: float(v.detach()) for k, v in terms.items()})
+        history.append(record)
+        bar.set_postfix(n=len(model), psnr=f"{record['psnr']:.1f}")
+
+
 @dataclass
 class CoarseResult:
     history: list[dict] = field(default_factory=list)
@@ -133,23 +157,14 @@ def train_coarse(
                 )
         if not isinstance(guidance, NoGuidance):
             terms["guidance"] = cfg.guidance_weight * guidance.loss(model, render_model, step)
-        loss = sum(terms.values())
-        if not torch.isfinite(loss):
-            bad = [k for k, v in terms.items() if not torch.isfinite(v)]
-            raise ReconDiverged(f"coarse stage diverged at iteration {step}: non-finite {', '.join(bad)} loss")
+        loss = check_finite(terms, "coarse", step)
         strategy.step_pre_backward(out)
         loss.backward()
         strategy.step_post_backward(model, optimizer, out, step, (W, H))
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
-        with torch.no_grad():
-            model.params["quats"].data = torch.nn.functional.normalize(model.params["quats"].data, dim=-1)
-        if step % 10 == 0 or step == cfg.iterations - 1:
-            mse = torch.nn.functional.mse_loss(out.rgb.detach(), target).item()
-            record = {"step": step, "n": len(model), "psnr": -10 * math.log10(max(mse, 1e-10))}
-            record.update({k: float(v.detach()) for k, v in terms.items()})
-            result.history.append(record)
-            bar.set_postfix(n=len(model), psnr=f"{record['psnr']:.1f}")
+        normalise_quats(model)
+        log_step(result.history, step, cfg.iterations - 1, model, out.rgb, target, terms, bar)
     result.densify = strategy.history
     result.seconds = time.perf_counter() - start
     return model, result

@@ -14,7 +14,6 @@ kept, and each instance is refined against the input views on its own:
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -23,7 +22,7 @@ import torch
 from sklearn.cluster import DBSCAN
 from tqdm import tqdm
 
-from recon.coarse import ReconDiverged, make_optimizer, render_model
+from recon.coarse import check_finite, log_step, make_optimizer, normalise_quats, render_model
 from recon.config import ReconConfig, RefineConfig
 from recon.gaussians import GaussianModel
 from recon.guidance import Guidance, NoGuidance
@@ -176,21 +175,12 @@ def train_refine(
             terms["instance_guidance"] = instance_weight(cfg, step) * torch.stack(inst_prior).sum()
         if not isinstance(guidance, NoGuidance):
             terms["guidance"] = cfg.guidance_weight * guidance.loss(model, render_model, step_offset + step)
-        loss = sum(terms.values())
-        if not torch.isfinite(loss):
-            bad = [k for k, v in terms.items() if not torch.isfinite(v)]
-            raise ReconDiverged(f"refinement stage diverged at iteration {step}: non-finite {', '.join(bad)} loss")
+        loss = check_finite(terms, "refinement", step)
         loss.backward()
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
-        with torch.no_grad():
-            model.params["quats"].data = torch.nn.functional.normalize(model.params["quats"].data, dim=-1)
-        if step % 10 == 0 or step == cfg.iterations - 1:
-            mse = torch.nn.functional.mse_loss(out.rgb.detach(), target).item()
-            record = {"step": step, "n": len(model), "psnr": -10 * math.log10(max(mse, 1e-10))}
-            record.update({k: float(v.detach()) for k, v in terms.items()})
-            result.history.append(record)
-            bar.set_postfix(n=len(model), psnr=f"{record['psnr']:.1f}")
+        normalise_quats(model)
+        log_step(result.history, step, cfg.iterations - 1, model, out.rgb, target, terms, bar)
     if cfg.iterations > 0:
         remove_outliers(cfg.iterations)
     result.seconds = time.perf_counter() - start

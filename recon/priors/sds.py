@@ -144,6 +144,17 @@ class LatentDiffusion:
         z = self.vae.encode((images * 2 - 1).to(self.dtype)).latent_dist.mean.float()
         return z * self.scaling if scaled else z
 
+    def noised(self, images: Tensor, call: int, cfg, generator: torch.Generator, noise: Tensor | None = None):
+        """Encode `images`, pick t from the schedule (cfg: DiffusionConfig) and noise the latents.
+
+        Returns (latents with the encoder's graph, t, noise, z_t).
+        """
+        latents = self.encode(images)
+        t = timestep(call, cfg.schedule_steps, cfg.t_min, cfg.t_max, self.num_train_timesteps)
+        if noise is None:
+            noise = torch.randn(latents.shape, generator=generator).to(latents)
+        return latents, t, noise, add_noise(latents, noise, self.alphas_cumprod, t)
+
     @torch.no_grad()
     def predict(self, z_t: Tensor, t: int, hidden: Tensor) -> Tensor:
         ts = torch.full((z_t.shape[0],), t, device=z_t.device, dtype=torch.long)

@@ -15,7 +15,7 @@ from torch import Tensor
 
 from recon.config import DiffusionConfig
 from recon.guidance import hemisphere_cameras
-from recon.priors.sds import LatentDiffusion, add_noise, dtype_of, import_diffusion, require_folder, sds, timestep
+from recon.priors.sds import LatentDiffusion, dtype_of, import_diffusion, require_folder, sds
 
 TEXT_LAYOUT = {
     "model_index.json": "pipeline index",
@@ -79,11 +79,7 @@ class TextGuidance:
     def sds_image(self, image: Tensor, label: str, step: int, noise: Tensor | None = None):
         """SDS of an instance render `image` [B,3,S,S] in [0,1] towards the prompt -> (SDSResult, latents)."""
         d = self.diffusion
-        latents = d.encode(image)
-        t = timestep(step, self.cfg.schedule_steps, self.cfg.t_min, self.cfg.t_max, d.num_train_timesteps)
-        if noise is None:
-            noise = torch.randn(latents.shape, generator=self.noise_generator).to(latents)
-        z_t = add_noise(latents, noise, d.alphas_cumprod, t)
+        latents, t, noise, z_t = d.noised(image, step, self.cfg, self.noise_generator, noise)
         B = latents.shape[0]
         cond, uncond = self.embed(self.prompt(label)), self.embed("")
         hidden = torch.cat([cond.expand(B, -1, -1), uncond.expand(B, -1, -1)])

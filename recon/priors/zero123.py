@@ -22,14 +22,12 @@ from recon.config import DiffusionConfig
 from recon.guidance import look_at_viewmat
 from recon.priors.sds import (
     LatentDiffusion,
-    add_noise,
     clip_preprocess,
     dtype_of,
     image_stats,
     import_diffusion,
     require_folder,
     sds,
-    timestep,
 )
 from recon.views import Views, Workspace
 
@@ -224,11 +222,7 @@ class Zero123Guidance:
                   noise: Tensor | None = None):  # fmt: skip
         """SDS of a rendered novel view `image` [1,3,S,S] in [0,1] -> (SDSResult, latents)."""
         d = self.diffusion
-        latents = d.encode(image)
-        t = timestep(step, self.cfg.schedule_steps, self.cfg.t_min, self.cfg.t_max, d.num_train_timesteps)
-        if noise is None:
-            noise = torch.randn(latents.shape, generator=self.noise_generator).to(latents)
-        z_t = add_noise(latents, noise, d.alphas_cumprod, t)
+        latents, t, noise, z_t = d.noised(image, step, self.cfg, self.noise_generator, noise)
         weights = reference_weights(direction, np.stack([r.direction for r in self.references]))
         eps_hat = torch.zeros_like(latents)
         s = self.cfg.zero123_guidance_scale
