@@ -105,6 +105,10 @@ class PriorConfig:
     slice_height: float = 0.01
     sample_spacing: float = 0.005  # metres between belief surface samples
     min_radius: float = 0.004  # a slice whose cross-section holds no circle this large is not solid
+    min_unoccluded_slices: int = 3  # fewer slices seen whole by every view: fit the axis to the generous region
+    outside_weight: float = 100.0  # opacity x distance (length_unit) beyond outside_margin from every belief
+    outside_margin: float = 0.015
+    scene_view: bool = True  # one novel camera per iteration sees all beliefs (catches far ghosts)
     floor_z: float | None = None  # the board height; None = the workspace's lower z
 
 

@@ -46,6 +46,22 @@ class Belief:
     lower: np.ndarray  # [3]
     upper: np.ndarray  # [3]
     slices: int  # height slices whose cross-section held a circle of min_radius
+    radii: np.ndarray | None = None  # [Z] rotational: radius per slice from the board up (0 above the top)
+    z0: float = 0.0  # the board
+    slice_height: float = 0.01
+
+    def distance_outside(self, points: np.ndarray) -> np.ndarray:
+        """[N] metres from each point to the believed solid (0 inside)."""
+        if self.radii is None:  # mirror sections: the distance to the nearest surface sample, less a sample spacing
+            from scipy.spatial import cKDTree
+
+            d, _ = cKDTree(self.points).query(points)
+            inside = np.all((points >= self.lower) & (points <= self.upper), axis=1)
+            return np.where(inside, 0.0, np.maximum(d - self.spacing, 0.0))
+        k = np.clip(((points[:, 2] - self.z0) / self.slice_height).astype(int), 0, len(self.radii) - 1)
+        radial = np.hypot(points[:, 0] - self.axis_xy[0], points[:, 1] - self.axis_xy[1]) - self.radii[k]
+        vertical = np.maximum(points[:, 2] - self.upper[2], 0.0) + np.maximum(self.z0 - points[:, 2], 0.0)
+        return np.hypot(np.maximum(radial, 0.0), vertical)
 
     @property
     def centre(self) -> np.ndarray:
@@ -97,13 +113,16 @@ def plane_labels(views: Views, xs: np.ndarray, ys: np.ndarray, z: float) -> np.n
 def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: PriorConfig) -> dict[int, Belief]:
     """Believed solids of every instance from the input silhouettes, the board and vertical-axis symmetry.
 
-    For each height slice the region where every view sees an object and some view sees instance k
-    is the visual hull's cross-section for k (generous where k is occluded). A body of revolution is
-    tangent to the silhouette rays of every view, so its cross-section is the largest circle inside
-    that region: the vertical axis is the median centre of those circles over the slices, the radius
-    at each height the distance from the axis to the region's edge. "mirror" keeps, instead of the
-    disc, the region intersected with its reflection through the plane through the axis that faces the
-    cameras. The solid reaches down to the board (objects rest on it; their feet are often hidden).
+    For each height slice, the region where every view sees instance k is the visual hull's
+    cross-section for k. A body of revolution is tangent to the silhouette rays of every view, so its
+    cross-section is the largest circle inside that region: the vertical axis is the median centre
+    of those circles over the slices, the radius at each height the distance from the axis to the
+    region's edge. Where k is hidden behind another object in some view, the generous region (every
+    view sees some object, one sees k) stands in, its radius capped at the largest unoccluded one;
+    the generous region alone would put objects into the hull's ghosts (where one view sees k and
+    the other another object). "mirror" keeps, instead of the disc, the region intersected with its
+    reflection through the plane through the axis that faces the cameras. The solid reaches down
+    to the board (objects rest on it; their feet are often hidden).
     """
     if cfg.symmetry not in SYMMETRIES:
         raise KeyError(f"unknown prior.symmetry {cfg.symmetry!r}; choose one of {SYMMETRIES}")
@@ -112,22 +131,30 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
     ys = np.arange(workspace.lower[1] + cell / 2, workspace.upper[1], cell)
     zs = np.arange(floor_z + cfg.slice_height / 2, workspace.upper[2], cfg.slice_height)
     ids = sorted(int(i) for i in torch.unique(views.masks).tolist() if i > 0)
-    dist: dict[int, list[np.ndarray]] = {i: [] for i in ids}
+    strict_d: dict[int, list[np.ndarray]] = {i: [] for i in ids}
+    loose_d: dict[int, list[np.ndarray]] = {i: [] for i in ids}
     regions: dict[int, list[np.ndarray]] = {i: [] for i in ids}
+
+    def edt(region: np.ndarray) -> np.ndarray:  # distance to the region's edge (the workspace's edge counts)
+        return ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1] * cell
+
     for z in zs:
         lab = plane_labels(views, xs, ys, float(z))
         objects = (lab != 0).all(0)
         for i in ids:
-            region = objects & (lab == i).any(0)
-            regions[i].append(region)
-            # distance to the region's edge; the workspace's edge counts as an edge too
-            dist[i].append(ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1] * cell)
+            strict = ((lab == i) | (lab < 0)).all(0) & (lab == i).any(0)
+            loose = objects & (lab == i).any(0)
+            regions[i].append(strict if strict.any() else loose)
+            strict_d[i].append(edt(strict))
+            loose_d[i].append(edt(loose))
     eyes = views.cam2world[:, :3, 3].detach().cpu().numpy()
     camera_xy = eyes[:, :2].mean(0)
     stride = max(1, round(cfg.sample_spacing / cell))
     beliefs: dict[int, Belief] = {}
     for i in ids:
-        d = np.stack(dist[i])  # [Z, nx, ny]
+        sd, ld = np.stack(strict_d[i]), np.stack(loose_d[i])  # [Z, nx, ny]
+        strict_ok = sd.reshape(len(zs), -1).max(1) >= cfg.min_radius
+        d = sd if strict_ok.sum() >= cfg.min_unoccluded_slices else ld
         best = d.reshape(len(zs), -1).max(1)
         usable = best >= cfg.min_radius
         if not usable.any():
@@ -138,7 +165,12 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         axis = np.array([_weighted_median(cx, w), _weighted_median(cy, w)])
         ai = int(np.clip(np.round((axis[0] - xs[0]) / cell), 0, len(xs) - 1))
         aj = int(np.clip(np.round((axis[1] - ys[0]) / cell), 0, len(ys) - 1))
-        radius = d[:, ai, aj]
+        radius = sd[:, ai, aj]
+        if strict_ok.any():  # occluded slices: the generous region, no wider than the object is elsewhere
+            cap = radius.max()
+            radius = np.where(radius >= cfg.min_radius, radius, np.minimum(ld[:, ai, aj], cap))
+        else:
+            radius = ld[:, ai, aj]
         solid = np.flatnonzero(radius >= cfg.min_radius)
         if len(solid) == 0:
             continue
@@ -173,7 +205,13 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         samples.append(np.concatenate([cap, np.full((len(cap), 1), zs[b_top] + cfg.slice_height / 2)], -1))
         pts = np.concatenate(samples)
         spacing = max(cfg.sample_spacing, cell)
-        beliefs[i] = Belief(i, pts, spacing, cfg.symmetry, axis, pts.min(0), pts.max(0), int(usable.sum()))
+        radii = None
+        if cfg.symmetry == "rotational":
+            radii = np.zeros(len(zs))
+            for b in range(top + 1):
+                radii[b] = radius[b] if radius[b] >= cfg.min_radius else radius[solid.min()] if b < solid.min() else 0
+        beliefs[i] = Belief(i, pts, spacing, cfg.symmetry, axis, pts.min(0), pts.max(0), int(usable.sum()), radii,
+                            float(floor_z), cfg.slice_height)  # fmt: skip
     return beliefs
 
 
@@ -267,12 +305,31 @@ class ShelfPrior:
             return total
         ids = list(self.beliefs)
         all_beliefs = list(self.beliefs.values())
-        for _ in range(self.cfg.views):
-            belief = self.beliefs[ids[self.rng.integers(len(ids))]]
+        total = total + self.outside_beliefs(model)
+        targets = [self.beliefs[ids[self.rng.integers(len(ids))]] for _ in range(self.cfg.views)]
+        if self.cfg.scene_view:
+            targets.append(self.union)
+        for belief in targets:
             cams = self.cameras_around(belief, 1)
             out = render(model, cams.viewmats, cams.Ks, cams.width, cams.height, self.backend, features=False)
-            total = total + self.match_terms(out, self._belief_render(all_beliefs, cams)) / self.cfg.views
+            total = total + self.match_terms(out, self._belief_render(all_beliefs, cams)) / len(targets)
         return total
+
+    @property
+    def union(self) -> Belief:
+        """A stand-in belief whose box holds every belief: cameras around it see the whole scene."""
+        lower = np.min([b.lower for b in self.beliefs.values()], axis=0)
+        upper = np.max([b.upper for b in self.beliefs.values()], axis=0)
+        first = next(iter(self.beliefs.values()))
+        return Belief(-1, first.points, first.spacing, "union", 0.5 * (lower + upper)[:2], lower, upper, 0)
+
+    def outside_beliefs(self, model: GaussianModel) -> Tensor:
+        """Opacity of Gaussians farther than outside_margin from every believed solid (ghosts, floaters)."""
+        pts = model.means.detach().cpu().numpy()
+        dist = np.min([b.distance_outside(pts) for b in self.beliefs.values()], axis=0)
+        excess = torch.as_tensor(np.maximum(dist - self.cfg.outside_margin, 0.0) / self.cfg.length_unit,
+                                 dtype=model.means.dtype, device=model.means.device)  # fmt: skip
+        return self.cfg.outside_weight * (model.opacities * excess).mean()
 
     def instance_loss(self, render_instance, means: Tensor, instance_id: int, label: str, step: int) -> Tensor | None:
         """Instance level (refinement): the instance alone against its own belief from cameras around it.
