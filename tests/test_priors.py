@@ -279,3 +279,31 @@ def test_refinement_removes_a_planted_cluster_and_keeps_instances(views):
     assert len(kept) == 300 and (torch.linalg.norm(kept - torch.tensor([0.62, -0.2, 0.35]), dim=1) > 0.05).all()
     assert result.outlier_removal[0]["removed"][1] == 20 and (instance == 0).all()
     assert "instance_render" in result.history[-1]
+
+
+def test_two_objects_one_behind_the_other_leave_no_mass_in_the_hull_ghosts():
+    """Two views of two objects make four hull regions; two are ghosts (one view sees A, the other B)."""
+    from recon.config import PriorConfig
+    from recon.priors.shelf import silhouette_beliefs
+
+    truth = {1: (0.62, 0.03), 2: (0.80, -0.03)}
+    prims = [Primitive("cylinder", (*truth[i], 0.21), (0.028, 0.05), c)
+             for i, c in ((1, (0.8, 0.2, 0.2)), (2, (0.2, 0.7, 0.3)))]  # fmt: skip
+    scene = front_views(prims, size=96)
+    inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
+    v, _ = make_views(inputs, {1: "a", 2: "b"})
+    beliefs = silhouette_beliefs(v, Workspace.from_any(SHELF_WORKSPACE), 0.16, PriorConfig())
+    assert sorted(beliefs) == [1, 2]
+    for i, belief in beliefs.items():
+        assert np.allclose(belief.axis_xy, truth[i], atol=0.012), (i, belief.axis_xy)
+    small = {"resolution": 96, "model": {"num_gaussians": 3000}, "coarse": {"iterations": 120},
+             "strategy": {"refine_start": 30, "refine_stop": 90, "refine_every": 30}}  # fmt: skip
+
+    def far_mass(preset: str) -> float:
+        r = reconstruct(inputs, {1: "a", 2: "b"}, SHELF_WORKSPACE, load_preset(preset, small), progress=False)
+        m, o = r.model.means.detach().numpy(), r.model.opacities.detach().numpy()
+        d = np.min([np.hypot(m[:, 0] - x, m[:, 1] - y) - 0.028 for x, y in truth.values()], axis=0)
+        return float(o[d > 0.03].sum() / o.sum())
+
+    plain, prior = far_mass("cgc_fast"), far_mass("zero123star_builtin_fast")
+    assert prior < 0.01 and prior < plain / 3, (plain, prior)
