@@ -32,7 +32,8 @@ class GraspConfig:
     max_pitch_down_deg: float = 60.0
     max_pitch_up_deg: float = 10.0
     min_top_down_deg: float = 91.0  # approaches steeper than this come from above; off: the arm cannot enter
-    keep: int = 300
+    keep: int = 300  # candidates kept per instance, after the finger-clearance check
+    pool: int = 4000  # best-scored candidates the clearance check walks through to find `keep`
 
 
 @dataclass
@@ -172,7 +173,8 @@ class FingerClearance:
         from agents.collision import line_poses
 
         fcl = self._fcl
-        for T in line_poses(grasp.pose, self.approach_length, step=0.01):
+        poses = line_poses(grasp.pose, self.approach_length, step=0.01)
+        for T in poses[::-1]:  # the grasp pose first: most rejections happen there
             tf = fcl.Transform(T[:3, :3], T[:3, 3])
             for o in self.pads:
                 o.setTransform(tf)

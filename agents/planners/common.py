@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -26,11 +26,20 @@ class PlannerConfig:
 
 
 def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspConfig) -> dict[int, list[Grasp]]:
-    """Antipodal grasps per instance whose open fingers reach the grasp without cutting the object."""
+    """The best `cfg.keep` antipodal grasps per instance whose open fingers reach the grasp without
+    cutting the object, found by walking the best `cfg.pool` in score order (on a wide bottle the
+    best-scored body grasps leave the fingers no room; its neck grasps score lower)."""
     out = {}
+    pool = replace(cfg, keep=cfg.pool)
     for i, inst in sorted(scene.instances.items()):
         clear = FingerClearance(inst.collision_mesh if inst.collision_mesh is not None else inst.mesh)
-        out[i] = [g for g in sample_antipodal(inst.mesh, i, rng, cfg) if clear(g)]
+        kept: list[Grasp] = []
+        for g in sample_antipodal(inst.mesh, i, rng, pool):
+            if clear(g):
+                kept.append(g)
+                if len(kept) >= cfg.keep:
+                    break
+        out[i] = kept
     return out
 
 
