@@ -2,8 +2,9 @@
 
 Graspability of the target = max over its IK-feasible grasp trajectories P of -C(P), where C(P)
 counts the obstacles and shelf parts P touches. Each decision samples sequences of obstacle
-pick-and-place actions (collision-free, IK-feasible grasps; placements on a grid of free spots on
-the side table), predicts each by moving the obstacle's hull, scores it by the target's
+pick-and-place actions (collision-free, IK-feasible grasps; placements on free spots inside the
+shelf, out of the target's approach corridor, or on a grid on the side table), predicts each by
+moving the obstacle's hull, scores it by the target's
 graspability afterwards, and executes the first action of the best. As soon as some target
 trajectory is collision-free, the target is grasped and carried out.
 """
@@ -34,10 +35,17 @@ class RetrievalConfig:
     obstacle_grasp: GraspConfig = field(default_factory=GraspConfig)
     slots_x: tuple[float, ...] = (-0.09, 0.0, 0.09)  # placement grid on the side table, offsets from its centre
     slots_y: tuple[float, ...] = (0.06, -0.06)
+    place_region: str = "both"  # "shelf" (free spots inside, same hand orientation), "side_table" or "both"
+    shelf_spot_spacing: float = 0.04  # grid of candidate spots inside the shelf
+    shelf_spot_clearance: float = 0.015  # footprint gap to other objects and the walls
+    shelf_spots_tried: int = 4  # per obstacle grasp, the spots nearest the obstacle first
+    shelf_wall_margin: float = 0.06  # footprint to side wall: the hand is 0.21 m wide (as the scene sampler keeps)
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.samples < 1:
             raise ValueError("horizon and samples must be at least 1")
+        if self.place_region not in ("shelf", "side_table", "both"):
+            raise ValueError(f"unknown place_region {self.place_region!r}; choose shelf, side_table or both")
 
 
 @dataclass
@@ -45,7 +53,7 @@ class PickPlace:
     grasp: Grasp
     place: np.ndarray  # [4,4] gripper pose at release
     move: np.ndarray  # [4,4] world transform of the object (prediction)
-    slot: int
+    slot: int  # side-table slot, or -1 for a spot inside the shelf
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -75,6 +83,7 @@ class RetrievalAgent(Agent):
         self.rng = np.random.default_rng(self.seed)
         self.decisions = []
         self.used_slots: set[int] = set()
+        self.moved: set[int] = set()  # obstacles put down inside the shelf
         table = info["shelf"]["side_table"]
         c, h = np.array(table["center"]), np.array(table["half_extents"])
         self.slots = [
@@ -131,18 +140,69 @@ class RetrievalAgent(Agent):
         move = to_spot @ _rz(dyaw) @ to_origin
         return PickPlace(grasp, move @ grasp.pose, move, slot)
 
+    def _footprint(self, scene: SceneEstimate, i: int) -> tuple[np.ndarray, float]:
+        """xy centre and radius of an instance's hull footprint."""
+        v = scene.instances[i].hull.vertices
+        lo, hi = v.min(0), v.max(0)
+        c = 0.5 * (lo[:2] + hi[:2])
+        return c, float(np.max(np.linalg.norm(v[:, :2] - c, axis=1)))
+
+    def shelf_spots(self, scene: SceneEstimate, moving: int) -> list[np.ndarray]:
+        """Free xy spots in the shelf for `moving`'s footprint, outside the target's approach corridor.
+
+        A spot is free when the footprint keeps `shelf_spot_clearance` to every other footprint and
+        the back wall and `shelf_wall_margin` to the side walls; the corridor is the strip from the
+        open front to the target, a hand wide (0.21 m). Nearest the obstacle first: a short move
+        keeps the arm where the grasp was reachable.
+        """
+        cfg = self.config
+        lo, hi = self.shelf.interior_bounds
+        c_m, r_m = self._footprint(scene, moving)
+        others = [self._footprint(scene, j) for j in scene.instances if j != moving]
+        c_t, r_t = self._footprint(scene, self.target)
+        half_corridor = 0.105 + r_t
+        m = r_m + cfg.shelf_spot_clearance
+        side = r_m + max(cfg.shelf_wall_margin, cfg.shelf_spot_clearance)
+        xs = np.arange(lo[0] + m, hi[0] - m + 1e-9, cfg.shelf_spot_spacing)
+        ys = np.arange(lo[1] + side, hi[1] - side + 1e-9, cfg.shelf_spot_spacing)
+        spots = []
+        for x in xs:
+            for y in ys:
+                p = np.array([x, y])
+                if np.linalg.norm(p - c_m) < 0.02:
+                    continue  # not a move
+                if any(np.linalg.norm(p - c) < r + m for c, r in others):
+                    continue
+                lateral = abs(y - c_t[1]) - (half_corridor + r_m)
+                if lateral < 0 and x < c_t[0] + r_t + r_m:
+                    continue
+                spots.append((float(np.linalg.norm(p - c_m)), p))
+        spots.sort(key=lambda e: e[0])
+        return [p for _, p in spots]
+
+    def _place_in_shelf(self, scene: SceneEstimate, grasp: Grasp, spot: np.ndarray) -> PickPlace:
+        """Slide the object to `spot` on the board, the hand keeping its orientation (it went in that way)."""
+        c, _ = self._footprint(scene, grasp.instance_id)
+        move = np.eye(4)
+        move[:2, 3] = spot - c
+        move[2, 3] = PLACE_DROP
+        return PickPlace(grasp, move @ grasp.pose, move, -1)
+
     def _obstacle_actions(self, scene: SceneEstimate, budget: list[int]) -> dict[int, list[PickPlace]]:
         """Per obstacle, a few executable pick-and-place actions in the current scene."""
         world = world_of(scene, self.shelf)
-        cands = {j: g for j, g in self.obstacle_grasps.items() if j in scene.instances}
-        free_slots = [s for s in range(len(self.slots)) if s not in self.used_slots]
+        # An obstacle already moved inside the shelf stays there: its grasps were planned at its old pose.
+        cands = {j: g for j, g in self.obstacle_grasps.items() if j in scene.instances and j not in self.moved}
+        region = self.config.place_region
+        free_slots = [s for s in range(len(self.slots)) if s not in self.used_slots] if region != "shelf" else []
         out: dict[int, list[PickPlace]] = {}
         per_obstacle = max(budget[0] // max(len(cands), 1), 3)
         for j, grasps in cands.items():
             free = [g for g in grasps if check(world, scene, g).cost == 0]
             acts, spent = [], 0
+            spots = self.shelf_spots(scene, j) if region != "side_table" else []
             for g in free:
-                if spent >= per_obstacle or len(acts) >= 2 or not free_slots:
+                if spent >= per_obstacle or len(acts) >= 2 or not (free_slots or spots):
                     break
                 if id(g) not in self.ik_cache:
                     spent += 1
@@ -152,7 +212,14 @@ class RetrievalAgent(Agent):
                     )
                 if not self.ik_cache[id(g)]:
                     continue
-                for s in free_slots[:2]:
+                placed = False
+                for spot in spots[: self.config.shelf_spots_tried]:
+                    pp = self._place_in_shelf(scene, g, spot)
+                    if self.motion.place_paths(pp.place) is not None:
+                        acts.append(pp)
+                        placed = True
+                        break
+                for s in free_slots[:2] if not placed else []:
                     pp = self._place_for(scene, g, s)
                     if self.motion.place_paths(pp.place) is not None:
                         acts.append(pp)
@@ -198,7 +265,10 @@ class RetrievalAgent(Agent):
             if best is None or value > best[0]:
                 best = (value, seq)
         value, seq = best
-        self.used_slots.add(seq[0].slot)
+        if seq[0].slot >= 0:
+            self.used_slots.add(seq[0].slot)
+        else:
+            self.moved.add(seq[0].grasp.instance_id)
         return self._record(
             t,
             ik0,
