@@ -17,6 +17,7 @@ to the believed back surface where it is not.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -50,12 +51,16 @@ class Belief:
     z0: float = 0.0  # the board
     slice_height: float = 0.01
 
+    @functools.cached_property
+    def _tree(self):
+        from scipy.spatial import cKDTree
+
+        return cKDTree(self.points)
+
     def distance_outside(self, points: np.ndarray) -> np.ndarray:
         """[N] metres from each point to the believed solid (0 inside)."""
         if self.radii is None:  # mirror sections: the distance to the nearest surface sample, less a sample spacing
-            from scipy.spatial import cKDTree
-
-            d, _ = cKDTree(self.points).query(points)
+            d, _ = self._tree.query(points)
             inside = np.all((points >= self.lower) & (points <= self.upper), axis=1)
             return np.where(inside, 0.0, np.maximum(d - self.spacing, 0.0))
         k = np.clip(((points[:, 2] - self.z0) / self.slice_height).astype(int), 0, len(self.radii) - 1)
@@ -222,7 +227,10 @@ def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
 
 
 class ShelfPrior:
-    """The built-in prior (see the module docstring); `loss` for the scene, `instance_loss` per instance."""
+    """The built-in prior (see the module docstring); `loss` for the scene, `instance_loss` per instance.
+
+    Beliefs are keyed by mask id, taken to name the same object in every view (as the env's ids do).
+    """
 
     name = "builtin"
 
