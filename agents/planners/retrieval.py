@@ -17,9 +17,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.agent import Agent, Decision, NoPlan
+from agents.collision import check_grasp_trajectory
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
-from agents.planners.common import PlannerConfig, candidate_grasps, carry_clear, check, world_of
+from agents.planners.common import PlannerConfig, candidate_grasps, carry_clear, check, obstacle_name, world_of
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 from dreamgrasp_env.utils.transforms import matrix_to_pose
 
@@ -215,6 +216,12 @@ class RetrievalAgent(Agent):
                 placed = False
                 for spot in spots[: self.config.shelf_spots_tried]:
                     pp = self._place_in_shelf(scene, g, spot)
+                    # the carried hull on the straight way in, the open hand on the way out
+                    hull = scene.instances[j].hull.copy()
+                    hull.apply_transform(pp.move)
+                    way = check_grasp_trajectory(world, pp.place, g.width, hull, ignore={obstacle_name(j)})
+                    if way.cost > 0:
+                        continue
                     if self.motion.place_paths(pp.place) is not None:
                         acts.append(pp)
                         placed = True
