@@ -32,6 +32,7 @@ class ReconInstance:
     gaussians: GaussianModel
     mesh: trimesh.Trimesh | None
     hull: trimesh.Trimesh | None
+    from_prior: bool = False  # the mesh is the built-in prior's belief: the Gaussians kept nothing of it
 
     @property
     def lost(self) -> bool:
@@ -83,6 +84,7 @@ class Reconstruction:
                     "label": inst.label,
                     "gaussians": len(inst.gaussians),
                     "lost": inst.lost,
+                    "from_prior": inst.from_prior,
                     "mesh_vertices": 0 if inst.mesh is None else len(inst.mesh.vertices),
                     "hull_volume_m3": None if inst.hull is None else float(inst.hull.volume),
                     "bounds": None if inst.lost else inst.mesh.bounds.tolist(),
@@ -255,7 +257,15 @@ def reconstruct(
             upper = np.minimum(np.quantile(pts, 0.995, axis=0) + margin, ws.upper)
             mesh = gaussians_to_mesh(members, lower, upper, config.export, config.backend, config.export.voxel_size)
             hull = mesh.convex_hull if len(mesh.faces) else None
-        instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull))
+        lost = mesh is None or len(mesh.faces) == 0
+        if lost and hasattr(guidance, "beliefs"):
+            guidance.prepare(model_cpu, config.coarse.iterations)  # fits the beliefs if no iteration did
+        beliefs = getattr(guidance, "beliefs", {})
+        from_prior = lost and inst_id in beliefs
+        if from_prior:  # the Gaussians lost it (a mostly hidden object): the prior's solid stands in
+            mesh = beliefs[inst_id].mesh()
+            hull = mesh.convex_hull
+        instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull, from_prior))
     timings["export_instances"] = time.perf_counter() - t
     t = time.perf_counter()
     visible = model_cpu.subset(model_cpu.opacities.detach() > config.segmentation.min_opacity)

@@ -307,3 +307,22 @@ def test_two_objects_one_behind_the_other_leave_no_mass_in_the_hull_ghosts():
 
     plain, prior = far_mass("cgc_fast"), far_mass("zero123star_builtin_fast")
     assert prior < 0.01 and prior < plain / 3, (plain, prior)
+
+
+def test_a_lost_instance_falls_back_to_the_priors_belief(monkeypatch):
+    """When segmentation keeps no Gaussian of an instance, the built-in prior's solid stands in (flagged)."""
+    prims = [Primitive("cylinder", (0.66, 0.0, 0.215), (0.035, 0.055), (0.2, 0.4, 0.85))]
+    scene = front_views(prims, size=64)
+    inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
+    cfg = load_preset("zero123star_builtin_fast", {"resolution": 64, "model": {"num_gaussians": 500},
+                                                   "coarse": {"iterations": 3},
+                                                   "segmentation": {"similarity_threshold": 2.0}})  # fmt: skip
+    result = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, cfg, progress=False)
+    (inst,) = result.instances
+    assert len(inst.gaussians) == 0 and inst.from_prior and not inst.lost
+    assert np.allclose(inst.mesh.bounds[:, :2].mean(0), [0.66, 0.0], atol=0.012)
+    assert result.summary()["instances"][0]["from_prior"] is True
+    plain = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("cgc_fast", {
+        "resolution": 64, "model": {"num_gaussians": 500}, "coarse": {"iterations": 3},
+        "segmentation": {"similarity_threshold": 2.0}}), progress=False)  # fmt: skip
+    assert plain.instances[0].lost and not plain.instances[0].from_prior

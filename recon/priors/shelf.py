@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import trimesh
 from scipy import ndimage
 from torch import Tensor
 
@@ -75,6 +76,10 @@ class Belief:
     @property
     def radius(self) -> float:
         return float(0.5 * np.linalg.norm(self.upper - self.lower))
+
+    def mesh(self) -> trimesh.Trimesh:
+        """The believed solid as a closed mesh (convex hull of its surface samples)."""
+        return trimesh.convex.convex_hull(self.points)
 
     def as_dict(self) -> dict:
         return {
