@@ -191,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     demo = sub.add_parser("demo", help="one seeded episode of each env with the DreamGrasp agent, pictures, a summary")
     demo.add_argument("--agent", default="dreamgrasp", help="oracle, cgc, zero123star, dreamgrasp or recon:<preset>")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
-    demo.add_argument("--seed", type=int, default=2)  # a declutter scene the oracle clears (see README)
+    demo.add_argument("--seed", type=int, default=2)  # a declutter scene the DreamGrasp agent clears (see README)
+    demo.add_argument("--retrieval-seed", type=int, default=1)  # seed 2's target is hidden in both views
     demo.add_argument("--objects", type=int, default=4)
     demo.add_argument("--image-size", type=int, default=256)
     ro = sub.add_parser("rollout", help="one episode: a PNG per step and a JSON log")
@@ -262,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(str(error)) from None
         for env_id in dreamgrasp_env.ENV_IDS:
             out = args.out / env_id.split("/")[1]
-            row = run_episode(EpisodeSpec(env_id, args.agent, args.objects, args.seed), out, args.image_size)
+            seed = args.retrieval_seed if "Retrieval" in env_id else args.seed
+            row = run_episode(EpisodeSpec(env_id, args.agent, args.objects, seed), out, args.image_size)
             print(
                 f"{env_id}: success={row['success']} steps={row['steps']} reason={row['reason'] or '-'} "
                 f"planning {row['planning_s']:.1f} s, execution {row['execution_s']:.1f} s"
