@@ -247,6 +247,7 @@ class ShelfPrior:
         self.cfg, self.views, self.workspace, self.backend = cfg, views, workspace, backend
         self.rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
         self.beliefs: dict[int, Belief] = {}
+        self._belief_gaussians: dict = {}
         self.updated_at = -1
         self.floor_z = float(workspace.lower[2]) if cfg.floor_z is None else float(cfg.floor_z)
 
@@ -254,19 +255,26 @@ class ShelfPrior:
     def update(self, model: GaussianModel | None = None, step: int = 0) -> None:
         """Fit the beliefs (from the silhouettes: they do not depend on the model, so once)."""
         self.beliefs = silhouette_beliefs(self.views, self.workspace, self.floor_z, self.cfg)
+        self._belief_gaussians: dict = {}
         self.updated_at = step
 
     def summary(self) -> dict:
         beliefs = [b.as_dict() for b in self.beliefs.values()]
         return {"name": self.name, "symmetry": self.cfg.symmetry, "beliefs": beliefs}
 
-    def _belief_render(self, beliefs: list[Belief], cams: NovelCameras) -> RenderOutput:
-        pts = torch.tensor(np.concatenate([b.points for b in beliefs]), dtype=torch.float32)
-        scale = torch.full((len(pts), 3), 0.6 * beliefs[0].spacing)
-        quats = torch.zeros(len(pts), 4)
-        quats[:, 3] = 1
-        return rasterize(pts, quats, scale, torch.full((len(pts),), 0.98), torch.zeros(len(pts), 3), cams.viewmats,
-                         cams.Ks, cams.width, cams.height, backend=self.backend)  # fmt: skip
+    def _belief_render(self, beliefs: list[Belief], cams: NovelCameras, device) -> RenderOutput:
+        """Render beliefs as small opaque Gaussians (their tensors built once per belief set and device)."""
+        key = (tuple(b.instance_id for b in beliefs), str(device))
+        if key not in self._belief_gaussians:
+            pts = torch.tensor(np.concatenate([b.points for b in beliefs]), dtype=torch.float32, device=device)
+            quats = torch.zeros(len(pts), 4, device=device)
+            quats[:, 3] = 1
+            scale = torch.full((len(pts), 3), 0.6 * beliefs[0].spacing, device=device)
+            opacity = torch.full((len(pts),), 0.98, device=device)
+            self._belief_gaussians[key] = (pts, quats, scale, opacity, torch.zeros_like(pts))
+        pts, quats, scale, opacity, color = self._belief_gaussians[key]
+        return rasterize(pts, quats, scale, opacity, color, cams.viewmats.to(device), cams.Ks.to(device), cams.width,
+                         cams.height, backend=self.backend)  # fmt: skip
 
     def cameras_around(self, belief: Belief, count: int) -> NovelCameras:
         """Cameras on a hemisphere around the believed solid, at a distance that fits it in view."""
@@ -324,8 +332,10 @@ class ShelfPrior:
             targets.append(self.union)
         for belief in targets:
             cams = self.cameras_around(belief, 1)
-            out = render(model, cams.viewmats, cams.Ks, cams.width, cams.height, self.backend, features=False)
-            total = total + self.match_terms(out, self._belief_render(all_beliefs, cams)) / len(targets)
+            dev = model.means.device
+            out = render(model, cams.viewmats.to(dev), cams.Ks.to(dev), cams.width, cams.height, self.backend,
+                         features=False)  # fmt: skip
+            total = total + self.match_terms(out, self._belief_render(all_beliefs, cams, dev)) / len(targets)
         return total
 
     @property
@@ -353,5 +363,5 @@ class ShelfPrior:
         if belief is None:
             return None
         cams = self.cameras_around(belief, self.cfg.views)
-        out = render_instance(cams.viewmats, cams.Ks, cams.width, cams.height)
-        return self.match_terms(out, self._belief_render([belief], cams))
+        out = render_instance(cams.viewmats.to(means.device), cams.Ks.to(means.device), cams.width, cams.height)
+        return self.match_terms(out, self._belief_render([belief], cams, means.device))
