@@ -12,10 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
-from scipy.spatial.transform import Rotation
 
 from dreamgrasp_env.sim.bullet import BulletSim
-from dreamgrasp_env.utils.transforms import quat_to_matrix
 
 PANDA_URDF = "franka_panda/panda.urdf"
 ARM_JOINTS = list(range(7))
@@ -62,6 +60,34 @@ class JointTrajectory:
         )
 
 
+_PINV_RCOND = 1e-15 * 7  # numpy's pinv cut-off for a 6x7 matrix (rcond * max(M, N))
+
+
+def _unit_quat(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    return q / np.linalg.norm(q)
+
+
+def _rotvec_between(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+    """Rotation vector of q_to * q_from^-1 (xyzw), the shorter way round; no SciPy in the IK loop."""
+    x1, y1, z1, w1 = q_to
+    x2, y2, z2, w2 = -q_from[0], -q_from[1], -q_from[2], q_from[3]
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    v = np.array(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+    if w < 0:
+        w, v = -w, -v
+    s = float(np.linalg.norm(v))
+    if s < 1e-12:
+        return 2.0 * v  # small-angle limit
+    return v * (2.0 * np.arctan2(s, w) / s)
+
+
 class PandaKinematics:
     """A kinematic-only Panda in its own DIRECT client: IK with restarts and FK, both side-effect free."""
 
@@ -77,6 +103,7 @@ class PandaKinematics:
         assert len(self.movable) == 9, "panda.urdf should have 9 movable DoFs (7 arm + 2 fingers)"
         self.obstacles: list[int] = []
         self.dls_iterations = 60
+        self._width: float | None = None  # finger opening last set
 
     def add_box_obstacles(self, boxes) -> None:
         """Static boxes (objects with `center` and `half_extents`) that IK solutions must not touch."""
@@ -102,10 +129,11 @@ class PandaKinematics:
 
     def _set(self, q7: np.ndarray, width: float = MAX_OPENING) -> None:
         c = self.sim.client
-        for j, v in zip(ARM_JOINTS, q7, strict=True):
-            c.resetJointState(self.body, j, float(v))
-        for j in FINGER_JOINTS:
-            c.resetJointState(self.body, j, width / 2.0)
+        c.resetJointStatesMultiDof(self.body, ARM_JOINTS, [[float(v)] for v in q7])  # one call, not seven
+        if width != self._width:  # the fingers rarely change: skip two resets per FK in the IK loops
+            for j in FINGER_JOINTS:
+                c.resetJointState(self.body, j, width / 2.0)
+            self._width = width
 
     def fk(self, q7: np.ndarray, link: int = GRASP_LINK) -> tuple[np.ndarray, np.ndarray]:
         """World position and quaternion xyzw of `link` for arm joints q7."""
@@ -142,14 +170,13 @@ class PandaKinematics:
         c = self.sim.client
         rng = rng if rng is not None else np.random.default_rng(0)
         candidates = [np.asarray(s, dtype=float) for s in (seeds or [])] + [HOME_Q.copy()]
-        R_target = quat_to_matrix(quat_xyzw)
         best = IKResult(None, np.inf, np.inf, 0)
         fallback: IKResult | None = None
         attempts = 0
         while attempts < len(candidates) + restarts:
             seed = candidates[attempts] if attempts < len(candidates) else rng.uniform(self.lower[:7], self.upper[:7])
             attempts += 1
-            q, pos_err, ang_err = self._refine(np.asarray(seed, dtype=float), position, quat_xyzw, R_target, c)
+            q, pos_err, ang_err = self._refine(np.asarray(seed, dtype=float), position, quat_xyzw, c)
             if pos_err < pos_tol and ang_err < angle_tol:
                 if avoid_obstacles and self.obstacles and self.in_collision(q):
                     # Right pose, maybe the wrong arm configuration: keep it in case every one touches.
@@ -164,7 +191,7 @@ class PandaKinematics:
         best.attempts = attempts
         return best
 
-    def _refine(self, q: np.ndarray, position, quat_xyzw, R_target, c) -> tuple[np.ndarray, float, float]:
+    def _refine(self, q: np.ndarray, position, quat_xyzw, c) -> tuple[np.ndarray, float, float]:
         """PyBullet's null-space IK from q, then damped least squares with joint limits to finish.
 
         PyBullet's solver often stalls a few centimetres off near joint limits; the DLS steps
@@ -186,24 +213,28 @@ class PandaKinematics:
         q = np.clip(np.array(sol[:7]), self.lower[:7], self.upper[:7])
         lo, hi = self.lower[:7], self.upper[:7]
         mid = (lo + hi) / 2
+        position = np.asarray(position, dtype=float)
+        q_target = _unit_quat(quat_xyzw)
+        zeros = [0.0] * 9
         for _ in range(self.dls_iterations):
             p, quat = self.fk(q)
-            R = quat_to_matrix(quat)
-            ep = np.asarray(position) - p
-            er = Rotation.from_matrix(R_target @ R.T).as_rotvec()
+            ep = position - p
+            er = _rotvec_between(quat, q_target)  # rotation taking the current orientation to the target
             if np.linalg.norm(ep) < 1e-4 and np.linalg.norm(er) < 1e-3:
                 break
-            jl, ja = c.calculateJacobian(
-                self.body, GRASP_LINK, [0.0, 0.0, 0.0], list(q) + [0.04, 0.04], [0.0] * 9, [0.0] * 9
-            )
+            jl, ja = c.calculateJacobian(self.body, GRASP_LINK, [0.0, 0.0, 0.0], list(q) + [0.04, 0.04], zeros, zeros)
             J = np.vstack([np.array(jl)[:, :7], np.array(ja)[:, :7]])
-            dq = J.T @ np.linalg.solve(J @ J.T + 0.05**2 * np.eye(6), np.r_[ep, er])
-            dq += (np.eye(7) - np.linalg.pinv(J) @ J) @ (0.05 * (mid - q))  # stay away from the limits
+            # One SVD gives both the damped least-squares step J^T (J J^T + l^2 I)^-1 e and the
+            # null-space projector I - pinv(J) J (the same numbers as solve + pinv, at half the cost).
+            U, S, Vt = np.linalg.svd(J, full_matrices=False)
+            dq = Vt.T @ (S / (S**2 + 0.05**2) * (U.T @ np.r_[ep, er]))
+            V_r = Vt[S > S.max() * _PINV_RCOND]
+            bias = 0.05 * (mid - q)
+            dq += bias - V_r.T @ (V_r @ bias)  # stay away from the limits
             q = np.clip(q + np.clip(dq, -0.3, 0.3), lo, hi)
         p, quat = self.fk(q)
         pos_err = float(np.linalg.norm(p - position))
-        cos = (np.trace(R_target.T @ quat_to_matrix(quat)) - 1.0) / 2.0
-        return q, pos_err, float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        return q, pos_err, float(np.linalg.norm(_rotvec_between(quat, q_target)))
 
     def close(self) -> None:
         self.sim.close()
