@@ -237,7 +237,26 @@ def main(argv: list[str] | None = None) -> int:
     rb.add_argument("--pictures", type=int, default=1, help="scenes per object count with pictures")
     rb.add_argument("--overwrite", action="store_true")
     rb.add_argument("--out", type=Path, required=True)
+    rc = sub.add_parser("recon-compare", help="recon-bench runs side by side, on the scenes they share")
+    rc.add_argument("runs", type=Path, nargs="+", help="recon-bench output folders")
+    rc.add_argument("--all", action="store_true", help="every scene of every run, not only the shared ones")
+    rc.add_argument("--out", type=Path, help="also write the table here (Markdown) and a .json beside it")
     args = parser.parse_args(argv)
+    if args.command == "recon-compare":
+        from agents.recon_bench import compare_runs
+
+        try:
+            table, data = compare_runs(args.runs, common=not args.all)
+        except ValueError as error:
+            raise SystemExit(f"dreamgrasp recon-compare: {error}") from None
+        print(table)
+        if args.out:
+            if args.out.exists():
+                raise SystemExit(f"dreamgrasp recon-compare: {args.out} exists; name a new file")
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(table + "\n")
+            args.out.with_suffix(".json").write_text(json.dumps(data, indent=1, default=list))
+        return 0
     if args.command == "recon-bench":
         from agents.recon_bench import BenchSettings, run_bench
 

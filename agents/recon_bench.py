@@ -303,3 +303,30 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     (out / "summary.md").write_text(table + "\n")
     (out / "summary.json").write_text(json.dumps(data, indent=1))
     return table
+
+
+def compare_runs(folders: list[Path], common: bool = True) -> tuple[str, dict]:
+    """Side by side: the rows of several recon-bench folders, restricted to the scenes every run has.
+
+    Runs stop and resume, so their scene sets differ; comparing means over different scenes
+    mixes the method's effect with the scenes'. With `common`, only the (objects, seed) pairs
+    that every run scored are kept, and the table says how many.
+    """
+    if len(folders) < 1:
+        raise ValueError("name at least one recon-bench folder")
+    runs = []
+    for folder in folders:
+        rows = [r for r in read_rows(Path(folder) / "scenes.csv") if r.get("source") not in ("-", None)]
+        if not rows:
+            raise ValueError(f"{folder} has no scored scenes (no scenes.csv rows); is it a recon-bench folder?")
+        runs.append(rows)
+    keys = [{(int(r["objects"]), int(r["seed"])) for r in rows} for rows in runs]
+    shared = set.intersection(*keys) if common else set.union(*keys)
+    if not shared:
+        raise ValueError("the runs share no scene; run them on the same --objects and --scenes, or pass --all")
+    rows = [r for rs in runs for r in rs if (int(r["objects"]), int(r["seed"])) in shared]
+    table, data = summarize(rows)
+    counts = sorted({n for n, _ in shared})
+    what = "scenes common to all runs" if common else "all scenes of each run"
+    head = f"{len(shared)} {what} (object counts {', '.join(map(str, counts))}) from: " + ", ".join(map(str, folders))
+    return head + "\n\n" + table, data | {"scenes": sorted(shared)}

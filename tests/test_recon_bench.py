@@ -92,3 +92,26 @@ def test_bench_refuses_bad_input(tmp_path):
     (tmp_path / "c" / "config.json").write_text('{"kind": "eval"}')
     with pytest.raises(ValueError, match="another run"):
         run_bench("oracle", [2], 1, tmp_path / "c", BenchSettings())
+
+
+def test_compare_runs_keeps_only_the_scenes_every_run_scored(tmp_path):
+    from agents.recon_bench import ABS_KEYS, METRIC_KEYS, compare_runs, write_rows
+
+    def rows(preset, scenes, value):
+        return [{"preset": preset, "source": "mesh", "objects": n, "seed": s, "scene_s": 1.0}
+                | dict.fromkeys(METRIC_KEYS + ABS_KEYS, value + 0.01 * s) for n, s in scenes]  # fmt: skip
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    write_rows(tmp_path / "a" / "scenes.csv", rows("a", [(2, 0), (2, 1), (3, 0)], 0.5))
+    write_rows(tmp_path / "b" / "scenes.csv", rows("b", [(2, 1), (3, 0), (3, 1)], 0.7))
+    table, data = compare_runs([tmp_path / "a", tmp_path / "b"])
+    assert data["scenes"] == [(2, 1), (3, 0)]
+    assert data["a/mesh"]["scenes"] == 2 and data["b/mesh"]["scenes"] == 2
+    assert abs(data["a/mesh"]["inst_rel_0.05"] - (0.51 + 0.50) / 2) < 1e-9  # seeds 1 and 0 only
+    assert "2 scenes common to all runs" in table
+    _, every = compare_runs([tmp_path / "a", tmp_path / "b"], common=False)
+    assert every["a/mesh"]["scenes"] == 3
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no scored scenes"):
+        compare_runs([tmp_path / "a", tmp_path / "empty"])
