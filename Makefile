@@ -26,6 +26,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/env_speed.py
 	$(PY) benchmarks/collision.py
+	$(PY) benchmarks/ik.py
 	$(PY) benchmarks/rasterizer.py
 	$(PY) benchmarks/recon_time.py
 
