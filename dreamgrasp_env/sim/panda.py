@@ -60,6 +60,11 @@ class JointTrajectory:
         )
 
 
+# Arm links keep this far from the shelf in every planned configuration. At 2 cm the forearm could
+# not pass over the board's front edge to reach low objects deep in the compartment (most of their
+# approaches failed IK); at 1 cm the oracle's evaluations showed no arm-shelf contact (the env
+# reports real contacts, not this margin).
+ARM_CLEARANCE = 0.01
 _PINV_RCOND = 1e-15 * 7  # numpy's pinv cut-off for a 6x7 matrix (rcond * max(M, N))
 
 
@@ -112,12 +117,13 @@ class PandaKinematics:
             col = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(b.half_extents))
             self.obstacles.append(c.createMultiBody(0.0, col, -1, basePosition=list(b.center)))
 
-    def in_collision(self, q7: np.ndarray, margin: float = 0.02, hand_margin: float = 0.002) -> bool:
-        """True when the arm at q7 (fingers open) comes within `margin` of a known obstacle.
+    def in_collision(self, q7: np.ndarray, margin: float | None = None, hand_margin: float = 0.002) -> bool:
+        """True when the arm at q7 (fingers open) comes within `margin` (default `ARM_CLEARANCE`) of an obstacle.
 
         The hand and fingers get only `hand_margin`: a grasp near the board is legitimate, and the
         gripper's own clearance is the business of the grasp planner's collision checks.
         """
+        margin = ARM_CLEARANCE if margin is None else margin
         self._set(q7)
         c = self.sim.client
         c.performCollisionDetection()
