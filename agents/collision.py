@@ -6,6 +6,7 @@ grasp, and the lifted retreat with the object's hull attached would touch.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -13,11 +14,14 @@ import fcl
 import numpy as np
 import trimesh
 
-from agents.gripper import MAX_OPENING, gripper_pieces
+from agents.gripper import MAX_OPENING, MESH_DIR, gripper_pieces
 from dreamgrasp_env.sim.motion import LIFT, approach_distance
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
 SWEEP_STEP = 0.02  # m between checked via-poses
+# panda_link5..7 (PyBullet link indices): the forearm and wrist, which follow the hand into the
+# shelf and can sweep through objects in front of the one grasped.
+ARM_LINKS = (4, 5, 6)
 WIDTH_STEP = 0.005  # finger openings are rounded up to this for reuse of the hand's pieces
 
 
@@ -88,6 +92,8 @@ class CollisionWorld:
         self.world.setup()
         self._hand: dict[float, list[fcl.Convex]] = {}
         self._open: dict[float, tuple[_Manager, list[fcl.CollisionObject]]] = {}
+        self._arm: _Manager | None = None
+        self._arm_objects: list[fcl.CollisionObject] = []
         self.checks = 0
 
     def _body(self, body: GripperBody) -> tuple[_Manager, list[fcl.CollisionObject]]:
@@ -125,6 +131,40 @@ class CollisionWorld:
                     if name is not None and name not in ignore:
                         hit.add(name)
         return hit
+
+    def arm_hits(self, link_poses: list[list[np.ndarray]], ignore: Iterable[str] = ()) -> set[str]:
+        """Obstacles the wrist links touch at any configuration (`link_poses`: per configuration, one
+        world pose per `ARM_LINKS` link). Shelf parts are left to IK, which keeps the arm clear of them."""
+        if self._arm is None:
+            self._arm = _Manager()
+            self._arm_objects = [self._arm.add("arm", _convex(v)) for v in arm_link_hulls()]
+            self._arm.setup()
+        ignore = set(ignore)
+        hit: set[str] = set()
+        for poses in link_poses:
+            for o, T in zip(self._arm_objects, poses, strict=True):
+                o.setTransform(
+                    fcl.Transform(np.asarray(T[:3, :3], dtype=np.float64), np.asarray(T[:3, 3], dtype=np.float64))
+                )
+            self._arm.manager.update()
+            cdata = fcl.CollisionData(request=fcl.CollisionRequest(num_max_contacts=64, enable_contact=True))
+            self.world.manager.collide(self._arm.manager, cdata, fcl.defaultCollisionCallback)
+            self.checks += 1
+            for c in cdata.result.contacts:
+                for g in (c.o1, c.o2):
+                    name = self.world.names.get(id(g))
+                    if name is not None and not name.startswith("shelf") and name not in ignore:
+                        hit.add(name)
+        return hit
+
+
+@functools.lru_cache(maxsize=1)
+def arm_link_hulls() -> list[np.ndarray]:
+    """Convex hull vertices of the `ARM_LINKS` collision meshes, in their link frames (PyBullet collides
+    with these hulls: a non-static mesh body is its convex hull)."""
+    return [
+        np.asarray(trimesh.load(MESH_DIR / f"link{i + 1}.obj", force="mesh").convex_hull.vertices) for i in ARM_LINKS
+    ]
 
 
 def line_poses(

@@ -53,6 +53,15 @@ class AgentMotion:
             out.append(pose_to_matrix(p, q))
         return out
 
+    def arm_link_poses(self, paths: list[np.ndarray], stride: int = 2) -> list[list[np.ndarray]]:
+        """World poses (4x4) of the wrist links (`ARM_LINKS`) at every `stride`-th configuration of the paths."""
+        from agents.collision import ARM_LINKS
+        from dreamgrasp_env.utils.transforms import pose_to_matrix
+
+        qs = np.concatenate(paths)
+        qs = np.concatenate([qs[::stride], qs[-1:]])
+        return [[pose_to_matrix(*self.kin.fk(q, link)) for link in ARM_LINKS] for q in qs]
+
     @staticmethod
     def trajectory(paths: list[np.ndarray], segment_time: float = 0.0667) -> JointTrajectory:
         """Home -> approach start, then the straight segments, time-parametrised with ruckig."""

@@ -68,6 +68,41 @@ def test_gripper_collisions_agree_with_pybullet() -> None:
     assert 0.1 * checked < colliding < 0.9 * checked, "the poses must include both hits and misses"
 
 
+def test_wrist_collisions_agree_with_pybullet() -> None:
+    """The wrist links placed by the agent's FK collide with a box exactly where PyBullet's arm does."""
+    from agents.collision import ARM_LINKS
+    from agents.motion import AgentMotion
+
+    shelf = Shelf()
+    motion = AgentMotion(ShelfGeometry.from_dict(shelf.as_dict()))
+    kin = motion.kin
+    c = kin.sim.client
+    col = c.createCollisionShape(c.GEOM_BOX, halfExtents=[0.03, 0.03, 0.03])
+    probe = c.createMultiBody(0.0, col, -1)
+    rng = np.random.default_rng(1)
+    agree = checked = colliding = 0
+    for _ in range(60):
+        q = rng.uniform(kin.lower[:7], kin.upper[:7])
+        link_poses = motion.arm_link_poses([q[None]])
+        centre = link_poses[0][int(rng.integers(len(ARM_LINKS)))][:3, 3] + rng.uniform(-0.12, 0.12, 3)
+        box = trimesh.creation.box((0.06, 0.06, 0.06))
+        box.apply_translation(centre)
+        world = CollisionWorld(ShelfGeometry.from_dict(shelf.as_dict()), {"object 9": box}, margin=0.0)
+        kin._set(q)
+        c.resetBasePositionAndOrientation(probe, centre.tolist(), [0, 0, 0, 1])
+        c.performCollisionDetection()
+        d = min([pt[8] for link in ARM_LINKS for pt in c.getClosestPoints(kin.body, probe, 0.05, linkIndexA=link)],
+                default=0.05)  # fmt: skip
+        if abs(d) < 0.003:
+            continue
+        checked += 1
+        colliding += d < 0
+        agree += bool(world.arm_hits(link_poses)) == (d < 0)
+    motion.close()
+    assert checked > 40 and agree == checked, f"{agree}/{checked} agree"
+    assert 0.1 * checked < colliding < 0.9 * checked, "the configurations must include both hits and misses"
+
+
 @pytest.fixture(scope="module")
 def declutter_env():
     env = gym.make(ENV_IDS[0], num_objects=2, object_split="test", image_size=32)

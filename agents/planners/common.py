@@ -63,3 +63,8 @@ def check(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, attach_hull
     return check_grasp_trajectory(
         world, grasp.pose, grasp.width, inst.hull if attach_hull else None, ignore={obstacle_name(grasp.instance_id)}
     )
+
+
+def arm_clear(world: CollisionWorld, grasp: Grasp, link_poses: list[list[np.ndarray]]) -> bool:
+    """True when the wrist links miss every other instance along the grasp's joint paths."""
+    return not world.arm_hits(link_poses, ignore={obstacle_name(grasp.instance_id)})

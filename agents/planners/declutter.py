@@ -1,7 +1,8 @@
 """One-shot sequential declutter (Appendix D): the whole pick sequence planned from one perception.
 
 Candidate grasps for every instance; keep those whose approach and lifted retreat (object hull
-attached) are collision-free in the current predicted scene and that the arm can execute; pick
+attached) are collision-free in the current predicted scene and that the arm can execute with its
+wrist clear of the other objects; pick
 one at random (seeded); remove that instance from the predicted scene; repeat.
 """
 
@@ -15,7 +16,7 @@ from agents.agent import NO_PLACE, Agent, Decision, NoPlan
 from agents.grasps import Grasp
 from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
-from agents.planners.common import PlannerConfig, candidate_grasps, carry_clear, check, world_of
+from agents.planners.common import PlannerConfig, arm_clear, candidate_grasps, carry_clear, check, world_of
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
 
@@ -29,8 +30,9 @@ def plan_declutter(
     """The pick sequence, one Decision per pick, and why it stopped early ('' when complete)."""
     t0 = time.perf_counter()
     cands = candidate_grasps(scene, rng, cfg.grasp)
-    ik_ok: dict[int, bool] = {}  # IK depends on the shelf only, so results carry over between picks
-    paths_of: dict[int, list] = {}
+    # IK and the carry past the shelf depend on the shelf only, so they carry over between picks:
+    # id(grasp) -> (joint paths, wrist link poses along them), or None where infeasible.
+    plans: dict[int, tuple[list, list] | None] = {}
     sequence, decisions = [], []
     remaining = scene
     while remaining.instances:
@@ -47,15 +49,15 @@ def plan_declutter(
         for k in order:
             g = free[int(k)]
             key = id(g)
-            if key not in ik_ok:
+            if key not in plans:
                 if checked >= cfg.max_ik_checks:
                     break
                 checked += 1
                 paths = motion.grasp_paths(g.pose)
-                ik_ok[key] = paths is not None and carry_clear(world, remaining, g, motion.carry_poses(paths))
-                if ik_ok[key]:
-                    paths_of[key] = paths
-            if ik_ok[key]:
+                ok = paths is not None and carry_clear(world, remaining, g, motion.carry_poses(paths))
+                plans[key] = (paths, motion.arm_link_poses(paths)) if ok else None
+            # The wrist against the objects still there: a blocker removed earlier frees it.
+            if plans[key] is not None and arm_clear(world, g, plans[key][1]):
                 chosen = g
                 break
         decisions.append(
@@ -64,14 +66,14 @@ def plan_declutter(
                 planning_time=time.perf_counter() - t + (t - t0 if not sequence else 0.0),
                 candidates_sampled=sum(len(cands.get(i, [])) for i in remaining.instances),
                 after_collision=len(free),
-                after_ik=sum(1 for g in free if ik_ok.get(id(g))),
+                after_ik=sum(1 for g in free if plans.get(id(g)) is not None),
                 ik_checks=motion.ik_checks - before,
                 instance_id=None if chosen is None else chosen.instance_id,
                 grasp=None if chosen is None else chosen.action().round(5).tolist(),
                 note="" if chosen else "no collision-free, IK-feasible grasp left",
                 extra={}
                 if chosen is None
-                else {"motion_s": round(motion.trajectory(paths_of[id(chosen)]).duration, 2)},  # ruckig-timed
+                else {"motion_s": round(motion.trajectory(plans[id(chosen)][0]).duration, 2)},  # ruckig-timed
             )
         )
         if chosen is None:

@@ -20,7 +20,15 @@ from agents.agent import Agent, Decision, NoPlan
 from agents.collision import check_grasp_trajectory
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
-from agents.planners.common import PlannerConfig, candidate_grasps, carry_clear, check, obstacle_name, world_of
+from agents.planners.common import (
+    PlannerConfig,
+    arm_clear,
+    candidate_grasps,
+    carry_clear,
+    check,
+    obstacle_name,
+    world_of,
+)
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 from dreamgrasp_env.utils.transforms import matrix_to_pose
 
@@ -100,27 +108,34 @@ class RetrievalAgent(Agent):
             self.config.planner.grasp,
         )[self.target]
         self.target_set: list[Grasp] = []
+        self.target_arm: list[list] = []  # wrist link poses along each target trajectory
         for g in cands:  # best first; IK depends on the shelf only, so this set is fixed
             if len(self.target_set) >= self.config.target_trajectories or self.motion.ik_checks > 80:
                 break
-            if self.motion.grasp_paths(g.pose) is not None:
+            paths = self.motion.grasp_paths(g.pose)
+            if paths is not None:
                 self.target_set.append(g)
+                self.target_arm.append(self.motion.arm_link_poses(paths))
         # Obstacle grasps once: an obstacle that is moved leaves the shelf, the others stay where they are.
         others = scene.without(self.target)
         self.obstacle_grasps = candidate_grasps(others, self.rng, self.config.obstacle_grasp)
-        self.ik_cache: dict[int, bool] = {}
+        self.plan_cache: dict[int, list | None] = {}  # id(grasp) -> wrist link poses of its plan, or None
         self.setup_time = time.perf_counter() - t
         if not self.target_set:
             raise NoPlan("no IK-feasible grasp trajectory for the target even in an empty shelf")
 
     # ------------------------------------------------------------------ model
     def graspability(self, scene: SceneEstimate) -> tuple[int, Grasp]:
-        """max_P -C(P) over the target set, and the trajectory achieving it."""
+        """max_P -C(P) over the target set, and the trajectory achieving it. C(P) counts what the
+        gripper (carrying the target's hull) and the wrist links touch along P."""
         world = world_of(scene, self.shelf)
         attach = self.config.planner.check_target_vs_obstacles
         best = (10**6, 0)
         for k, g in enumerate(self.target_set):
-            cost = check(world, scene, g, attach_hull=attach).cost
+            hits = check(world, scene, g, attach_hull=attach).hits
+            if len(hits) < best[0]:
+                hits = hits | world.arm_hits(self.target_arm[k], ignore={obstacle_name(self.target)})
+            cost = len(hits)
             if cost < best[0]:
                 best = (cost, k)
             if cost == 0:
@@ -205,13 +220,13 @@ class RetrievalAgent(Agent):
             for g in free:
                 if spent >= per_obstacle or len(acts) >= 2 or not (free_slots or spots):
                     break
-                if id(g) not in self.ik_cache:
+                if id(g) not in self.plan_cache:
                     spent += 1
                     paths = self.motion.grasp_paths(g.pose)
-                    self.ik_cache[id(g)] = paths is not None and carry_clear(
-                        world, scene, g, self.motion.carry_poses(paths)
-                    )
-                if not self.ik_cache[id(g)]:
+                    ok = paths is not None and carry_clear(world, scene, g, self.motion.carry_poses(paths))
+                    self.plan_cache[id(g)] = self.motion.arm_link_poses(paths) if ok else None
+                arm = self.plan_cache[id(g)]
+                if arm is None or not arm_clear(world, g, arm):
                     continue
                 placed = False
                 for spot in spots[: self.config.shelf_spots_tried]:

@@ -112,7 +112,7 @@ class PickPlaceExecutor:
                 return out
             place_paths = place_plan[0]
         shelf_bodies = {b for b, n in self.names.items() if n.startswith("shelf") or n.startswith("side_table")}
-        state = {"touched": set(), "grasped": None, "carry": False, "allowed": set(), "phase": "move to pre-grasp"}
+        state = {"touched": {}, "grasped": None, "carry": False, "allowed": set(), "phase": "move to pre-grasp"}
         r = self.robot.body
         c = self.client
 
@@ -124,7 +124,7 @@ class PickPlaceExecutor:
                     pairs.append((link, self.names[other]))
                 elif other in object_bodies:
                     if state["grasped"] is None:
-                        state["touched"].add(other)
+                        state["touched"].setdefault(other, (link, state["phase"]))  # first touch
                     elif other != state["grasped"]:
                         pairs.append((link, self.names[other]))
             g = state["grasped"]
@@ -151,9 +151,9 @@ class PickPlaceExecutor:
             if held:
                 g = min(held)
                 state["grasped"] = out.grasped = g
-                late = state["touched"] - {g}
-                if late:
-                    raise Collision([("robot", self.names[b]) for b in sorted(late)])
+                late = {b: t for b, t in state["touched"].items() if b != g}
+                if late:  # touched on the way in, before the grasp: which link, and when
+                    raise Collision([(f"{link} (during {phase})", self.names[b]) for b, (link, phase) in late.items()])
                 # What the object stood on or leaned against may touch it during the lift.
                 board = {b for b, n in self.names.items() if n == "shelf/board"}
                 state["allowed"] = {p[2] for p in c.getContactPoints(bodyA=g)} | board
