@@ -8,7 +8,6 @@ Prints a table and writes runs/bench/collision.{md,json}.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ from agents.collision import GripperBody  # noqa: E402
 from agents.grasps import sample_antipodal  # noqa: E402
 from agents.perception import OraclePerception  # noqa: E402
 from agents.planners.common import check, world_of  # noqa: E402
+from benchmarks.report import save_measures  # noqa: E402
 from dreamgrasp_env.sim.shelf import ShelfGeometry  # noqa: E402
 
 
@@ -69,12 +69,7 @@ def main() -> None:
         "grasp trajectories (approach + lifted retreat with hull) per s": round(len(grasps) / traj_s, 1),
         "via-poses per trajectory": round(poses_per_traj, 1),
     }
-    table = "\n".join(["| measure | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows.items()])
-    print(table)
-    out = Path("runs/bench")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "collision.md").write_text(table + "\n")
-    (out / "collision.json").write_text(json.dumps(rows, indent=2))
+    save_measures("collision", rows, vars(args))
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ planned joint paths' checksum so that a speed change can show it plans the same 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ import dreamgrasp_env  # noqa: E402,F401
 from agents.grasps import sample_antipodal  # noqa: E402
 from agents.motion import AgentMotion  # noqa: E402
 from agents.perception import OraclePerception  # noqa: E402
+from benchmarks.report import save_measures  # noqa: E402
 from dreamgrasp_env.sim.shelf import ShelfGeometry  # noqa: E402
 from dreamgrasp_env.utils.transforms import matrix_to_pose  # noqa: E402
 
@@ -59,12 +59,7 @@ def main() -> None:
         "grasps with a plan": len(feasible),
         "joint-path checksum": round(checksum, 3),
     }
-    table = "\n".join(["| measure | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows.items()])
-    print(table)
-    out = Path("runs/bench")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "ik.md").write_text(table + "\n")
-    (out / "ik.json").write_text(json.dumps(rows, indent=2))
+    save_measures("ik", rows, vars(args))
 
 
 if __name__ == "__main__":
