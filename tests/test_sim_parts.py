@@ -11,7 +11,7 @@ from dreamgrasp_env.objects.procedural import MAX_HEIGHT, PROCEDURAL
 from dreamgrasp_env.sim.bullet import BulletSim
 from dreamgrasp_env.sim.camera import CameraConfig, render
 from dreamgrasp_env.sim.panda import VEL_LIMITS, PandaKinematics, plan_joint_motion
-from dreamgrasp_env.utils.transforms import invert, matrix_to_pose, pose_to_matrix
+from dreamgrasp_env.utils.transforms import invert, matrix_to_pose, pose_to_matrix, rotvec_between
 
 
 def test_pose_round_trip() -> None:
@@ -23,6 +23,19 @@ def test_pose_round_trip() -> None:
     p2, q2 = matrix_to_pose(T)
     assert np.allclose(p, p2) and (np.allclose(q, q2) or np.allclose(q, -q2))
     assert np.allclose(invert(T) @ T, np.eye(4))
+
+
+def test_rotvec_between_matches_scipy() -> None:
+    """The IK loop's quaternion error equals SciPy's rotation vector of R_to R_from^T, near and far."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    for scale in (1e-6, 0.1, 1.0, 3.1):
+        a = Rotation.random(random_state=int(rng.integers(1 << 30)))
+        b = Rotation.from_rotvec(scale * rng.normal(size=3) / np.sqrt(3)) * a
+        expected = (b * a.inv()).as_rotvec()
+        q_from = a.as_quat() * (1 if rng.random() < 0.5 else -1)  # either sign of the same rotation
+        assert np.allclose(rotvec_between(q_from, b.as_quat()), expected, atol=1e-9)
 
 
 def test_rendered_depth_back_projects_onto_the_sphere() -> None:

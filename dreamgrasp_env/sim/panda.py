@@ -14,6 +14,7 @@ import pybullet
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from dreamgrasp_env.sim.bullet import BulletSim
+from dreamgrasp_env.utils.transforms import rotvec_between
 
 PANDA_URDF = "franka_panda/panda.urdf"
 ARM_JOINTS = list(range(7))
@@ -66,31 +67,6 @@ class JointTrajectory:
 # reports real contacts, not this margin).
 ARM_CLEARANCE = 0.01
 _PINV_RCOND = 1e-15 * 7  # numpy's pinv cut-off for a 6x7 matrix (rcond * max(M, N))
-
-
-def _unit_quat(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    return q / np.linalg.norm(q)
-
-
-def _rotvec_between(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
-    """Rotation vector of q_to * q_from^-1 (xyzw), the shorter way round; no SciPy in the IK loop."""
-    x1, y1, z1, w1 = q_to
-    x2, y2, z2, w2 = -q_from[0], -q_from[1], -q_from[2], q_from[3]
-    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
-    v = np.array(
-        [
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
-    if w < 0:
-        w, v = -w, -v
-    s = float(np.linalg.norm(v))
-    if s < 1e-12:
-        return 2.0 * v  # small-angle limit
-    return v * (2.0 * np.arctan2(s, w) / s)
 
 
 class PandaKinematics:
@@ -220,12 +196,13 @@ class PandaKinematics:
         lo, hi = self.lower[:7], self.upper[:7]
         mid = (lo + hi) / 2
         position = np.asarray(position, dtype=float)
-        q_target = _unit_quat(quat_xyzw)
+        q_target = np.asarray(quat_xyzw, dtype=float)
+        q_target = q_target / np.linalg.norm(q_target)
         zeros = [0.0] * 9
         for _ in range(self.dls_iterations):
             p, quat = self.fk(q)
             ep = position - p
-            er = _rotvec_between(quat, q_target)  # rotation taking the current orientation to the target
+            er = rotvec_between(quat, q_target)  # rotation taking the current orientation to the target
             if np.linalg.norm(ep) < 1e-4 and np.linalg.norm(er) < 1e-3:
                 break
             jl, ja = c.calculateJacobian(self.body, GRASP_LINK, [0.0, 0.0, 0.0], list(q) + [0.04, 0.04], zeros, zeros)
@@ -240,7 +217,7 @@ class PandaKinematics:
             q = np.clip(q + np.clip(dq, -0.3, 0.3), lo, hi)
         p, quat = self.fk(q)
         pos_err = float(np.linalg.norm(p - position))
-        return q, pos_err, float(np.linalg.norm(_rotvec_between(quat, q_target)))
+        return q, pos_err, float(np.linalg.norm(rotvec_between(quat, q_target)))
 
     def close(self) -> None:
         self.sim.close()

@@ -24,6 +24,26 @@ def matrix_to_quat(rotation: np.ndarray) -> np.ndarray:
     return q if q[3] >= 0 else -q
 
 
+def rotvec_between(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+    """Rotation vector of q_to * q_from^-1 (xyzw), the shorter way round; plain NumPy (fast in IK loops)."""
+    x1, y1, z1, w1 = q_to
+    x2, y2, z2, w2 = -q_from[0], -q_from[1], -q_from[2], q_from[3]
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    v = np.array(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+    if w < 0:
+        w, v = -w, -v
+    s = float(np.linalg.norm(v))
+    if s < 1e-12:
+        return 2.0 * v  # small-angle limit
+    return v * (2.0 * np.arctan2(s, w) / s)
+
+
 def pose_to_matrix(position: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
     """4x4 homogeneous transform from a position and a quaternion (xyzw)."""
     T = np.eye(4)
