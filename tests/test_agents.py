@@ -14,7 +14,7 @@ from agents.collision import CollisionWorld, GripperBody
 from agents.gripper import gripper_pieces
 from agents.perception import OraclePerception, SceneEstimate
 from agents.planners.declutter import DeclutterAgent
-from agents.rollout import EpisodeSpec, run_episode, run_specs, summarize, wilson
+from agents.evaluation import EpisodeSpec, run_episode, run_specs, summarize, wilson
 from dreamgrasp_env import ENV_IDS
 from dreamgrasp_env.objects.collision import pieces_obj_file
 from dreamgrasp_env.sim.bullet import BulletSim

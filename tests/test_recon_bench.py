@@ -46,7 +46,7 @@ def test_instance_matching_and_iou_when_ids_differ():
 
 
 def test_oracle_row_scores_one_and_shifted_row_scores_low():
-    from agents.recon_bench import BenchSettings, run_scene
+    from agents.evaluation.recon_bench import BenchSettings, run_scene
 
     s = BenchSettings(image_size=48, azimuths=6, input_size=64)
     oracle = run_scene("oracle", 2, 0, s)[0]
@@ -70,7 +70,7 @@ def test_recon_perception_finds_both_objects_of_a_scene():
         scene = ReconPerception("cgc_fast").perceive(obs, info)
     finally:
         env.close()
-    assert sorted(scene.instances) == sorted(truth.instances) and scene.lost == []
+    assert sorted(scene.instances) == sorted(truth.instances) and scene.lost_ids == []
     for i, inst in scene.instances.items():
         assert inst.label == info["labels"][i]
         # The hull overlaps the true object: it holds the object's centre of volume and a good part
@@ -82,7 +82,7 @@ def test_recon_perception_finds_both_objects_of_a_scene():
 
 
 def test_bench_refuses_bad_input(tmp_path):
-    from agents.recon_bench import BenchSettings, run_bench
+    from agents.evaluation.recon_bench import BenchSettings, run_bench
 
     with pytest.raises(ValueError, match="unknown preset"):
         run_bench("nope", [2], 1, tmp_path / "a", BenchSettings())
@@ -95,7 +95,7 @@ def test_bench_refuses_bad_input(tmp_path):
 
 
 def test_compare_runs_keeps_only_the_scenes_every_run_scored(tmp_path):
-    from agents.recon_bench import ABS_KEYS, METRIC_KEYS, compare_runs, write_rows
+    from agents.evaluation.recon_bench import ABS_KEYS, METRIC_KEYS, compare_runs, write_rows
 
     def rows(preset, scenes, value):
         return [{"preset": preset, "source": "mesh", "objects": n, "seed": s, "scene_s": 1.0}

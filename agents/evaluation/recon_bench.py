@@ -149,11 +149,12 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
             sources = {"mesh": mesh_predictions(meshes, cams)}
             n_inst, lost = len(meshes), 0
         else:
+            from agents.perception import recon_input
             from recon import reconstruct
 
-            views = {"rgb": obs["rgb"], "masks": obs["masks"], "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
+            given = recon_input(obs, info)
             t = time.perf_counter()
-            result = reconstruct(views, info["labels"], (lower, upper), preset, progress=False)
+            result = reconstruct(given.views, given.labels, given.workspace, preset, progress=False)
             recon_s = time.perf_counter() - t
             kept = {i.id: i.mesh for i in result.instances if not i.lost}
             sources = {"gaussians": gaussian_predictions(result, cams), "mesh": mesh_predictions(kept, cams)}

@@ -1,0 +1,164 @@
+"""One episode: env + agent, the step loop, one CSV row and (optionally) pictures and a JSON log.
+
+Seeds are the episode identity: a row depends only on (env id, agent, objects, seed), so results
+do not depend on order, worker count or backend.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+import traceback
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+
+from agents.evaluation.pictures import save_step
+
+ROW_FIELDS = [
+    "env",
+    "agent",
+    "objects",
+    "seed",
+    "success",
+    "steps",
+    "collisions",
+    "reason",
+    "planning_s",
+    "mean_plan_s",
+    "execution_s",
+    "sim_s",
+    "decisions",
+    "failure",
+]
+TIMING_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s")
+
+
+class Failure(str, Enum):
+    """Why an episode failed, one word per kind; the row's `reason` holds the detail."""
+
+    COLLISION = "collision"
+    NO_PLAN = "no plan"
+    STEP_LIMIT = "step limit"
+    ERROR = "error"
+    UNKNOWN = "unknown"
+
+
+@dataclass
+class EpisodeSpec:
+    env_id: str
+    agent: str
+    objects: int
+    seed: int
+    object_split: str = "test"
+
+
+def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 256) -> dict:
+    """Run one episode; with `out`, save per-step pictures and a JSON log there."""
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+    from agents.agent import NoPlan
+    from agents.registry import make_agent
+
+    env = gym.make(
+        spec.env_id,
+        num_objects=spec.objects,
+        object_split=spec.object_split,
+        image_size=image_size,
+        render_mode="rgb_array" if out else None,
+    )
+    agent = None
+    row = {
+        "env": spec.env_id,
+        "agent": spec.agent,
+        "objects": spec.objects,
+        "seed": spec.seed,
+        "success": False,
+        "steps": 0,
+        "collisions": 0,
+        "reason": "",
+        "planning_s": 0.0,
+        "execution_s": 0.0,
+        "sim_s": 0.0,
+        "failure": "",
+    }
+    log: dict = {"spec": spec.__dict__, "steps": []}
+    try:
+        obs, info = env.reset(seed=spec.seed)
+        log["labels"] = info["labels"]
+        if out:
+            save_step(out, 0, obs, env.render(), None)
+        agent = make_agent(spec.agent, env, spec.seed)
+        log["perception"] = agent.perception.name
+        log["planner_config"] = dataclasses.asdict(agent.config)
+        done = False
+        t = time.perf_counter()
+        try:
+            agent.reset(obs, info)
+            row["planning_s"] += time.perf_counter() - t
+            while not done:
+                t = time.perf_counter()
+                action = agent.act(obs, info)
+                row["planning_s"] += time.perf_counter() - t
+                t = time.perf_counter()
+                obs, reward, terminated, truncated, step_info = env.step(action)
+                row["execution_s"] += time.perf_counter() - t
+                row["sim_s"] += step_info["sim_time"]
+                row["steps"] += 1
+                row["collisions"] += int(step_info["collision"])
+                row["success"] = bool(step_info["is_success"])
+                row["reason"] = step_info["reason"] or ""
+                row["failure"] = ""
+                if step_info["collision"]:
+                    row["reason"] = f"collision: {step_info['detail']}"
+                    row["failure"] = Failure.COLLISION.value
+                if truncated and not terminated:
+                    row["reason"] = f"step limit ({row['reason'] or 'ok'})"
+                    row["failure"] = Failure.STEP_LIMIT.value
+                log["steps"].append(
+                    {k: step_info[k] for k in ("reason", "detail", "grasped", "removed", "collision_bodies")}
+                    | {"action": {k: np.asarray(v).round(5).tolist() for k, v in action.items()}}
+                )
+                if out:
+                    save_step(out, row["steps"], obs, env.render(), action["grasp"])
+                done = terminated or truncated
+        except NoPlan as err:
+            row["reason"] = f"no plan: {err}"
+            row["failure"] = Failure.NO_PLAN.value
+        if row["success"]:
+            row["reason"] = row["failure"] = ""
+        elif not row["failure"]:
+            row["failure"] = Failure.UNKNOWN.value
+    except Exception as err:  # recorded, not lost: the evaluation goes on
+        row["reason"] = f"error: {type(err).__name__}: {err}"
+        row["failure"] = Failure.ERROR.value
+        log["traceback"] = traceback.format_exc()
+    finally:
+        decisions = [d.as_dict() for d in agent.decisions] if agent is not None else []
+        row["decisions"] = len(decisions)
+        row["mean_plan_s"] = float(np.mean([d["planning_time"] for d in decisions])) if decisions else 0.0
+        log["decisions"] = decisions
+        log["row"] = row
+        recon_result = getattr(agent.perception, "last", None) if agent is not None else None
+        if recon_result is not None:
+            log["recon"] = {"timings_s": recon_result.timings, "backend": recon_result.backend,
+                            "guidance": recon_result.guidance, "gaussians": len(recon_result.model),
+                            "instances": [i.id for i in recon_result.instances if not i.lost]}  # fmt: skip
+        if agent is not None:
+            agent.close()
+        env.close()
+    if out:
+        (out / "episode.json").write_text(json.dumps(log, indent=2, default=_json_default))
+    return row
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)

@@ -1,0 +1,56 @@
+"""The perception hand-off: what the planners see of a scene (instances with world-frame geometry)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+import numpy as np
+import trimesh
+
+
+@dataclass
+class InstanceEstimate:
+    """One perceived object, world frame."""
+
+    instance_id: int
+    label: str
+    mesh: trimesh.Trimesh
+    hull: trimesh.Trimesh
+    collision_mesh: trimesh.Trimesh | None = None  # what the fingers must not touch on the way in, if known
+
+    def transformed(self, T: np.ndarray) -> InstanceEstimate:
+        mesh, hull = self.mesh.copy(), self.hull.copy()
+        mesh.apply_transform(T)
+        hull.apply_transform(T)
+        col = None
+        if self.collision_mesh is not None:
+            col = self.collision_mesh.copy()
+            col.apply_transform(T)
+        return replace(self, mesh=mesh, hull=hull, collision_mesh=col)
+
+
+@dataclass
+class SceneEstimate:
+    """What the planners see: instances by id (ids as in the observation's masks) and the ids perception lost."""
+
+    instances: dict[int, InstanceEstimate]
+    source: str
+    lost_ids: list[int] = field(default_factory=list)  # ids in the masks that perception could not produce
+
+    def without(self, instance_id: int) -> SceneEstimate:
+        return replace(self, instances={i: v for i, v in self.instances.items() if i != instance_id})
+
+    def moved(self, instance_id: int, T: np.ndarray) -> SceneEstimate:
+        """The scene after rigidly moving one instance by the world transform T (pick-and-place dynamics)."""
+        inst = dict(self.instances)
+        inst[instance_id] = inst[instance_id].transformed(T)
+        return replace(self, instances=inst)
+
+
+class Perception(Protocol):
+    """Observation -> SceneEstimate; `name` goes into every log."""
+
+    name: str
+
+    def perceive(self, obs: dict, info: dict) -> SceneEstimate: ...
