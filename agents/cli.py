@@ -19,44 +19,47 @@ import numpy as np
 ENV_DEFAULT = "DreamGrasp/ShelfDeclutter-v0"
 
 
-def _check_env(env_id: str) -> None:
+def _check_env(args, env_id: str) -> None:
     import dreamgrasp_env
 
     if env_id not in dreamgrasp_env.ENV_IDS:
-        raise SystemExit(f"unknown env {env_id!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
+        args.subparser.error(f"--env: unknown env {env_id!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
 
 
-def _check_agent(name: str) -> None:
+def _check_agent(args, name: str) -> None:
     from agents.registry import check_agent_name
 
     try:
         check_agent_name(name)
     except ValueError as error:
-        raise SystemExit(str(error)) from None
+        args.subparser.error(f"--agent: {error}")
 
 
 def cmd_eval(args) -> int:
     from agents.evaluation.evaluate import EvalSettings, RunFolderError, run_eval, summary_table
+    from agents.evaluation.results import RunFolderBusy
 
-    _check_env(args.env)
-    _check_agent(args.agent)
-    if args.episodes < 1 or not args.objects:
-        raise SystemExit("need at least one episode and one object count")
+    _check_env(args, args.env)
+    _check_agent(args, args.agent)
     settings = EvalSettings(env=args.env, agent=args.agent, out=args.out, objects=args.objects,
                             episodes=args.episodes, seed0=args.seed0, split=args.split, image_size=args.image_size,
-                            backend=args.backend, workers=args.workers, overwrite=args.overwrite)  # fmt: skip
+                            backend=args.backend, workers=args.workers, overwrite=args.overwrite,
+                            time_limit_s=args.time_limit, progress=not args.quiet)  # fmt: skip
+    try:
+        settings.check()
+    except ValueError as error:
+        args.subparser.error(str(error))
     try:
         summary = run_eval(settings)
-    except RunFolderError as error:
-        raise SystemExit(str(error)) from None
+    except (RunFolderError, RunFolderBusy) as error:
+        raise SystemExit(f"dreamgrasp eval: {error}") from None
     print(summary_table(summary))
     print(f"results in {args.out.resolve()}")
     return 0
 
 
 def cmd_reconstruct(args) -> int:
-    from recon import ReconInputError, load_preset, reconstruct
-    from recon.coarse import ReconDiverged
+    from recon import ReconDiverged, ReconInputError, load_preset, reconstruct
     from recon.io import read_views_folder
 
     try:
@@ -90,8 +93,11 @@ def cmd_capture(args) -> int:
 
     from recon.io import write_views_folder
 
-    _check_env(args.env)
-    env = gym.make(args.env, num_objects=args.objects, image_size=args.image_size, object_split=args.split)
+    _check_env(args, args.env)
+    try:
+        env = gym.make(args.env, num_objects=args.objects, image_size=args.image_size, object_split=args.split)
+    except ValueError as error:
+        args.subparser.error(str(error))
     try:
         obs, info = env.reset(seed=args.seed)
         lower, upper = np.asarray(info["shelf"]["interior_bounds"], dtype=float)  # the shelf's free inner space
@@ -137,7 +143,7 @@ def cmd_demo(args) -> int:
     import dreamgrasp_env
     from agents.evaluation.episode import EpisodeSpec, run_episode
 
-    _check_agent(args.agent)
+    _check_agent(args, args.agent)
     for env_id in dreamgrasp_env.ENV_IDS:
         out = args.out / env_id.split("/")[1]
         seed = args.retrieval_seed if "Retrieval" in env_id else args.seed
@@ -153,21 +159,32 @@ def cmd_demo(args) -> int:
 def cmd_rollout(args) -> int:
     from agents.evaluation.episode import EpisodeSpec, run_episode
 
-    _check_env(args.env)
+    _check_env(args, args.env)
+    _check_agent(args, args.agent)
     row = run_episode(EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split), args.out)
     print(json.dumps(row, indent=2))
     print(f"pictures and episode.json in {args.out.resolve()}")
-    return 0
+    return 0 if row["success"] or not row["reason"].startswith("error") else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     parser = argparse.ArgumentParser(prog="dreamgrasp", description=__doc__.splitlines()[0], formatter_class=fmt)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    verbosity = argparse.ArgumentParser(add_help=False)
+    verbosity.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    verbosity.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only, no progress bars")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    def add_parser(name: str, **kw) -> argparse.ArgumentParser:
+        """A subcommand: defaults in its help, -v/-q, and its own error() for bad input."""
+        p = sub.add_parser(name, formatter_class=fmt, parents=[verbosity], **kw)
+        p.set_defaults(subparser=p)
+        return p
+
     agent_help = "oracle, cgc, zero123star, dreamgrasp or recon:<preset>"
 
-    demo = sub.add_parser("demo", formatter_class=fmt,
-                          help="one seeded episode of each env with the DreamGrasp agent, pictures, a summary")
+    demo = add_parser("demo", help="one seeded episode of each env with the DreamGrasp agent, pictures, a summary")
     demo.add_argument("--agent", default="dreamgrasp", help=agent_help)
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
     demo.add_argument("--seed", type=int, default=2, help="declutter seed (a scene the DreamGrasp agent clears)")
@@ -176,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--image-size", type=int, default=256, help="camera image size, pixels")
     demo.set_defaults(func=cmd_demo)
 
-    ro = sub.add_parser("rollout", formatter_class=fmt, help="one episode: a PNG per step and a JSON log")
+    ro = add_parser("rollout", help="one episode: a PNG per step and a JSON log")
     ro.add_argument("--env", required=True, help="env id")
     ro.add_argument("--agent", default="oracle", help=agent_help)
     ro.add_argument("--seed", type=int, default=0, help="episode seed")
@@ -185,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--out", type=Path, required=True, help="output folder")
     ro.set_defaults(func=cmd_rollout)
 
-    ev = sub.add_parser("eval", formatter_class=fmt, help="many seeded episodes: CSV rows, summary table, plot")
+    ev = add_parser("eval", help="many seeded episodes: CSV rows, summary table, plot")
     ev.add_argument("--env", required=True, help="env id")
     ev.add_argument("--agent", default="oracle", help=agent_help)
     ev.add_argument("--objects", type=int, nargs="+", default=[2, 4], help="object counts")
@@ -195,12 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--image-size", type=int, default=None, help="default: 64 for oracle, 256 for recon agents")
     ev.add_argument("--backend", choices=["serial", "process", "ray"], default="serial", help="where episodes run")
     ev.add_argument("--workers", type=int, default=2, help="worker processes (process and ray backends)")
+    ev.add_argument("--time-limit", type=float, default=None, help="seconds per episode (none by default)")
     ev.add_argument("--overwrite", action="store_true", help="replace another run's results in --out")
     ev.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")
     ev.set_defaults(func=cmd_eval)
 
-    rc = sub.add_parser("reconstruct", formatter_class=fmt,
-                        help="recon from a views folder: Gaussians (PLY), instance meshes, summary, picture")
+    rc = add_parser("reconstruct", help="recon from a views folder: Gaussians (PLY), instance meshes, summary, picture")
     rc.add_argument("--input", type=Path, required=True, help="folder with cameras.json, labels.json, *_rgb/_mask.png")
     rc.add_argument("--preset", default="cgc_fast", help="a preset shipped with recon, or a YAML path")
     rc.add_argument("--seed", type=int, default=None, help="override the preset's seed")
@@ -208,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--overwrite", action="store_true", help="replace a reconstruction in --out")
     rc.set_defaults(func=cmd_reconstruct)
 
-    cap = sub.add_parser("capture", formatter_class=fmt, help="write an env observation as a views folder")
+    cap = add_parser("capture", help="write an env observation as a views folder")
     cap.add_argument("--env", default=ENV_DEFAULT, help="env id")
     cap.add_argument("--seed", type=int, default=0, help="scene seed")
     cap.add_argument("--objects", type=int, default=4, help="objects per scene")
@@ -217,8 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--out", type=Path, required=True, help="output folder")
     cap.set_defaults(func=cmd_capture)
 
-    rb = sub.add_parser("recon-bench", formatter_class=fmt,
-                        help="the paper's recognition benchmark: depth accuracy and mask IoU")
+    rb = add_parser("recon-bench", help="the paper's recognition benchmark: depth accuracy and mask IoU")
     rb.add_argument("--preset", required=True, help="a recon preset, or oracle / oracle_shifted (ruler checks)")
     rb.add_argument("--objects", type=int, nargs="+", default=[2, 3, 4, 5], help="object counts")
     rb.add_argument("--scenes", type=int, default=20, help="scenes per object count")
@@ -228,8 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")
     rb.set_defaults(func=cmd_recon_bench)
 
-    cmp_ = sub.add_parser("recon-compare", formatter_class=fmt,
-                          help="recon-bench runs side by side, on the scenes they share")
+    cmp_ = add_parser("recon-compare", help="recon-bench runs side by side, on the scenes they share")
     cmp_.add_argument("runs", type=Path, nargs="+", help="recon-bench output folders")
     cmp_.add_argument("--all", action="store_true", help="every scene of every run, not only the shared ones")
     cmp_.add_argument("--out", type=Path, help="also write the table here (Markdown) and a .json beside it")
@@ -237,8 +252,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _version() -> str:
+    import importlib.metadata as md
+
+    try:
+        return md.version("dreamgrasp")
+    except md.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def main(argv: list[str] | None = None) -> int:
+    import logging
+
     args = build_parser().parse_args(argv)
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     return args.func(args)
 
 

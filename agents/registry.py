@@ -24,7 +24,7 @@ def check_agent_name(name: str) -> None:
         if name[len(RECON_PREFIX) :] in available_presets():
             return
         raise ValueError(
-            f"unknown recon preset {name[len(RECON_PREFIX):]!r}; available: {', '.join(available_presets())}"
+            f"unknown recon preset {name[len(RECON_PREFIX) :]!r}; available: {', '.join(available_presets())}"
         )
     raise ValueError(f"unknown agent {name!r}; known: {', '.join(AGENTS)}, {RECON_PREFIX}<preset>")
 

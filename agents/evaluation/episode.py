@@ -11,7 +11,7 @@ import json
 import time
 import traceback
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
@@ -37,14 +37,19 @@ ROW_FIELDS = [
 TIMING_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s")
 
 
-class Failure(str, Enum):
+class Failure(StrEnum):
     """Why an episode failed, one word per kind; the row's `reason` holds the detail."""
 
     COLLISION = "collision"
     NO_PLAN = "no plan"
     STEP_LIMIT = "step limit"
+    TIME_LIMIT = "time limit"
     ERROR = "error"
     UNKNOWN = "unknown"
+
+
+class EpisodeTimeout(Exception):
+    """Raised inside an episode that ran past its time limit (the backends set the alarm)."""
 
 
 @dataclass
@@ -54,6 +59,17 @@ class EpisodeSpec:
     objects: int
     seed: int
     object_split: str = "test"
+
+
+def empty_row(spec: EpisodeSpec) -> dict:
+    return {"env": spec.env_id, "agent": spec.agent, "objects": spec.objects, "seed": spec.seed, "success": False,
+            "steps": 0, "collisions": 0, "reason": "", "planning_s": 0.0, "mean_plan_s": 0.0, "execution_s": 0.0,
+            "sim_s": 0.0, "decisions": 0, "failure": ""}  # fmt: skip
+
+
+def failed_row(spec: EpisodeSpec, failure: Failure, reason: str) -> dict:
+    """The row of an episode that produced none itself (its worker died, say)."""
+    return empty_row(spec) | {"failure": failure.value, "reason": reason}
 
 
 def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 256) -> dict:
@@ -72,20 +88,7 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
         render_mode="rgb_array" if out else None,
     )
     agent = None
-    row = {
-        "env": spec.env_id,
-        "agent": spec.agent,
-        "objects": spec.objects,
-        "seed": spec.seed,
-        "success": False,
-        "steps": 0,
-        "collisions": 0,
-        "reason": "",
-        "planning_s": 0.0,
-        "execution_s": 0.0,
-        "sim_s": 0.0,
-        "failure": "",
-    }
+    row = empty_row(spec)
     log: dict = {"spec": spec.__dict__, "steps": []}
     try:
         obs, info = env.reset(seed=spec.seed)
@@ -133,6 +136,9 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
             row["reason"] = row["failure"] = ""
         elif not row["failure"]:
             row["failure"] = Failure.UNKNOWN.value
+    except EpisodeTimeout as err:
+        row["reason"], row["failure"] = f"time limit: {err}", Failure.TIME_LIMIT.value
+        row["success"] = False
     except Exception as err:  # recorded, not lost: the evaluation goes on
         row["reason"] = f"error: {type(err).__name__}: {err}"
         row["failure"] = Failure.ERROR.value

@@ -11,15 +11,22 @@ from agents.evaluation.episode import Failure
 TRUE_STRINGS = ("True", "true", "1")
 
 
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval for a binomial rate."""
+def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for a binomial rate (SciPy's), (nan, nan) for no trials."""
     if n == 0:
         return (math.nan, math.nan)
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return (float(ci.low), float(ci.high))
+
+
+def dedupe(rows: list[dict]) -> list[dict]:
+    """One row per episode (objects, seed): the last one written wins (a rerun after a crash)."""
+    last: dict[tuple[int, int], dict] = {}
+    for r in rows:
+        last[(int(r["objects"]), int(r["seed"]))] = r
+    return [last[k] for k in sorted(last)]
 
 
 def is_success(row: dict) -> bool:
@@ -41,6 +48,7 @@ def failure_of(row: dict) -> str:
 
 def summarize(rows: list[dict]) -> list[dict]:
     """Success rate with a Wilson 95% interval, mean steps and planning time, per object count."""
+    rows = dedupe(rows)
     out = []
     for n in sorted({int(r["objects"]) for r in rows}):
         rs = [r for r in rows if int(r["objects"]) == n]

@@ -1,0 +1,206 @@
+"""Evaluation runs that survive what users and machines do to them: torn rows, two runs in one folder,
+dead workers, bad input, rates of exactly 0 or 1."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from agents.evaluation import ROW_FIELDS, EpisodeSpec, summarize, wilson
+from agents.evaluation.evaluate import EvalSettings, plot_success, run_eval
+from agents.evaluation.results import RunFolderBusy, RunLock, read_rows, repair
+from dreamgrasp_env import ENV_IDS
+
+DECLUTTER = ENV_IDS[0]
+
+
+def _row(seed: int, success: bool = True, objects: int = 2) -> dict:
+    return {"env": DECLUTTER, "agent": "oracle", "objects": objects, "seed": seed, "success": success, "steps": 2,
+            "collisions": 0, "reason": "" if success else "no plan: x", "planning_s": 1.0, "mean_plan_s": 0.5,
+            "execution_s": 1.0, "sim_s": 3.0, "decisions": 2, "failure": "" if success else "no plan"}  # fmt: skip
+
+
+def _write(path: Path, rows: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=ROW_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+@pytest.mark.parametrize("cut", [-3, -40, -60])  # inside the last field, inside a number, inside the seed
+def test_a_torn_last_row_is_dropped_and_its_episode_runs_again(tmp_path, cut) -> None:
+    path = tmp_path / "episodes.csv"
+    _write(path, [_row(0), _row(1)])
+    path.write_text(path.read_text()[:cut])
+    rows = repair(path)
+    assert [int(r["seed"]) for r in rows] == [0]
+    assert path.read_text().endswith("\n") and [int(r["seed"]) for r in read_rows(path)] == [0]
+
+
+def test_rows_written_with_older_columns_are_upgraded(tmp_path) -> None:
+    path = tmp_path / "episodes.csv"
+    old = [k for k in ROW_FIELDS if k != "failure"]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=old, extrasaction="ignore")
+        w.writeheader()
+        w.writerows([_row(0), _row(1, success=False)])
+    rows = repair(path)
+    assert next(csv.reader(path.open())) == ROW_FIELDS
+    assert [r["failure"] for r in rows] == ["", "no plan"]
+
+
+def test_summary_counts_each_episode_once() -> None:
+    (s,) = summarize([_row(0, False), _row(0, True), _row(1, True)])
+    assert s["episodes"] == 2 and s["successes"] == 2
+
+
+@pytest.mark.parametrize("n", [6, 11, 21, 22, 31])
+def test_rates_of_zero_and_one_give_valid_intervals_and_a_plot(tmp_path, n) -> None:
+    for k in (0, n):
+        lo, hi = wilson(k, n)
+        assert 0.0 <= lo <= k / n <= hi <= 1.0
+    summary = summarize([_row(s, True) for s in range(n)] + [_row(s, False, objects=4) for s in range(n)])
+    plot_success(summary, tmp_path / "rate.png", "t")
+    assert (tmp_path / "rate.png").stat().st_size > 0
+
+
+def test_wilson_matches_the_textbook() -> None:
+    lo, hi = wilson(18, 20)
+    assert abs(lo - 0.699) < 1e-3 and abs(hi - 0.972) < 1e-3
+
+
+def test_a_second_run_into_a_locked_folder_is_refused_with_the_owner(tmp_path) -> None:
+    with RunLock(tmp_path):
+        code = "from pathlib import Path; from agents.evaluation.results import RunLock\n" \
+               f"with RunLock(Path({str(tmp_path)!r})): pass\n"  # fmt: skip
+        other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert other.returncode != 0 and f"PID {os.getpid()}" in other.stderr
+        with pytest.raises(RunFolderBusy):  # another descriptor in this process is refused as well
+            RunLock(tmp_path).__enter__()
+    with RunLock(tmp_path):  # released: the next run gets it
+        pass
+
+
+def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "agents.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          env=os.environ | {"OMP_NUM_THREADS": "1"})  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--objects", "9"], "--objects: 9 is not within 1..8"),
+        (["--split", "bogus"], "--split: 'bogus' is not one of"),
+        (["--workers", "0"], "--workers: need at least one worker"),
+        (["--episodes", "0"], "--episodes: need at least one episode"),
+        (["--agent", "psychic"], "--agent: unknown agent"),
+        (["--env", "DreamGrasp/Juggle-v0"], "--env: unknown env"),
+    ],
+)
+def test_bad_eval_input_is_one_line_before_anything_is_written(tmp_path, args, message) -> None:
+    out = tmp_path / "run"
+    full = ["eval", "--env", DECLUTTER, "--out", str(out), *args]
+    if "--env" in args:
+        full = ["eval", "--out", str(out), *args]
+    r = _cli(*full)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("dreamgrasp eval: error:")
+    assert not out.exists()
+
+
+def test_a_rerun_into_another_runs_folder_says_which_setting_differs(tmp_path) -> None:
+    (tmp_path / "config.json").write_text(json.dumps({"env": ENV_IDS[1], "agent": "oracle", "object_split": "test",
+                                                      "image_size": 64}))  # fmt: skip
+    with pytest.raises(ValueError, match="env 'DreamGrasp/TargetRetrieval-v0' here"):
+        run_eval(EvalSettings(DECLUTTER, "oracle", tmp_path, objects=[2], episodes=1, progress=False))
+
+
+def test_cli_version_and_rollout_with_a_bad_agent() -> None:
+    r = _cli("--version")
+    assert r.returncode == 0 and r.stdout.startswith("dreamgrasp ")
+    r = _cli("rollout", "--env", DECLUTTER, "--agent", "foo", "--out", "/tmp/never")
+    assert r.returncode == 2 and "unknown agent 'foo'" in r.stderr and not Path("/tmp/never").exists()
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def test_a_killed_worker_loses_no_episode(tmp_path) -> None:
+    """One worker of a process-backend eval is killed mid-episode; the run still ends with every seed."""
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "agents.cli",
+        "eval",
+        "--env",
+        DECLUTTER,
+        "--agent",
+        "oracle",
+        "--objects",
+        "2",
+        "--episodes",
+        "3",
+        "--image-size",
+        "32",
+        "--backend",
+        "process",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "-q",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=os.environ | {"OMP_NUM_THREADS": "1"})  # fmt: skip
+    victim = None
+    deadline = time.time() + 120
+    while victim is None and time.time() < deadline and proc.poll() is None:
+        time.sleep(1.0)
+        # spawn's workers are children of the eval (beside the resource tracker): kill the newest one
+        kids = [k for k in _children(proc.pid) if "spawn_main" in Path(f"/proc/{k}/cmdline").read_text()]
+        if len(kids) >= 2:
+            time.sleep(4.0)  # well inside the first episodes
+            victim = max(kids)
+            os.kill(victim, signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=600)
+    assert victim is not None, "no worker to kill"
+    assert proc.returncode == 0, stderr[-2000:]
+    rows = read_rows(out / "episodes.csv")
+    assert sorted(int(r["seed"]) for r in rows) == [0, 1, 2]
+    assert json.loads((out / "summary.json").read_text())["rows"][0]["episodes"] == 3
+
+
+def test_two_runs_into_one_folder_do_not_double_count(tmp_path) -> None:
+    out = tmp_path / "run"
+    cmd = ["eval", "--env", DECLUTTER, "--agent", "oracle", "--objects", "2", "--episodes", "2", "--image-size", "32",
+           "--out", str(out), "-q"]  # fmt: skip
+    first = subprocess.Popen([sys.executable, "-m", "agents.cli", *cmd], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    while not (out / ".lock").exists() and first.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    second = _cli(*cmd)
+    first.communicate(timeout=600)
+    assert first.returncode == 0
+    assert second.returncode == 1 and "in use by another run (PID" in second.stderr
+    rows = read_rows(out / "episodes.csv")
+    assert sorted(int(r["seed"]) for r in rows) == [0, 1]
+
+
+def test_episode_spec_rows_name_the_failure_kind() -> None:
+    from agents.evaluation.episode import Failure, failed_row
+
+    row = failed_row(EpisodeSpec(DECLUTTER, "oracle", 2, 5), Failure.ERROR, "error: the worker died 3 times")
+    assert set(row) == set(ROW_FIELDS) and row["failure"] == "error" and row["success"] is False
