@@ -6,11 +6,12 @@ views; both follow the `Perception` protocol. `recon_input` is the one observati
 
 from agents.perception.oracle import OraclePerception
 from agents.perception.recon import ReconPerception
-from agents.perception.scene import InstanceEstimate, Perception, SceneEstimate
+from agents.perception.scene import InstanceEstimate, LostInstance, Perception, SceneEstimate
 from agents.perception.views import ReconInput, recon_input
 
 __all__ = [
     "InstanceEstimate",
+    "LostInstance",
     "OraclePerception",
     "Perception",
     "ReconInput",

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-from agents.perception.scene import InstanceEstimate, SceneEstimate
-from agents.perception.views import recon_input
+from agents.perception.geometry import region_box
+from agents.perception.scene import InstanceEstimate, LostInstance, SceneEstimate
+from agents.perception.views import carved_points, recon_input
 
 
 class ReconPerception:
     """The DreamGrasp interface: the observation's masks and the env's labels are recon's input (as the
     paper does in simulation); the shelf's inner space is the workspace. Instances recon could not
-    separate or lost are listed in `SceneEstimate.lost_ids`, never silently dropped. The last
+    separate or lost, or whose mesh cannot be planned with, are listed in `SceneEstimate.lost_instances`
+    with the reason and the box their masks allow (the planners keep out of it), never silently dropped. The last
     reconstruction is kept in `last` (timings, backend, Gaussians) for logs and pictures.
     """
 
@@ -27,11 +29,23 @@ class ReconPerception:
         given = recon_input(obs, info)
         result = reconstruct(given.views, given.labels, given.workspace, self.config, progress=self.progress)
         self.last = result
-        instances, lost = {}, []
+        instances, lost = {}, {}
         for inst in result.instances:
-            if inst.lost or inst.id not in given.labels:
-                lost.append(inst.id)
+            if inst.id not in given.labels:
                 continue
-            instances[inst.id] = InstanceEstimate(inst.id, inst.label, inst.mesh, inst.hull)
-        lost += [i for i in given.labels if i not in instances and i not in lost]
-        return SceneEstimate(instances, source=self.name, lost_ids=sorted(lost))
+            if inst.lost:
+                lost[inst.id] = self._lost(given, inst.id, "reconstruction lost it")
+            else:
+                instances[inst.id] = InstanceEstimate(inst.id, inst.label, inst.mesh, inst.hull)
+        for i in given.labels:
+            if i not in instances and i not in lost:
+                lost[i] = self._lost(given, i, "reconstruction returned no instance for it")
+        scene = SceneEstimate(instances, source=self.name, lost_instances=lost).checked()
+        for i, gone in scene.lost_instances.items():  # a mesh the planners cannot use: keep out of its hull
+            if gone.region is None:
+                scene.lost_instances[i] = self._lost(given, i, gone.reason)
+        return scene
+
+    @staticmethod
+    def _lost(given, instance_id: int, reason: str) -> LostInstance:
+        return LostInstance(instance_id, reason, region_box(carved_points(given, instance_id)))

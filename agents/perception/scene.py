@@ -31,12 +31,39 @@ class InstanceEstimate:
 
 
 @dataclass
+class LostInstance:
+    """An object perception knows is there but could not give usable geometry for, and why."""
+
+    instance_id: int
+    reason: str
+    region: trimesh.Trimesh | None = None  # a box where it may be: the planners keep out of it
+
+
+@dataclass
 class SceneEstimate:
-    """What the planners see: instances by id (ids as in the observation's masks) and the ids perception lost."""
+    """What the planners see: instances by id (ids as in the observation's masks) and the ones perception lost."""
 
     instances: dict[int, InstanceEstimate]
     source: str
-    lost_ids: list[int] = field(default_factory=list)  # ids in the masks that perception could not produce
+    lost_instances: dict[int, LostInstance] = field(default_factory=dict)
+
+    @property
+    def lost_ids(self) -> list[int]:
+        return sorted(self.lost_instances)
+
+    def checked(self) -> SceneEstimate:
+        """The scene with every instance whose geometry cannot be planned with (empty, non-finite, flat) moved
+        to `lost_instances` with the reason, and the rest repaired (degenerate faces dropped, hull rebuilt)."""
+        from agents.perception.geometry import checked_instance
+
+        instances, lost = {}, dict(self.lost_instances)
+        for i, inst in self.instances.items():
+            good, why, region = checked_instance(inst)
+            if good is None:
+                lost[i] = LostInstance(i, why, region)
+            else:
+                instances[i] = good
+        return replace(self, instances=instances, lost_instances=lost)
 
     def without(self, instance_id: int) -> SceneEstimate:
         return replace(self, instances={i: v for i, v in self.instances.items() if i != instance_id})

@@ -33,3 +33,29 @@ def recon_input(obs: dict, info: dict) -> ReconInput:
     labels = {i: known.get(i, "object") for i in present}
     hidden = sorted(i for i in known if i not in labels)
     return ReconInput(views, labels, (lower, upper), hidden)
+
+
+def carved_points(given: ReconInput, instance_id: int, step: float = 0.01) -> np.ndarray:
+    """Workspace points (a `step` grid) where instance `instance_id` may be, from the masks alone.
+
+    A point stays when every view shows it on the instance or on an object that could hide it, and some
+    view shows it on the instance: the two-view hull of the instance, occlusion allowed. [N,3]
+    """
+    lo, hi = given.workspace
+    axes = [np.arange(a + step / 2, b, step) for a, b in zip(lo, hi, strict=True)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    keep = np.ones(len(pts), bool)
+    seen = np.zeros(len(pts), bool)
+    masks = np.asarray(given.views["masks"])
+    for K, c2w, mask in zip(given.views["K"], given.views["cam2world"], masks, strict=True):
+        w2c = np.linalg.inv(np.asarray(c2w, dtype=float))
+        cam = pts @ w2c[:3, :3].T + w2c[:3, 3]
+        z = np.maximum(cam[:, 2], 1e-6)
+        u = np.floor(K[0, 0] * cam[:, 0] / z + K[0, 2]).astype(int)
+        v = np.floor(K[1, 1] * cam[:, 1] / z + K[1, 2]).astype(int)
+        inside = (cam[:, 2] > 0) & (u >= 0) & (v >= 0) & (u < mask.shape[1]) & (v < mask.shape[0])
+        label = np.zeros(len(pts), mask.dtype)
+        label[inside] = mask[v[inside], u[inside]]
+        keep &= inside & (label > 0)
+        seen |= label == instance_id
+    return pts[keep & seen]

@@ -1,0 +1,93 @@
+"""Perception hand-offs: the observation-to-recon adapter and the geometry checks at the boundary."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from agents.perception import InstanceEstimate, SceneEstimate, recon_input
+from agents.perception.views import ReconInput, carved_points
+
+
+def _instance(i: int, mesh: trimesh.Trimesh) -> InstanceEstimate:
+    return InstanceEstimate(i, "thing", mesh, mesh)
+
+
+def degenerate_scene() -> SceneEstimate:
+    good = trimesh.creation.cylinder(radius=0.03, height=0.12)
+    good.apply_translation([0.7, 0.0, 0.22])
+    nan = good.copy()
+    nan.vertices[0] = np.nan
+    zero_area = good.copy()  # every face of a copy collapsed onto one vertex: no area left
+    zero_area.vertices[:] = zero_area.vertices[0]
+    point = trimesh.Trimesh(vertices=[[0.6, 0.1, 0.2]], faces=np.empty((0, 3), int), process=False)
+    empty = trimesh.Trimesh()
+    sliver = trimesh.creation.box(extents=[0.05, 0.05, 1e-4])
+    mixed = good.copy()  # a good mesh with a few zero-area faces appended (marching cubes makes such)
+    mixed = trimesh.Trimesh(np.vstack([mixed.vertices, [[0.7, 0.0, 0.3]] * 3]),
+                            np.vstack([mixed.faces, [[len(good.vertices)] * 3]]), process=False)  # fmt: skip
+    return SceneEstimate(
+        {
+            1: _instance(1, good),
+            2: _instance(2, nan),
+            3: _instance(3, zero_area),
+            4: _instance(4, point),
+            5: _instance(5, empty),
+            6: _instance(6, sliver),
+            7: _instance(7, mixed),
+        },  # fmt: skip
+        source="hand-made",
+    )
+
+
+def test_checked_scene_repairs_or_reports_degenerate_instances() -> None:
+    scene = degenerate_scene().checked()
+    assert sorted(scene.instances) == [1, 2, 7]  # the NaN vertex and the zero-area faces are cut away
+    for inst in scene.instances.values():
+        assert np.all(np.isfinite(inst.mesh.vertices)) and inst.mesh.nondegenerate_faces().all()
+        assert inst.hull.is_volume
+    assert scene.lost_ids == [3, 4, 5, 6]
+    reasons = {i: lost.reason for i, lost in scene.lost_instances.items()}
+    assert "degenerate" in reasons[3] or "flat" in reasons[3]
+    assert reasons[4] == "empty mesh" and reasons[5] == "empty mesh" and "flat" in reasons[6]
+    assert scene.lost_instances[4].region is not None  # the single point still says where it is
+    assert scene.lost_instances[5].region is None
+
+
+def test_a_clean_instance_passes_unchanged() -> None:
+    good = trimesh.creation.box(extents=[0.05, 0.06, 0.1])
+    scene = SceneEstimate({1: _instance(1, good)}, "hand-made")
+    assert scene.checked().instances[1] is scene.instances[1]
+
+
+def _two_views(masks: np.ndarray) -> ReconInput:
+    from dreamgrasp_env.utils.transforms import look_at_cv
+
+    K = np.array([[60.0, 0, 32], [0, 60.0, 32], [0, 0, 1]])
+    c2w = np.stack([look_at_cv(np.array([0.0, y, 0.3]), np.array([0.7, 0.0, 0.25])) for y in (0.18, -0.18)])
+    views = {"rgb": np.zeros((2, 64, 64, 3), np.uint8), "masks": masks, "K": np.stack([K, K]), "cam2world": c2w}
+    return ReconInput(views, {1: "thing"}, (np.array([0.5, -0.3, 0.15]), np.array([0.9, 0.3, 0.5])), [])
+
+
+def test_carved_points_lie_where_both_views_see_the_instance() -> None:
+    from agents.perception.geometry import region_box
+
+    masks = np.zeros((2, 64, 64), np.uint8)
+    masks[:, 28:36, 28:36] = 1  # a small blob at the image centre of both views: near the look-at point
+    pts = carved_points(_two_views(masks), 1)
+    assert len(pts) > 0
+    centre = pts.mean(0)
+    assert np.linalg.norm(centre - [0.7, 0.0, 0.25]) < 0.05, centre
+    box = region_box(pts)
+    assert box.contains([[0.7, 0.0, 0.25]])[0]
+    masks[1] = 0  # the second view sees nothing there: nothing can be carved
+    assert len(carved_points(_two_views(masks), 1)) == 0
+
+
+def test_recon_input_skips_a_labelled_object_hidden_in_both_views() -> None:
+    obs = {"rgb": np.zeros((2, 8, 8, 3), np.uint8), "masks": np.zeros((2, 8, 8), np.uint8),
+           "intrinsic_cv": np.eye(3)[None].repeat(2, 0), "cam2world": np.eye(4)[None].repeat(2, 0)}  # fmt: skip
+    obs["masks"][0, 2:4, 2:4] = 2
+    info = {"labels": {1: "mug", 2: "bottle"}, "shelf": {"interior_bounds": [[0, 0, 0], [1, 1, 1]]}}
+    given = recon_input(obs, info)
+    assert given.labels == {2: "bottle"} and given.hidden == [1]
