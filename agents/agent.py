@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
-
 
 @dataclass
 class Decision:
@@ -14,14 +12,15 @@ class Decision:
     step: int
     planning_time: float
     candidates_sampled: int
-    after_collision: int
-    after_ik: int
+    after_collision: int  # candidates left after the collision checks
+    after_ik: int  # ... and after the IK checks
     ik_checks: int
     instance_id: int | None
-    grasp: list[float] | None
-    place: list[float] | None = None
+    grasp: list[float] | None  # the action's grasp 7-vector
+    place: list[float] | None = None  # the action's place 7-vector; None when the object is carried out
     note: str = ""
     extra: dict = field(default_factory=dict)
+    sequences_sampled: int = 0  # MPC: action sequences sampled and scored for this decision
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -29,9 +28,6 @@ class Decision:
 
 class NoPlan(RuntimeError):
     """The planner found no executable action; the rollout records why and ends the episode."""
-
-
-NO_PLACE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
 class Agent:

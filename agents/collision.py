@@ -83,10 +83,15 @@ class CollisionWorld:
         self.shelf = shelf
         self.margin = margin
         self.world = _Manager()
+        self.shelf_parts: set[str] = set()  # names of the shelf's boxes (left to IK by `arm_hits`)
         for b in shelf.boxes:
             T = np.eye(4)
             T[:3, 3] = b.center
             self.world.add(f"shelf/{b.name}", fcl.Box(*(2.0 * np.asarray(b.half_extents) + 2 * margin)), T)
+            self.shelf_parts.add(f"shelf/{b.name}")
+        clash = self.shelf_parts & set(obstacles)
+        if clash:
+            raise ValueError(f"obstacle names {sorted(clash)} are taken by the shelf's parts")
         for name, hull in obstacles.items():
             self.world.add(name, _convex(inflate(hull, margin)))
         self.world.setup()
@@ -153,7 +158,7 @@ class CollisionWorld:
             for c in cdata.result.contacts:
                 for g in (c.o1, c.o2):
                     name = self.world.names.get(id(g))
-                    if name is not None and not name.startswith("shelf") and name not in ignore:
+                    if name is not None and name not in self.shelf_parts and name not in ignore:
                         hit.add(name)
         return hit
 

@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 
 from agents.gripper import MAX_OPENING, gripper_pieces
+from dreamgrasp_env.utils.transforms import pose_to_vector
 
 FRICTION = 0.5
 
@@ -47,11 +48,8 @@ class Grasp:
     meta: dict = field(default_factory=dict)
 
     def action(self) -> np.ndarray:
-        """Position + quaternion xyzw, the env's grasp action."""
-        from dreamgrasp_env.utils.transforms import matrix_to_pose
-
-        p, q = matrix_to_pose(self.pose)
-        return np.r_[p, q]
+        """Position + quaternion xyzw, the env's grasp action vector."""
+        return pose_to_vector(self.pose)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -10,10 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from dreamgrasp_env.sim.bullet import TIME_STEP
+from dreamgrasp_env.sim.kinematics import PandaKinematics
 from dreamgrasp_env.sim.motion import MotionPlanner
-from dreamgrasp_env.sim.panda import HOME_Q, JointTrajectory, PandaKinematics, plan_joint_motion, plan_through_waypoints
+from dreamgrasp_env.sim.panda import HOME_Q
 from dreamgrasp_env.sim.shelf import ShelfGeometry
-from dreamgrasp_env.utils.transforms import matrix_to_pose
+from dreamgrasp_env.sim.trajectory import JointTrajectory, plan_joint_motion, plan_through_waypoints
+from dreamgrasp_env.utils.transforms import pose_to_matrix
 
 
 class AgentMotion:
@@ -26,17 +28,16 @@ class AgentMotion:
         self.ik_checks = 0
 
     def grasp_paths(self, pose: np.ndarray) -> list[np.ndarray] | None:
-        """Joint paths (approach, lift, retreat) with the arm clear of the shelf, or None."""
+        """Joint paths (approach, lift, retreat) for a grasp pose (4x4) with the arm clear of the shelf, or None."""
         self.ik_checks += 1
-        p, q = matrix_to_pose(pose)
-        plan = self.planner.plan_grasp(p, q, clear=True)
-        return None if plan is None else plan[0]
+        plan = self.planner.plan_grasp(pose, clear=True)
+        return None if plan is None else plan.paths
 
     def place_paths(self, pose: np.ndarray) -> list[np.ndarray] | None:
+        """Joint paths (in, down, back out) for a place pose (4x4) with the arm clear of the shelf, or None."""
         self.ik_checks += 1
-        p, q = matrix_to_pose(pose)
-        plan = self.planner.plan_place((p, q), clear=True)
-        return None if plan is None else plan[0]
+        plan = self.planner.plan_place(pose, clear=True)
+        return None if plan is None else plan.paths
 
     def carry_poses(self, paths: list[np.ndarray], samples: int = 12) -> list[np.ndarray]:
         """Grasp-frame poses (4x4) along the joint move from the retreat's end back home, via FK.
@@ -44,8 +45,6 @@ class AgentMotion:
         The env carries the object home this way (home hangs it over the bin); checking these poses
         with the object's hull attached catches a tall object swung into the shelf's top.
         """
-        from dreamgrasp_env.utils.transforms import pose_to_matrix
-
         q0 = paths[-1][-1]
         out = []
         for i in range(1, samples + 1):
@@ -56,7 +55,6 @@ class AgentMotion:
     def arm_link_poses(self, paths: list[np.ndarray], stride: int = 2) -> list[list[np.ndarray]]:
         """World poses (4x4) of the wrist links (`ARM_LINKS`) at every `stride`-th configuration of the paths."""
         from agents.collision import ARM_LINKS
-        from dreamgrasp_env.utils.transforms import pose_to_matrix
 
         qs = np.concatenate(paths)
         qs = np.concatenate([qs[::stride], qs[-1:]])

@@ -6,9 +6,14 @@ Importing the package registers the environments under the ``DreamGrasp`` namesp
     import dreamgrasp_env  # noqa: F401
 
     env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=4)
+
+The action protocol's types: `ActionMode` (the retrieval action's `mode`: PLACE or CARRY_OUT) and
+`StepReason` (why a step failed; `info["reason"]` is its value).
 """
 
 from gymnasium.envs.registration import register
+
+from dreamgrasp_env.protocol import ActionMode, StepReason
 
 ENV_IDS: list[str] = []
 
@@ -20,4 +25,4 @@ for _name, _entry in (
     register(id=_id, entry_point=_entry, disable_env_checker=False)
     ENV_IDS.append(_id)
 
-__all__ = ["ENV_IDS"]
+__all__ = ["ENV_IDS", "ActionMode", "StepReason"]

@@ -7,9 +7,8 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
-import pytest
 
-from dreamgrasp_env.utils.transforms import matrix_to_quat
+from dreamgrasp_env.utils.transforms import matrix_to_quat, vector_to_pose
 
 
 def grasp_pose(position: np.ndarray, yaw: float, pitch: float) -> np.ndarray:
@@ -28,11 +27,7 @@ def find_front_grasp(env, mesh) -> np.ndarray | None:
         for pitch in (0.0, 15.0, -10.0, 25.0):
             for dyaw in (0.0, 15.0, -15.0, 30.0, -30.0):
                 g = grasp_pose(p, np.arctan2(p[1], p[0]) + np.deg2rad(dyaw), np.deg2rad(pitch))
-                if env.executor.planner.plan_grasp(g[:3], g[3:], clear=True) is not None:
+                if env.executor.planner.plan_grasp(vector_to_pose(g), clear=True) is not None:
                     return g
     return None
 
-
-@pytest.fixture
-def no_place() -> np.ndarray:
-    return np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])

@@ -11,10 +11,10 @@ import trimesh
 
 from agents.agent import NoPlan
 from agents.collision import CollisionWorld, GripperBody
+from agents.evaluation import EpisodeSpec, run_episode, run_specs, summarize, wilson
 from agents.gripper import gripper_pieces
 from agents.perception import OraclePerception, SceneEstimate
 from agents.planners.declutter import DeclutterAgent
-from agents.evaluation import EpisodeSpec, run_episode, run_specs, summarize, wilson
 from dreamgrasp_env import ENV_IDS
 from dreamgrasp_env.objects.collision import pieces_obj_file
 from dreamgrasp_env.sim.bullet import BulletSim
@@ -42,7 +42,7 @@ def test_gripper_collisions_agree_with_pybullet() -> None:
     world = CollisionWorld(geometry, {"box": box}, margin=0.0)
     sim = BulletSim()
     c = sim.client
-    shelf.build(c)
+    shelf.build(sim)
     col = c.createCollisionShape(c.GEOM_BOX, halfExtents=[0.03, 0.03, 0.06])
     c.createMultiBody(0.0, col, -1, basePosition=[0.62, 0.1, 0.22])
     grip_col = c.createCollisionShape(c.GEOM_MESH, fileName=str(pieces_obj_file(gripper_pieces(0.08))))

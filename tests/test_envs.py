@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import dreamgrasp_env
-from dreamgrasp_env import ENV_IDS
+from dreamgrasp_env import ENV_IDS, ActionMode, StepReason
 
 
 @pytest.fixture(scope="module", params=ENV_IDS)
@@ -84,13 +84,32 @@ def test_two_envs_in_one_process_are_independent() -> None:
     a.close()
 
 
-def test_async_vector_env_steps(no_place) -> None:
+def test_action_spaces_declare_the_protocol() -> None:
+    declutter = gym.make(ENV_IDS[0], image_size=32)
+    retrieval = gym.make(ENV_IDS[1], image_size=32)
+    try:
+        assert list(declutter.action_space.spaces) == ["grasp"]
+        space = retrieval.action_space.spaces
+        assert set(space) == {"mode", "grasp", "place"} and space["mode"].n == len(ActionMode) == 2
+        assert (ActionMode.PLACE, ActionMode.CARRY_OUT) == (0, 1)
+        assert all(space[k].shape == (7,) for k in ("grasp", "place"))
+    finally:
+        declutter.close()
+        retrieval.close()
+
+
+def test_step_reasons_are_todays_strings() -> None:
+    assert [r.value for r in StepReason] == ["unreachable", "empty_grasp", "collision", "dropped", "invalid_action"]
+    assert StepReason.COLLISION == "collision"
+
+
+def test_async_vector_env_steps() -> None:
     envs = gym.make_vec(ENV_IDS[0], num_envs=2, vectorization_mode="async", image_size=32, num_objects=2)
     try:
         obs, _ = envs.reset(seed=[0, 1])
         assert obs["rgb"].shape == (2, 2, 32, 32, 3)
         far = np.array([1.5, 1.5, 0.3, 0.0, 0.0, 0.0, 1.0], dtype=np.float32)  # out of reach: a failed step
-        action = {"grasp": np.stack([far, far]), "place": np.stack([no_place, no_place]).astype(np.float32)}
+        action = {"grasp": np.stack([far, far])}
         obs, reward, term, trunc, info = envs.step(action)
         assert list(info["reason"]) == ["unreachable", "unreachable"]
         assert not term.any()
@@ -114,14 +133,60 @@ def declutter():
         ([0.6, 0.0, 0.3, 0, 0, 1], "shape"),
     ],
 )
-def test_bad_action_raises(declutter, grasp, match, no_place) -> None:
+def test_bad_action_raises(declutter, grasp, match) -> None:
     with pytest.raises(ValueError, match=match):
-        declutter.step({"grasp": np.array(grasp), "place": no_place})
+        declutter.step({"grasp": np.array(grasp)})
 
 
-def test_missing_key_raises(declutter) -> None:
-    with pytest.raises(ValueError, match="'grasp'"):
-        declutter.step({"place": np.zeros(7)})
+GOOD = np.array([0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize(
+    ("action", "match"),
+    [
+        ({"place": GOOD}, r"missing key\(s\) \['grasp'\]"),
+        ({"grasp": GOOD, "place": GOOD}, r"unknown key\(s\) \['place'\]"),
+        (GOOD, "must be a dict"),
+    ],
+)
+def test_malformed_declutter_action_raises(declutter, action, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        declutter.step(action)
+
+
+@pytest.fixture(scope="module")
+def retrieval():
+    env = gym.make(ENV_IDS[1], image_size=32)
+    env.reset(seed=0)
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("action", "match"),
+    [
+        ({"grasp": GOOD, "place": GOOD}, r"missing key\(s\) \['mode'\]"),
+        ({"mode": 1, "grasp": GOOD, "place": GOOD, "speed": 1.0}, r"unknown key\(s\) \['speed'\]"),
+        ({"mode": 2, "grasp": GOOD, "place": GOOD}, "mode.*0 \\(PLACE\\), 1 \\(CARRY_OUT\\)"),
+        ({"mode": 1.0, "grasp": GOOD, "place": GOOD}, "mode"),
+        ({"mode": 0, "grasp": GOOD, "place": GOOD[:6]}, r"action\['place'\] must have shape"),
+        ({"mode": 0, "grasp": GOOD, "place": np.r_[GOOD[:6], np.nan]}, "NaN or inf"),
+    ],
+)
+def test_malformed_retrieval_action_raises(retrieval, action, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        retrieval.step(action)
+
+
+def test_carry_out_ignores_place_and_place_is_checked(retrieval) -> None:
+    far = np.array([1.6, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0])
+    bad_place = {"mode": np.int64(ActionMode.PLACE), "grasp": GOOD, "place": far}
+    _, _, _, _, info = retrieval.step(bad_place)
+    assert info["reason"] == "unreachable" and "place position" in info["detail"]
+    # The same place with CARRY_OUT is ignored: the grasp is what is judged.
+    out_of_reach = {"mode": ActionMode.CARRY_OUT, "grasp": far, "place": far}
+    _, _, _, _, info = retrieval.step(out_of_reach)
+    assert info["reason"] == "unreachable" and "grasp position" in info["detail"]
 
 
 @pytest.mark.parametrize(
@@ -132,9 +197,9 @@ def test_missing_key_raises(declutter) -> None:
         ([0.6, 0.0, -0.2, 0.0, 0.0, 0.0, 1.0], "unreachable", "reach"),
     ],
 )
-def test_bad_pose_is_a_failed_step(declutter, grasp, reason, detail, no_place) -> None:
+def test_bad_pose_is_a_failed_step(declutter, grasp, reason, detail) -> None:
     before = declutter.unwrapped.robot.joint_positions()
-    _, reward, term, _, info = declutter.step({"grasp": np.array(grasp), "place": no_place})
+    _, reward, term, _, info = declutter.step({"grasp": np.array(grasp)})
     assert info["reason"] == reason and detail in info["detail"]
     assert reward == 0.0 and not term and not info["collision"]
     assert np.allclose(before, declutter.unwrapped.robot.joint_positions()), "a refused action must not move the robot"

@@ -8,9 +8,10 @@ import pytest
 from conftest import find_front_grasp, grasp_pose
 
 from dreamgrasp_env import ENV_IDS
+from dreamgrasp_env.utils.transforms import vector_to_pose
 
 
-def test_grasp_from_ground_truth_removes_a_free_standing_object(no_place) -> None:
+def test_grasp_from_ground_truth_removes_a_free_standing_object() -> None:
     env = gym.make(ENV_IDS[0], image_size=32, num_objects=1)
     for seed in range(6):
         env.reset(seed=seed)
@@ -18,7 +19,7 @@ def test_grasp_from_ground_truth_removes_a_free_standing_object(no_place) -> Non
         g = find_front_grasp(env.unwrapped, mesh)
         if g is None:
             continue
-        _, reward, term, trunc, info = env.step({"grasp": g, "place": no_place})
+        _, reward, term, trunc, info = env.step({"grasp": g})
         assert not info["collision"], info
         assert info["grasped"] == 1 and info["removed"] == [1] and reward == 1.0
         assert info["is_success"] and term
@@ -29,7 +30,7 @@ def test_grasp_from_ground_truth_removes_a_free_standing_object(no_place) -> Non
     env.close()
 
 
-def test_grasp_into_the_board_collides(no_place) -> None:
+def test_grasp_into_the_board_collides() -> None:
     env = gym.make(ENV_IDS[0], image_size=32, num_objects=2)
     env.reset(seed=3)
     board_top = env.unwrapped.shelf.interior_bounds[0, 2]
@@ -47,9 +48,9 @@ def test_grasp_into_the_board_collides(no_place) -> None:
     # The steepest reachable approach that ends 1 cm inside the board.
     for pitch in (20.0, 35.0, 45.0):
         g = grasp_pose(np.array([spot[0], spot[1], board_top - 0.01]), np.arctan2(spot[1], spot[0]), np.deg2rad(pitch))
-        if env.unwrapped.executor.planner.plan_grasp(g[:3], g[3:]) is not None:
+        if env.unwrapped.executor.planner.plan_grasp(vector_to_pose(g)) is not None:
             break
-    _, reward, term, trunc, info = env.step({"grasp": g, "place": no_place})
+    _, reward, term, trunc, info = env.step({"grasp": g})
     assert info["collision"] and term and not info["is_success"], info
     assert any(a.startswith("robot/") and b == "shelf/board" for a, b in info["collision_bodies"])
     assert info["reason"] == "collision" and "approach" in info["detail"]

@@ -10,8 +10,18 @@ from dreamgrasp_env.objects.library import ObjectLibrary
 from dreamgrasp_env.objects.procedural import MAX_HEIGHT, PROCEDURAL
 from dreamgrasp_env.sim.bullet import BulletSim
 from dreamgrasp_env.sim.camera import CameraConfig, render
-from dreamgrasp_env.sim.panda import VEL_LIMITS, PandaKinematics, plan_joint_motion
-from dreamgrasp_env.utils.transforms import invert, matrix_to_pose, pose_to_matrix, rotvec_between
+from dreamgrasp_env.sim.kinematics import PandaKinematics
+from dreamgrasp_env.sim.panda import VEL_LIMITS
+from dreamgrasp_env.sim.trajectory import plan_joint_motion
+from dreamgrasp_env.utils.transforms import (
+    invert,
+    matrix_to_pose,
+    pose_to_matrix,
+    pose_to_vector,
+    quat_to_matrix,
+    rotvec_between,
+    vector_to_pose,
+)
 
 
 def test_pose_round_trip() -> None:
@@ -23,6 +33,23 @@ def test_pose_round_trip() -> None:
     p2, q2 = matrix_to_pose(T)
     assert np.allclose(p, p2) and (np.allclose(q, q2) or np.allclose(q, -q2))
     assert np.allclose(invert(T) @ T, np.eye(4))
+
+
+def test_action_vector_round_trip() -> None:
+    """The action boundary: a 4x4 pose to the 7-vector and back; the env normalises the quaternion."""
+    rng = np.random.default_rng(2)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    T = pose_to_matrix(rng.normal(size=3), q)
+    v = pose_to_vector(T)
+    assert v.shape == (7,) and v[6] >= 0 and np.allclose(vector_to_pose(v), T)
+    # A slightly off-norm quaternion gives the rotation of the normalised one, bit for bit.
+    w = np.r_[v[:3], 1.02 * v[3:]]
+    assert np.array_equal(vector_to_pose(w)[:3, :3], quat_to_matrix(v[3:] * 1.02 / np.linalg.norm(v[3:] * 1.02)))
+    with pytest.raises(ValueError, match="shape"):
+        vector_to_pose(v[:6])
+    with pytest.raises(ValueError, match="non-zero quaternion"):
+        vector_to_pose(np.r_[v[:3], 0.0, 0.0, 0.0, 0.0])
 
 
 def test_rotvec_between_matches_scipy() -> None:
@@ -119,3 +146,85 @@ def test_coacd_is_cached_by_mesh_hash(tmp_path, monkeypatch) -> None:
     assert hit2 and len(again) == len(pieces) and all(np.allclose(a, b) for a, b in zip(pieces, again, strict=True))
     box = trimesh.creation.box((0.05, 0.05, 0.05))
     assert convex_pieces(box)[1] and len(convex_pieces(box)[0]) == 1
+
+
+# ---------------------------------------------------------------- contact monitoring
+def _contact_scene():
+    """A tiny world: the Panda at home, a shelf box on its hand, an object on a finger, and, far from
+    the robot, a grasped object resting on a second shelf box."""
+    from dreamgrasp_env.sim.bullet import BodyKind
+    from dreamgrasp_env.sim.panda import FINGER_LINKS, HAND_LINK, Panda
+
+    sim = BulletSim()
+    c = sim.client
+    robot = Panda(sim)
+
+    def box(name, kind, centre, half, mass=0.0):
+        col = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(half))
+        return sim.register(name, c.createMultiBody(mass, col, -1, basePosition=list(centre)), kind)
+
+    hand = np.array(c.getLinkState(robot.body, HAND_LINK)[4])
+    finger = np.array(c.getLinkState(robot.body, FINGER_LINKS[0])[0])  # its centre of mass, inside it
+    bodies = {
+        "shelf": box("shelf/board", BodyKind.SHELF, hand, (0.02, 0.02, 0.02)),
+        "touched": box("object 1 (box)", BodyKind.OBJECT, finger, (0.01, 0.01, 0.01), mass=0.1),
+        "grasped": box("object 2 (box)", BodyKind.OBJECT, (2.0, 2.0, 0.5), (0.03, 0.03, 0.03), mass=0.1),
+        "support": box("shelf/top", BodyKind.SHELF, (2.0, 2.0, 0.46), (0.05, 0.05, 0.015)),
+    }
+    c.performCollisionDetection()
+    return sim, robot, bodies
+
+
+def test_contact_monitor_rules() -> None:
+    from dreamgrasp_env.envs.contacts import Collision, ContactMonitor
+
+    sim, robot, b = _contact_scene()
+    objects = {b["touched"], b["grasped"]}
+    try:
+        # A robot link on a shelf body is a collision, named by link and body.
+        monitor = ContactMonitor(sim, robot.body, robot.link_names, objects)
+        with pytest.raises(Collision) as err:
+            monitor.check()
+        assert any(a.startswith("robot/") and o == "shelf/board" for a, o in err.value.pairs)
+
+        # Without the shelf box: a touch of an object before the grasp is recorded, not raised.
+        sim.client.removeBody(b["shelf"])
+        sim.client.performCollisionDetection()
+        monitor = ContactMonitor(sim, robot.body, robot.link_names, objects)
+        monitor.phase = "approach"
+        monitor.check()
+        link, phase = monitor.touched[b["touched"]]
+        assert link.startswith("robot/") and phase == "approach"
+        # ... and becomes a collision once the fingers turn out to hold another object.
+        with pytest.raises(Collision, match=r"during approach\) - object 1"):
+            monitor.grasp(b["grasped"])
+
+        # Carrying: the grasped object on the support is ignored while the support is allowed (lift) ...
+        monitor = ContactMonitor(sim, robot.body, robot.link_names, {b["grasped"]})
+        monitor.grasp(b["grasped"])  # what it stands on is allowed
+        assert b["support"] in monitor.allowed and monitor.carry
+        monitor.phase = "lift"
+        monitor.check()
+        # ... and a collision once nothing is allowed (retreat).
+        monitor.allowed = set()
+        monitor.phase = "retreat"
+        with pytest.raises(Collision, match="object 2 \\(box\\) - shelf/top"):
+            monitor.check()
+    finally:
+        sim.close()
+
+
+def test_body_registry() -> None:
+    from dreamgrasp_env.sim.bullet import BodyKind
+
+    sim, robot, b = _contact_scene()
+    try:
+        assert sim.kind_of(robot.body) is BodyKind.ROBOT and sim.body_id("panda") == robot.body
+        assert sim.ids(BodyKind.SHELF) == {b["shelf"], b["support"]}
+        assert sim.name_of(b["grasped"]) == "object 2 (box)" and sim.kind_of(12345) is None
+        with pytest.raises(ValueError, match="registered already"):
+            sim.register("panda", 99, BodyKind.ROBOT)
+        sim.reset()
+        assert sim.bodies == {}
+    finally:
+        sim.close()

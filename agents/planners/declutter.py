@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from agents.agent import NO_PLACE, Agent, Decision, NoPlan
+from agents.agent import Agent, Decision, NoPlan
 from agents.grasps import Grasp
 from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
@@ -110,4 +110,4 @@ class DeclutterAgent(Agent):
             raise NoPlan(self.stop_reason or "the planned sequence is done")
         g = self.sequence[self._next]
         self._next += 1
-        return {"grasp": g.action().astype(np.float32), "place": NO_PLACE.astype(np.float32)}
+        return {"grasp": g.action().astype(np.float32)}  # declutter always carries the object out

@@ -29,8 +29,9 @@ from agents.planners.common import (
     obstacle_name,
     world_of,
 )
+from dreamgrasp_env import ActionMode
 from dreamgrasp_env.sim.shelf import ShelfGeometry
-from dreamgrasp_env.utils.transforms import matrix_to_pose
+from dreamgrasp_env.utils.transforms import pose_to_vector
 
 PLACE_DROP = 0.008  # release this far above the surface
 
@@ -60,7 +61,7 @@ class RetrievalConfig:
 @dataclass
 class PickPlace:
     grasp: Grasp
-    place: np.ndarray  # [4,4] gripper pose at release
+    place: np.ndarray | None  # [4,4] gripper pose at release; None: carry the object out to the bin
     move: np.ndarray  # [4,4] world transform of the object (prediction)
     slot: int  # side-table slot, or -1 for a spot inside the shelf
 
@@ -250,6 +251,17 @@ class RetrievalAgent(Agent):
                 out[j] = acts
         return out
 
+    def _free_target_trajectories(self, scene: SceneEstimate) -> int:
+        """How many target trajectories have C(P) = 0 (gripper with the target's hull, and the wrist)."""
+        world = world_of(scene, self.shelf)
+        attach = self.config.planner.check_target_vs_obstacles
+        ignore = {obstacle_name(self.target)}
+        return sum(
+            1
+            for k, g in enumerate(self.target_set)
+            if check(world, scene, g, attach_hull=attach).cost == 0 and not world.arm_hits(self.target_arm[k], ignore)
+        )
+
     # ------------------------------------------------------------------ decide
     def act(self, obs: dict, info: dict | None = None) -> dict:
         t = time.perf_counter()
@@ -258,10 +270,10 @@ class RetrievalAgent(Agent):
         if self.target not in scene.instances:
             raise NoPlan("the target is no longer perceived")
         score, best_target = self.graspability(scene)
-        if score == 0:  # carry the target out to the bin: a place position of zeros says so
-            pp = PickPlace(best_target, np.eye(4), np.eye(4), -1)
-            pp.place[:3, 3] = 0.0
-            return self._record(t, ik0, pp, note="target graspable: retrieving it", score=score, sequences=0)
+        if score == 0:  # carry the target out to the bin
+            pp = PickPlace(best_target, None, np.eye(4), -1)
+            free = self._free_target_trajectories(scene)
+            return self._record(t, ik0, pp, "target graspable: retrieving it", score, free, sequences=0)
         budget = [self.config.planner.max_ik_checks]
         actions = self._obstacle_actions(scene, budget)
         if not actions:
@@ -291,31 +303,37 @@ class RetrievalAgent(Agent):
             self.used_slots.add(seq[0].slot)
         else:
             self.moved.add(seq[0].grasp.instance_id)
-        return self._record(
-            t,
-            ik0,
-            seq[0],
-            note=f"obstacle move, predicted graspability {value:+.2f}",
-            score=score,
-            sequences=self.config.samples,
-        )
+        note = f"obstacle move, predicted graspability {value:+.2f}"
+        # No target trajectory is collision-free (that is why an obstacle moves): after_collision 0.
+        return self._record(t, ik0, seq[0], note, score, 0, sequences=self.config.samples)
 
-    def _record(self, t: float, ik0: int, pp: PickPlace, note: str, score: int, sequences: int) -> dict:
+    def _record(
+        self, t: float, ik0: int, pp: PickPlace, note: str, score: int, after_collision: int, sequences: int
+    ) -> dict:
+        """Log the decision and build its action (`CARRY_OUT` when `pp.place` is None). The counts are
+        of the target set: its IK-feasible trajectories (candidates_sampled, after_ik) and those with
+        C(P) = 0 in the current scene (after_collision)."""
         grasp = pp.grasp.action()
-        p, q = matrix_to_pose(pp.place)
+        place = None if pp.place is None else pose_to_vector(pp.place)
         self.decisions.append(
             Decision(
                 step=len(self.decisions),
                 planning_time=time.perf_counter() - t + (self.setup_time if not self.decisions else 0.0),
                 candidates_sampled=len(self.target_set),
-                after_collision=sequences,
+                after_collision=after_collision,
                 after_ik=len(self.target_set),
                 ik_checks=self.motion.ik_checks - ik0,
                 instance_id=pp.grasp.instance_id,
                 grasp=grasp.round(5).tolist(),
-                place=np.r_[p, q].round(5).tolist(),
+                place=None if place is None else place.round(5).tolist(),
                 note=note,
                 extra={"graspability": score},
+                sequences_sampled=sequences,
             )
         )
-        return {"grasp": grasp.astype(np.float32), "place": np.r_[p, q].astype(np.float32)}
+        mode = ActionMode.CARRY_OUT if place is None else ActionMode.PLACE
+        return {
+            "mode": int(mode),
+            "grasp": grasp.astype(np.float32),
+            "place": (pose_to_vector(np.eye(4)) if place is None else place).astype(np.float32),  # ignored on CARRY_OUT
+        }

@@ -1,11 +1,13 @@
 """The shelf environments: a Panda in front of a shelf compartment, two front RGB cameras, pick-and-place actions.
 
 `ShelfEnv` holds what both tasks share (scene, cameras, observation, action checks, execution);
-`ShelfDeclutterEnv` and `TargetRetrievalEnv` differ in how a scene is sampled and when it ends.
+`ShelfDeclutterEnv` and `TargetRetrievalEnv` differ in their action space, in how a scene is
+sampled and in when it ends. The class docstrings are the spec of each env.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -23,10 +25,13 @@ from dreamgrasp_env.envs.scene import (
     sample_placements,
 )
 from dreamgrasp_env.objects.library import ObjectLibrary, default_library
-from dreamgrasp_env.sim.bullet import BulletSim
+from dreamgrasp_env.protocol import ActionMode, StepReason
+from dreamgrasp_env.sim.bullet import BodyKind, BulletSim
 from dreamgrasp_env.sim.camera import CameraConfig, render
-from dreamgrasp_env.sim.panda import Panda, PandaKinematics
+from dreamgrasp_env.sim.kinematics import PandaKinematics
+from dreamgrasp_env.sim.panda import Panda
 from dreamgrasp_env.sim.shelf import Shelf, ShelfBox, ShelfConfig
+from dreamgrasp_env.utils.transforms import vector_to_pose
 
 MAX_OBJECTS = 8
 MAX_DRAWS = 50
@@ -48,8 +53,28 @@ def third_person_camera(width: int = 320, height: int = 240) -> CameraConfig:
     return CameraConfig("third_person", width, height, 50.0, eye=(-0.35, -1.25, 0.95), target=(0.4, 0.0, 0.3))
 
 
+def pose_space() -> spaces.Box:
+    """A pose 7-vector [x, y, z, qx, qy, qz, qw] of the grasp-target frame (z = approach), world frame."""
+    low = np.array([-WORKSPACE_LIMIT] * 3 + [-1.0] * 4, dtype=np.float32)
+    return spaces.Box(low, -low, (7,), np.float32)
+
+
 class ShelfEnv(gym.Env):
-    """Shared machinery of the shelf tasks; subclasses define sampling, reward and termination."""
+    """Shared machinery of the shelf tasks; subclasses define the action space, sampling, reward and termination.
+
+    A step runs one pick-and-place primitive: joint move to a stage pose outside the shelf,
+    straight approach along the gripper's z axis, close with 40 N, lift, straight retreat, carry,
+    release, home. All segments are planned before anything moves; an infeasible pose is a failed
+    step (`info["reason"] == "unreachable"`) and the robot stays put.
+
+    `info` after a step: `is_success`, `collision` (bool), `collision_bodies` (pairs of names),
+    `grasped` (instance id or None), `removed` (instance ids out of the compartment), `reason`
+    (a `StepReason` value or None on a clean step), `detail` (words), `sim_time` (s), `steps`.
+
+    A malformed action (not a dict, a missing or unknown key, a wrong shape, NaN or inf, a bad
+    mode) raises `ValueError`; a quaternion far from unit norm is a failed step with reason
+    `"invalid_action"`, a position out of reach one with `"unreachable"`.
+    """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
     task_name = "base"
@@ -123,13 +148,10 @@ class ShelfEnv(gym.Env):
         if obs_mode == "rgb+masks":
             obs["masks"] = spaces.Box(0, MAX_OBJECTS, (2, H, W), np.uint8)
         self.observation_space = spaces.Dict(obs)
-        pose_low = np.array([-WORKSPACE_LIMIT] * 3 + [-1.0] * 4, dtype=np.float32)
-        self.action_space = spaces.Dict(
-            {
-                "grasp": spaces.Box(pose_low, -pose_low, (7,), np.float32),
-                "place": spaces.Box(pose_low, -pose_low, (7,), np.float32),
-            }
-        )
+        self.action_space = self._action_space()
+
+    def _action_space(self) -> spaces.Dict:
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ configuration
     def _check_num_objects(self, n) -> tuple[int, int]:
@@ -160,7 +182,8 @@ class ShelfEnv(gym.Env):
         else:
             raise RuntimeError(f"no valid scene in {MAX_DRAWS} draws; fewer objects or a larger shelf would fit")
         self.objects = {o.instance_id: o for o in objects}
-        self._names.update({o.body: f"object {o.instance_id} ({o.label})" for o in objects})
+        for o in objects:
+            self.sim.register(f"object {o.instance_id} ({o.label})", o.body, BodyKind.OBJECT)
         self.removed = []
         self.steps = 0
         self._ended = False
@@ -171,14 +194,14 @@ class ShelfEnv(gym.Env):
         """A fresh world every reset, so the same seed gives bit-identical physics whatever came before."""
         self.sim.reset()
         c = self.sim.client
-        self.plane = c.loadURDF("plane.urdf")
-        self._names = dict(self.shelf.build(c))
+        self.plane = self.sim.register("plane", c.loadURDF("plane.urdf"), BodyKind.GROUND)
+        self.shelf.build(self.sim)
         t = self.side_table
         col = c.createCollisionShape(c.GEOM_BOX, halfExtents=t.half_extents)
         vis = c.createVisualShape(c.GEOM_BOX, halfExtents=t.half_extents, rgbaColor=(0.55, 0.55, 0.6, 1))
-        self._names[c.createMultiBody(0.0, col, vis, basePosition=t.center)] = "side_table"
-        self.robot = Panda(c)
-        self.executor = PickPlaceExecutor(c, self.robot, self.kin, self.shelf, self._names)
+        self.sim.register("side_table", c.createMultiBody(0.0, col, vis, basePosition=t.center), BodyKind.FIXTURE)
+        self.robot = Panda(self.sim)
+        self.executor = PickPlaceExecutor(self.sim, self.robot, self.kin, self.shelf)
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
         assets = choose_instances(rng, self.library, self.object_pool, n)
@@ -239,14 +262,28 @@ class ShelfEnv(gym.Env):
         )
 
     # ------------------------------------------------------------------ step
+    def _parse_action(self, action: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        """(grasp pose vector, place pose vector or None for a carry out); ValueError on a malformed action."""
+        raise NotImplementedError
+
+    def _check_keys(self, action: Any) -> None:
+        expected = list(self.action_space.spaces)
+        if not isinstance(action, Mapping):
+            raise ValueError(f"action must be a dict with keys {expected}, got {type(action).__name__}")
+        missing = [k for k in expected if k not in action]
+        if missing:
+            raise ValueError(f"action is missing key(s) {missing}; {self._id} expects keys {expected}")
+        unknown = sorted(str(k) for k in action if k not in expected)
+        if unknown:
+            raise ValueError(f"action has unknown key(s) {unknown}; {self._id} expects keys {expected}")
+
+    @property
+    def _id(self) -> str:
+        return self.spec.id if self.spec is not None else type(self).__name__
+
     @staticmethod
-    def _parse_pose(action: Any, key: str) -> np.ndarray:
-        try:
-            value = np.asarray(action[key], dtype=np.float64)
-        except (KeyError, TypeError, IndexError) as err:
-            raise ValueError(
-                f"action must be a dict with keys 'grasp' and 'place' (pose [7]); missing {key!r}"
-            ) from err
+    def _parse_pose(action: Mapping, key: str) -> np.ndarray:
+        value = np.asarray(action[key], dtype=np.float64)
         if value.shape != (7,):
             raise ValueError(
                 f"action[{key!r}] must have shape (7,) = position[3] + quaternion xyzw[4], got {value.shape}"
@@ -258,10 +295,7 @@ class ShelfEnv(gym.Env):
     def step(self, action: dict):
         if self._ended:
             raise RuntimeError("step() called on an ended episode; call reset() first")
-        grasp = self._parse_pose(action, "grasp")
-        place = self._parse_pose(action, "place") if self.task_name == "retrieval" else None
-        if place is not None and not np.any(place[:3]):
-            place = None  # a place position of (0, 0, 0) means: carry the object out to the bin
+        grasp, place = self._parse_action(action)
         self.steps += 1
         outcome = (
             self._validate_pose(grasp, "grasp") or (place is not None and self._validate_pose(place, "place")) or None
@@ -277,24 +311,25 @@ class ShelfEnv(gym.Env):
     def _validate_pose(self, pose: np.ndarray, key: str) -> StepOutcome | None:
         norm = float(np.linalg.norm(pose[3:]))
         if abs(norm - 1.0) > QUAT_NORM_TOL:
-            return StepOutcome(reason="invalid_action", detail=f"{key} quaternion norm {norm:.3f} is far from 1")
+            return StepOutcome(
+                reason=StepReason.INVALID_ACTION, detail=f"{key} quaternion norm {norm:.3f} is far from 1"
+            )
         if np.any(np.abs(pose[:3]) > WORKSPACE_LIMIT):
             return StepOutcome(
-                reason="unreachable",
+                reason=StepReason.UNREACHABLE,
                 detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach (|x|,|y|,|z| <= 1 m)",
             )
         if np.linalg.norm(pose[:3]) > 1.0 or pose[2] < 0.0:
             return StepOutcome(
-                reason="unreachable", detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach"
+                reason=StepReason.UNREACHABLE,
+                detail=f"{key} position {pose[:3].round(3).tolist()} is out of the Panda's reach",
             )
         return None
 
     def _execute(self, grasp: np.ndarray, place: np.ndarray | None) -> StepOutcome:
         bodies = {o.body for i, o in self.objects.items() if i not in self.removed}
-        place_pose = None if place is None else (place[:3], place[3:] / np.linalg.norm(place[3:]))
-        outcome = self.executor.execute(
-            grasp[:3], grasp[3:] / np.linalg.norm(grasp[3:]), bodies, place_pose, self._bin_q
-        )
+        place_pose = None if place is None else vector_to_pose(place)
+        outcome = self.executor.execute(vector_to_pose(grasp), bodies, place_pose, self._bin_q)
         c = self.sim.client
         # Let released objects land, then count what is out of the compartment.
         for _ in range(60):
@@ -319,7 +354,7 @@ class ShelfEnv(gym.Env):
             "collision_bodies": outcome.collision_bodies,
             "grasped": self._instance_of(outcome.grasped),
             "removed": list(self.removed),
-            "reason": outcome.reason,
+            "reason": None if outcome.reason is None else outcome.reason.value,
             "detail": outcome.detail,
             "sim_time": outcome.sim_time,
             "steps": self.steps,
@@ -342,13 +377,31 @@ class ShelfEnv(gym.Env):
 
 
 class ShelfDeclutterEnv(ShelfEnv):
-    """Remove every object from the shelf without a collision (the paper's sequential declutter)."""
+    """Remove every object from the shelf without a collision (the paper's sequential declutter).
+
+    Action: `Dict(grasp=Box(7))`. `grasp` is the pose [x, y, z, qx, qy, qz, qw] (world frame,
+    quaternion xyzw, normalised by the env) of `panda_grasptarget`, the point between the
+    fingertips, whose z axis is the approach direction. The grasped object is always carried out
+    of the shelf to the bin beside the robot. A grasp turned 180 degrees about its approach axis is
+    the same grasp; the planner may use either.
+
+    Reward: the number of objects newly out of the compartment. Terminates on a collision or when
+    every object is out; `info["is_success"]` then says whether it was cleared without a collision.
+    Truncates after `max_steps` (default 2 per object + 2).
+    """
 
     task_name = "declutter"
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._prev_removed = 0
+
+    def _action_space(self) -> spaces.Dict:
+        return spaces.Dict({"grasp": pose_space()})
+
+    def _parse_action(self, action: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        self._check_keys(action)
+        return self._parse_pose(action, "grasp"), None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = super().reset(seed=seed, options=options)
@@ -366,6 +419,17 @@ class ShelfDeclutterEnv(ShelfEnv):
 class TargetRetrievalEnv(ShelfEnv):
     """Carry a designated target out of the shelf; it stands at the back, hidden behind obstacles.
 
+    Action: `Dict(mode=Discrete(2), grasp=Box(7), place=Box(7))`. `grasp` and `place` are poses
+    [x, y, z, qx, qy, qz, qw] (world frame, quaternion xyzw, normalised by the env) of
+    `panda_grasptarget` (between the fingertips, z = approach). `mode` is an `ActionMode`:
+    `PLACE` (0) puts the grasped object down with the gripper at `place` (inside the shelf the
+    hand goes in along its approach axis, elsewhere straight down from above);
+    `CARRY_OUT` (1) carries it out to the bin beside the robot, and `place` is ignored.
+
+    The target is named in `info["target"]` (instance id and label). Reward 1 and termination
+    when the target is out of the compartment without a collision; a collision terminates too.
+    Truncates after `max_steps` (default 2 per object + 2).
+
     The sampler accepts a scene only when the geometric sweep test says every straight approach
     of the open gripper to the target hits an obstacle or the shelf, and some approach is free
     once the obstacles are gone (`blocking.is_retrieval_scene`).
@@ -379,6 +443,24 @@ class TargetRetrievalEnv(ShelfEnv):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.target_id: int | None = None
+
+    def _action_space(self) -> spaces.Dict:
+        return spaces.Dict({"mode": spaces.Discrete(len(ActionMode)), "grasp": pose_space(), "place": pose_space()})
+
+    def _parse_action(self, action: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        self._check_keys(action)
+        mode = self._parse_mode(action["mode"])
+        grasp = self._parse_pose(action, "grasp")
+        place = self._parse_pose(action, "place")
+        return grasp, (place if mode == ActionMode.PLACE else None)
+
+    @staticmethod
+    def _parse_mode(value: Any) -> ActionMode:
+        arr = np.asarray(value)
+        choices = ", ".join(f"{m.value} ({m.name})" for m in ActionMode)
+        if arr.shape != () or not np.issubdtype(arr.dtype, np.integer) or int(arr) not in {m.value for m in ActionMode}:
+            raise ValueError(f"action['mode'] must be an integer ActionMode, one of {choices}; got {value!r}")
+        return ActionMode(int(arr))
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
         graspable = [nm for nm in self.object_pool if self.library.footprint_radius(nm) <= self.TARGET_MAX_RADIUS]

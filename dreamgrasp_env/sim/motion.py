@@ -4,15 +4,21 @@ The env's executor plans with it before anything moves; agents build their own (
 `PandaKinematics`, the published shelf geometry) to check that a grasp will be executable.
 Segments: a free joint move to a stage pose outside the shelf, a straight approach along the
 gripper's z axis, a short lift, and the straight retreat along the reversed approach.
+
+Poses in and out are 4x4 matrices of the grasp-target frame (z approach). Each plan converts its
+pose once, at the entry, to the (position, quaternion) form that IK takes.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
-from dreamgrasp_env.sim.panda import HOME_Q, PandaKinematics
+from dreamgrasp_env.sim.kinematics import PandaKinematics
+from dreamgrasp_env.sim.panda import HOME_Q
 from dreamgrasp_env.sim.shelf import Shelf
-from dreamgrasp_env.utils.transforms import matrix_to_quat, quat_to_matrix
+from dreamgrasp_env.utils.transforms import matrix_to_pose, matrix_to_quat, pose_to_matrix, quat_to_matrix
 
 VIA_SPACING = 0.01  # m between IK via-poses on straight lines
 LIFT = 0.04
@@ -29,19 +35,26 @@ def approach_distance(position: np.ndarray, approach: np.ndarray, front_x: float
 
 
 def flip_about_approach(quat: np.ndarray) -> np.ndarray:
-    """The same parallel-jaw grasp turned 180 degrees about the approach axis."""
+    """The same parallel-jaw grasp turned 180 degrees about the approach axis (IK's quaternion form)."""
     R = quat_to_matrix(quat)
     return matrix_to_quat(R @ np.diag([-1.0, -1.0, 1.0]))
 
 
+class MotionPlan(NamedTuple):
+    """Joint paths of the straight segments and the pose they reach (the commanded one or its flip)."""
+
+    paths: list[np.ndarray]
+    pose: np.ndarray  # [4,4]
+
+
 class MotionPlanner:
-    """Joint paths for grasp and place poses; None where IK fails (pose and its flip tried)."""
+    """Joint paths for grasp and place poses (4x4); None where IK fails (pose and its flip tried)."""
 
     def __init__(self, kin: PandaKinematics, shelf: Shelf) -> None:
         self.kin = kin
         self.shelf = shelf
 
-    def approach_distance(self, position: np.ndarray, quat: np.ndarray) -> float:
+    def _approach_distance(self, position: np.ndarray, quat: np.ndarray) -> float:
         """`approach_distance` for this planner's shelf."""
         return approach_distance(position, quat_to_matrix(quat)[:, 2], self.shelf.interior_bounds[0, 0])
 
@@ -76,23 +89,25 @@ class MotionPlanner:
             seed = path[-1]
         return paths
 
-    def plan_grasp(
-        self, position: np.ndarray, quat: np.ndarray, clear: bool | None = None
-    ) -> tuple[list[np.ndarray], np.ndarray] | None:
-        """Joint paths (approach, lift, retreat) for the grasp pose or its 180-degree flip, planned up front.
+    def plan_grasp(self, pose: np.ndarray, clear: bool | None = None) -> MotionPlan | None:
+        """Joint paths (approach, lift, retreat) for the grasp pose (4x4) or its 180-degree flip, planned up front.
 
         The approach starts at a stage pose behind the pre-grasp, so the free joint move ends away
         from the shelf and the arm enters along a straight line; the retreat reverses it, lifted.
         A plan whose arm stays clear of the shelf is preferred (`clear=None` tries that first, then
         any plan: a commanded pose that hits the shelf is executed and reported, not refused).
         """
+        position, quat = matrix_to_pose(pose)
         if clear is None:
-            return self.plan_grasp(position, quat, True) or self.plan_grasp(position, quat, False)
+            return self._plan_grasp(position, quat, True) or self._plan_grasp(position, quat, False)
+        return self._plan_grasp(position, quat, clear)
+
+    def _plan_grasp(self, position: np.ndarray, quat: np.ndarray, clear: bool) -> MotionPlan | None:
         lift = np.array([0.0, 0.0, LIFT])
         for q in (quat, flip_about_approach(quat)):
             if self.kin.solve_ik(position, q, restarts=12).q is None:
                 continue
-            d = self.approach_distance(position, q)
+            d = self._approach_distance(position, q)
             z = quat_to_matrix(q)[:, 2]
             for backoff in STAGE_BACKOFFS:
                 stage = position - (d + backoff) * z
@@ -105,23 +120,24 @@ class MotionPlanner:
                 if paths is not None and clear and not self.kin.joint_path_clear(paths[-1][-1], HOME_Q):
                     continue
                 if paths is not None:
-                    return paths, q
+                    return MotionPlan(paths, pose_to_matrix(position, q))
         return None
 
-    def plan_place(
-        self, place: tuple[np.ndarray, np.ndarray], clear: bool | None = None
-    ) -> tuple[list[np.ndarray], np.ndarray] | None:
-        """Joint paths (in above the spot, down onto it, back out) for a place pose or its flip."""
+    def plan_place(self, pose: np.ndarray, clear: bool | None = None) -> MotionPlan | None:
+        """Joint paths (in above the spot, down onto it, back out) for a place pose (4x4) or its flip."""
+        pos, quat = matrix_to_pose(pose)
         if clear is None:
-            return self.plan_place(place, True) or self.plan_place(place, False)
-        pos, quat = place
+            return self._plan_place(pos, quat, True) or self._plan_place(pos, quat, False)
+        return self._plan_place(pos, quat, clear)
+
+    def _plan_place(self, pos: np.ndarray, quat: np.ndarray, clear: bool) -> MotionPlan | None:
         lift = np.array([0.0, 0.0, LIFT])
         inside = bool(np.all(pos >= self.shelf.interior_bounds[0]) and np.all(pos <= self.shelf.interior_bounds[1]))
         for q in (quat, flip_about_approach(quat)):
             z = quat_to_matrix(q)[:, 2]
             for backoff in STAGE_BACKOFFS:
                 if inside:  # into the shelf: straight in along the gripper's approach axis
-                    pre = pos + lift - (self.approach_distance(pos, q) + backoff) * z
+                    pre = pos + lift - (self._approach_distance(pos, q) + backoff) * z
                 else:  # onto an open surface: straight down from above
                     pre = pos + lift + np.array([0.0, 0.0, PRE_GRASP_MIN + backoff])
                 start = self.kin.solve_ik(pre, q, seeds=[HOME_Q], restarts=8)
@@ -133,5 +149,5 @@ class MotionPlanner:
                 if paths is not None and clear and not self.kin.joint_path_clear(paths[-1][-1], HOME_Q):
                     continue
                 if paths is not None:
-                    return paths, q
+                    return MotionPlan(paths, pose_to_matrix(pos, q))
         return None

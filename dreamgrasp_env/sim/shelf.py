@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from dreamgrasp_env.sim.bullet import BodyKind, BulletSim
+
 
 @dataclass(frozen=True)
 class ShelfConfig:
@@ -129,13 +131,15 @@ class Shelf:
             "interior_bounds": self.interior_bounds.tolist(),
         }
 
-    def build(self, client) -> dict[int, str]:
-        """Create one static body per part; returns body id -> part name."""
+    def build(self, sim: BulletSim) -> dict[int, str]:
+        """Create one static body per part, registered as `BodyKind.SHELF`; returns body id -> part name."""
+        client = sim.client
         self.body_ids = {}
         for box in self.boxes:
             col = client.createCollisionShape(client.GEOM_BOX, halfExtents=box.half_extents)
             vis = client.createVisualShape(client.GEOM_BOX, halfExtents=box.half_extents, rgbaColor=self.config.color)
             body = client.createMultiBody(0.0, col, vis, basePosition=box.center)
             client.changeDynamics(body, -1, lateralFriction=0.6)
+            sim.register(f"shelf/{box.name}", body, BodyKind.SHELF)
             self.body_ids[body] = f"shelf/{box.name}"
         return self.body_ids

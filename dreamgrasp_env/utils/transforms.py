@@ -1,7 +1,9 @@
 """Pose conversions: the one place where (position, quaternion xyzw) and 4x4 matrices meet.
 
 Conventions: quaternions are xyzw (PyBullet, SciPy); matrices are 4x4 homogeneous, float64.
-Cameras follow OpenCV (x right, y down, z forward); OpenGL conversion lives here too.
+A pose is a 4x4 matrix everywhere in the planners and the motion model; the 7-vector
+[x, y, z, qx, qy, qz, qw] exists only at the env's action boundary (`pose_to_vector`,
+`vector_to_pose`). Cameras follow OpenCV (x right, y down, z forward); OpenGL conversion lives here too.
 """
 
 from __future__ import annotations
@@ -56,6 +58,23 @@ def matrix_to_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(position[3], quaternion xyzw[4]) of a 4x4 homogeneous transform."""
     T = np.asarray(T, dtype=float)
     return T[:3, 3].copy(), matrix_to_quat(T[:3, :3])
+
+
+def pose_to_vector(T: np.ndarray) -> np.ndarray:
+    """The action 7-vector [x, y, z, qx, qy, qz, qw] of a 4x4 pose (quaternion with w >= 0)."""
+    p, q = matrix_to_pose(T)
+    return np.r_[p, q]
+
+
+def vector_to_pose(v: np.ndarray) -> np.ndarray:
+    """The 4x4 pose of an action 7-vector [x, y, z, qx, qy, qz, qw]; the quaternion is normalised."""
+    v = np.asarray(v, dtype=float)
+    if v.shape != (7,):
+        raise ValueError(f"a pose vector has shape (7,) = position[3] + quaternion xyzw[4], got {v.shape}")
+    norm = np.linalg.norm(v[3:])
+    if not norm > 0.0:
+        raise ValueError(f"a pose vector needs a non-zero quaternion, got {v[3:].tolist()}")
+    return pose_to_matrix(v[:3], v[3:] / norm)
 
 
 def invert(T: np.ndarray) -> np.ndarray:
