@@ -3,11 +3,12 @@
     python benchmarks/gpu_priors.py                 # full-size Zero123 / SD-1.5 architectures, gsplat on CUDA
     python benchmarks/gpu_priors.py --tiny          # toy widths: a smoke test that runs on a CPU
 
-Builds random-weight models in the diffusers layouts (no downloads), saves them to a temporary
-folder, and runs `recon.reconstruct` with the `dreamgrasp` preset (Zero123 in both stages, text SDS
-per instance) for a few iterations per stage on a synthetic three-object shelf scene, through the
-real loaders. Prints a table (s and ms per iteration per stage, backend, device, peak GPU memory)
-and writes it to runs/bench/gpu_priors.{md,json}. This is the prepared device check of DEVELOPERS.md.
+Builds random-weight models in the diffusers layouts (`recon.priors.random_weights`, no downloads),
+saves them to a temporary folder, and runs `recon.reconstruct` with the `dreamgrasp` preset (Zero123
+in both stages, text SDS per instance) for a few iterations per stage on a synthetic three-object
+shelf scene, through the real loaders. Prints a table (s and ms per iteration per stage, backend,
+device, peak GPU memory) and writes it to runs/bench/gpu_priors.{md,json}. This is the prepared
+device check of DEVELOPERS.md.
 """
 
 from __future__ import annotations
@@ -22,60 +23,7 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tiny model builders live in tests/
-
-
-def _full_unet(in_channels: int):
-    from diffusers import UNet2DConditionModel
-
-    return UNet2DConditionModel(
-        sample_size=32, in_channels=in_channels, out_channels=4, layers_per_block=2,
-        block_out_channels=(320, 640, 1280, 1280),
-        down_block_types=("CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "DownBlock2D"),
-        up_block_types=("UpBlock2D", "CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "CrossAttnUpBlock2D"),
-        cross_attention_dim=768, attention_head_dim=8,
-    )  # fmt: skip
-
-
-def _full_vae():
-    from diffusers import AutoencoderKL
-
-    return AutoencoderKL(
-        in_channels=3, out_channels=3, latent_channels=4, block_out_channels=(128, 256, 512, 512), layers_per_block=2,
-        down_block_types=("DownEncoderBlock2D",) * 4, up_block_types=("UpDecoderBlock2D",) * 4, sample_size=256,
-    )  # fmt: skip
-
-
-def build_full(root: Path, dtype: torch.dtype) -> tuple[Path, Path]:
-    """Zero123 (SD-1.5 UNet with 8 input channels, ViT-L/14 image encoder) and SD-1.5 text folders."""
-    from safetensors.torch import save_file
-    from transformers import CLIPTextConfig, CLIPTextModel, CLIPVisionConfig, CLIPVisionModelWithProjection
-
-    import tests.tiny_diffusion as tiny
-
-    z, s = root / "zero123", root / "sd"
-    for folder, channels in ((z, 8), (s, 4)):
-        folder.mkdir(parents=True)
-        _full_unet(channels).to(dtype).save_pretrained(folder / "unet")
-        _full_vae().to(dtype).save_pretrained(folder / "vae")
-        tiny._scheduler(folder)
-        tiny._index(folder, "Pipeline", {})
-    vision = CLIPVisionConfig(hidden_size=1024, intermediate_size=4096, num_hidden_layers=24, num_attention_heads=16,
-                              image_size=224, patch_size=14, projection_dim=768)  # fmt: skip
-    CLIPVisionModelWithProjection(vision).to(dtype).save_pretrained(z / "image_encoder")
-    (z / "feature_extractor").mkdir()
-    (z / "feature_extractor" / "preprocessor_config.json").write_text(json.dumps({"crop_size": 224}))
-    (z / "clip_camera_projection").mkdir()
-    linear = torch.nn.Linear(772, 768)
-    save_file({"proj.weight": linear.weight.detach().contiguous(), "proj.bias": linear.bias.detach()},
-              str(z / "clip_camera_projection" / "diffusion_pytorch_model.safetensors"))  # fmt: skip
-    tiny._tokenizer_files(s / "tokenizer")
-    vocab = len(json.loads((s / "tokenizer" / "vocab.json").read_text()))
-    text = CLIPTextConfig(vocab_size=vocab, hidden_size=768, intermediate_size=3072, num_hidden_layers=12,
-                          num_attention_heads=12, max_position_embeddings=77, bos_token_id=vocab - 2,
-                          eos_token_id=vocab - 1, pad_token_id=vocab - 1)  # fmt: skip
-    CLIPTextModel(text).to(dtype).save_pretrained(s / "text_encoder")
-    return z, s
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the packages, when not installed
 
 
 def main() -> None:
@@ -87,6 +35,7 @@ def main() -> None:
     import numpy as np
 
     from recon import load_preset, reconstruct
+    from recon.priors.random_weights import build_text_sd, build_zero123
     from recon.synthetic import SHELF_WORKSPACE, demo_primitives, front_views
 
     cuda = torch.cuda.is_available()
@@ -96,12 +45,9 @@ def main() -> None:
     labels = {1: "ball", 2: "box", 3: "can"}
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        if args.tiny:
-            from tests.tiny_diffusion import build_text_sd, build_zero123
-
-            z, s = build_zero123(Path(tmp) / "zero123"), build_text_sd(Path(tmp) / "sd")
-        else:
-            z, s = build_full(Path(tmp), dtype)
+        size = "tiny" if args.tiny else "full"
+        z = build_zero123(Path(tmp) / "zero123", size=size, dtype=dtype)
+        s = build_text_sd(Path(tmp) / "sd", size=size, dtype=dtype)
         build_s = time.perf_counter() - t0
         n = args.iterations
         config = load_preset("dreamgrasp", {

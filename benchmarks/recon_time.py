@@ -21,7 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import dreamgrasp_env  # noqa: E402,F401
 from recon.metrics import iou as mask_iou  # noqa: E402
-from recon.pipeline import reconstruct, render_instance_masks  # noqa: E402
+from recon.pipeline import reconstruct  # noqa: E402
+from recon.render import render_instance_masks  # noqa: E402
 
 
 def main() -> None:

@@ -1,7 +1,8 @@
 """Reconstruction configs: typed dataclasses, YAML presets, strict keys.
 
 Every hyperparameter of the paper's Appendices B and C (coarse and refinement stages) has a named field. A preset is a
-YAML file under `configs/recon/` (by name) or any path; unknown keys are errors that name the key.
+YAML file inside the package, `recon/presets/<name>.yaml` (by name, read with importlib.resources so that a built wheel
+carries them), or any path; unknown keys are errors that name the key.
 """
 
 from __future__ import annotations
@@ -10,12 +11,19 @@ import dataclasses
 import difflib
 import typing
 from dataclasses import dataclass, field
+from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-PRESET_DIR = Path(__file__).resolve().parents[1] / "configs" / "recon"
+PRESET_SUFFIXES = (".yaml", ".yml")
+
+
+def preset_dir() -> Traversable:
+    """The packaged presets (`recon/presets/`), wherever the package is installed."""
+    return resources.files("recon").joinpath("presets")
 
 
 @dataclass
@@ -218,26 +226,32 @@ def from_dict(cls: type, data: dict[str, Any], where: str = "config") -> Any:
 
 
 def available_presets() -> list[str]:
-    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+    """The names of the packaged presets."""
+    return sorted(p.name.rsplit(".", 1)[0] for p in preset_dir().iterdir() if p.name.endswith(".yaml"))
+
+
+def _packaged(name: str) -> Traversable:
+    return preset_dir().joinpath(f"{name}.yaml")
 
 
 def load_preset(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> ReconConfig:
-    """A preset by name (configs/recon/<name>.yaml) or path, with optional nested overrides."""
-    path = Path(name_or_path)
-    if path.suffix not in (".yaml", ".yml"):
-        path = PRESET_DIR / f"{name_or_path}.yaml"
+    """A packaged preset by name (recon/presets/<name>.yaml) or a YAML path, with optional nested overrides."""
+    path: Traversable = Path(name_or_path)
+    if path.suffix not in PRESET_SUFFIXES:
+        path = _packaged(str(name_or_path))
     if not path.is_file():
         raise FileNotFoundError(f"no recon preset {str(name_or_path)!r}; available: {', '.join(available_presets())}")
     data = _preset_data(path, set())
-    data["name"] = path.stem if "name" not in (yaml.safe_load(path.read_text()) or {}) else data["name"]
+    stem = path.name.rsplit(".", 1)[0]
+    data["name"] = stem if "name" not in (yaml.safe_load(path.read_text()) or {}) else data["name"]
     if overrides:
         data = merge(data, overrides)
     return from_dict(ReconConfig, data, "recon")
 
 
-def _preset_data(path: Path, seen: set[Path]) -> dict[str, Any]:
+def _preset_data(path: Traversable, seen: set[str]) -> dict[str, Any]:
     """A preset's YAML with its `base:` chain (a preset name or a path relative to it) merged underneath."""
-    if path in seen:
+    if str(path) in seen:
         raise ValueError(f"recon preset {path} inherits from itself")
     data = yaml.safe_load(path.read_text()) or {}
     if not isinstance(data, dict):
@@ -245,12 +259,16 @@ def _preset_data(path: Path, seen: set[Path]) -> dict[str, Any]:
     base = data.pop("base", None)
     if base is None:
         return data
-    base_path = Path(base) if str(base).endswith((".yaml", ".yml")) else PRESET_DIR / f"{base}.yaml"
-    if not base_path.is_absolute() and not base_path.is_file():
-        base_path = path.parent / base_path
+    if str(base).endswith(PRESET_SUFFIXES):
+        base_path: Traversable = Path(base)
+        if not base_path.is_absolute() and not base_path.is_file():
+            folder = path.parent if isinstance(path, Path) else preset_dir()
+            base_path = folder.joinpath(str(base))
+    else:
+        base_path = _packaged(str(base))
     if not base_path.is_file():
         raise FileNotFoundError(f"recon preset {path.name}: base {base!r} not found")
-    parent = _preset_data(base_path, seen | {path})
+    parent = _preset_data(base_path, seen | {str(path)})
     parent.pop("name", None)
     return merge(parent, data)
 

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from recon.render import render_instance_masks, render_model
+
 PALETTE = np.array(
     [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
      [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [170, 110, 40]],
@@ -27,9 +29,6 @@ def colourise(ids: np.ndarray) -> np.ndarray:
 def save_views_figure(recon, path: str | Path) -> None:
     """Rows per view: input RGB | rendered RGB | input masks | rendered instance masks (cropped to the objects)."""
     from PIL import Image
-
-    from recon.coarse import render_model
-    from recon.pipeline import render_instance_masks
 
     v = recon.views
     W, H = v.size

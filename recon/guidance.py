@@ -1,104 +1,25 @@
-"""The Guidance hook: a loss on renders from novel views (score distillation lives behind it).
+"""`make_guidance`: the prior for a scene or instance role, by the name a config gives.
 
-Implementations: `NoGuidance` (the CGC baseline), the built-in shelf prior
-(`recon.priors.shelf.ShelfPrior`), Zero123 and text-conditioned Stable Diffusion score distillation
-(`recon.priors.zero123`, `recon.priors.text`). `make_guidance` builds one by name.
+The interface is `recon.priors.base.Guidance`; the priors: `NoGuidance` (the CGC baseline), the built-in
+shelf prior (`recon.priors.shelf.ShelfPrior`), Zero123 and text-conditioned Stable Diffusion score
+distillation (`recon.priors.zero123`, `recon.priors.text`). This module imports the priors; nothing
+they import imports it.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import Protocol
-
-import numpy as np
 import torch
-from torch import Tensor
 
-
-@dataclass
-class NovelCameras:
-    """Cameras for guidance renders: viewmats [V,4,4] (world-to-camera), Ks [V,3,3], size."""
-
-    viewmats: Tensor
-    Ks: Tensor
-    width: int
-    height: int
-    elevations: Tensor  # [V] radians
-    azimuths: Tensor  # [V] radians
-
-
-def look_at_viewmat(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """World-to-camera (OpenCV: x right, y down, z forward) of a camera at `eye` looking at `target`."""
-    forward = target - eye
-    forward = forward / np.linalg.norm(forward)
-    up = np.asarray(up, dtype=float)
-    if abs(np.dot(forward, up)) > 0.999:
-        up = np.array([0.0, 1.0, 0.0])
-    right = np.cross(forward, up)
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    c2w = np.eye(4)
-    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = right, down, forward, eye
-    return np.linalg.inv(c2w)
-
-
-def hemisphere_cameras(
-    centre: np.ndarray,
-    radius: float,
-    count: int,
-    size: int,
-    fov_deg: float,
-    rng: np.random.Generator,
-    elevation_range_deg: tuple[float, float] = (0.0, 60.0),
-) -> NovelCameras:
-    """`count` cameras uniform on a hemisphere around `centre`, each looking at it."""
-    z_lo, z_hi = (math.sin(math.radians(e)) for e in elevation_range_deg)
-    elev = np.arcsin(rng.uniform(z_lo, z_hi, count))
-    azim = rng.uniform(-math.pi, math.pi, count)
-    f = 0.5 * size / math.tan(math.radians(fov_deg) / 2)
-    K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1]])
-    mats = []
-    for e, a in zip(elev, azim, strict=True):
-        eye = centre + radius * np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
-        mats.append(look_at_viewmat(eye, centre))
-    return NovelCameras(
-        torch.tensor(np.stack(mats), dtype=torch.float32),
-        torch.tensor(np.stack([K] * count), dtype=torch.float32),
-        size,
-        size,
-        torch.tensor(elev),
-        torch.tensor(azim),
-    )
-
-
-class Guidance(Protocol):
-    """A prior on unseen views: `loss(model, render, step)` -> scalar (0 when it has nothing to say).
-
-    A prior that also acts per instance in the refinement stage has
-    `instance_loss(render_instance, means, instance_id, label, step) -> Tensor | None`, and optionally
-    `prepare(model, step)`, called once per refinement iteration before the instance losses.
-    """
-
-    name: str
-
-    def loss(self, model, render, step: int) -> Tensor: ...
-
-
-class NoGuidance:
-    """No prior: the coarse stage fits the input views alone (the CGC baseline)."""
-
-    name = "none"
-
-    def loss(self, model, render, step: int) -> Tensor:
-        return model.means.sum() * 0.0
-
+from recon.priors.base import Guidance, NoGuidance
+from recon.priors.shelf import ShelfPrior
+from recon.priors.text import TextGuidance
+from recon.priors.zero123 import Zero123Guidance
 
 SCENE_GUIDANCES = ("none", "builtin", "zero123")
 INSTANCE_GUIDANCES = ("none", "builtin", "text")
 
 
-def make_guidance(name: str, config=None, views=None, workspace=None, generator=None, role: str = "scene"):
+def make_guidance(name: str, config=None, views=None, workspace=None, generator=None, role: str = "scene") -> Guidance:
     """The prior `name` for `role` ("scene": coarse + refinement; "instance": refinement per instance).
 
     config: the ReconConfig; views: the fitted Views; workspace: the Workspace box.
@@ -111,13 +32,7 @@ def make_guidance(name: str, config=None, views=None, workspace=None, generator=
         return NoGuidance()
     generator = generator or torch.Generator().manual_seed(0)
     if name == "builtin":
-        from recon.priors.shelf import ShelfPrior
-
         return ShelfPrior(config.prior, views, workspace, config.backend, generator)
     if name == "zero123":
-        from recon.priors.zero123 import Zero123Guidance
-
         return Zero123Guidance.from_config(config.diffusion, views, workspace, config.backend, generator)
-    from recon.priors.text import TextGuidance
-
     return TextGuidance.from_config(config.diffusion, config.backend, generator, views.rgb.device)

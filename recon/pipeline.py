@@ -13,12 +13,14 @@ import numpy as np
 import torch
 import trimesh
 
-from recon.coarse import CoarseResult, render_model, train_coarse
 from recon.config import ReconConfig, from_dict, load_preset
+from recon.figures import save_views_figure
 from recon.gaussians import GaussianModel, init_model
 from recon.guidance import make_guidance
-from recon.refine import RefineResult, train_refine
-from recon.segment import Segmentation, segment
+from recon.render import render_model
+from recon.stages.coarse import CoarseResult, train_coarse
+from recon.stages.refine import RefineResult, train_refine
+from recon.stages.segment import Segmentation, segment
 from recon.tsdf import tsdf_fuse, views_around_box
 from recon.views import Views, Workspace, make_views
 
@@ -115,8 +117,6 @@ class Reconstruction:
         if self.scene_mesh is not None and len(self.scene_mesh.faces):
             self.scene_mesh.export(out / "scene.obj")
         (out / "summary.json").write_text(json.dumps(self.summary(), indent=1))
-        from recon.figures import save_views_figure
-
         save_views_figure(self, out / "views.png")
         return out
 
@@ -161,23 +161,6 @@ def resolve_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise RuntimeError("device 'cuda' requested but CUDA is not available")
     return torch.device(name)
-
-
-@torch.no_grad()
-def render_instance_masks(instances: list[ReconInstance], Ks, viewmats, width: int, height: int, backend: str,
-                          alpha_threshold: float = 0.5) -> torch.Tensor:  # fmt: skip
-    """Instance-id images [V,H,W]: per pixel the nearest instance whose alpha exceeds the threshold."""
-    V = viewmats.shape[0]
-    best = torch.full((V, height, width), float("inf"))
-    ids = torch.zeros((V, height, width), dtype=torch.long)
-    for inst in instances:
-        if len(inst.gaussians) == 0:
-            continue
-        out = render_model(inst.gaussians, viewmats, Ks, width, height, backend, features=False)
-        hit = (out.alpha > alpha_threshold) & (out.depth < best)
-        best = torch.where(hit, out.depth, best)
-        ids = torch.where(hit, torch.full_like(ids, inst.id), ids)
-    return ids
 
 
 @torch.no_grad()
@@ -242,8 +225,9 @@ def reconstruct(
         timings["refine"] = time.perf_counter() - t
     priors = {}
     for role, prior in (("scene", guidance), ("instance", instance_guidance)):
-        if prior is not None and hasattr(prior, "summary"):
-            priors[role] = prior.summary()
+        summary = None if prior is None else prior.summary()
+        if summary is not None:
+            priors[role] = summary
     t = time.perf_counter()
     instances = []
     model_cpu = model.to("cpu")
@@ -258,12 +242,10 @@ def reconstruct(
             mesh = gaussians_to_mesh(members, lower, upper, config.export, config.backend, config.export.voxel_size)
             hull = mesh.convex_hull if len(mesh.faces) else None
         lost = mesh is None or len(mesh.faces) == 0
-        if lost and hasattr(guidance, "beliefs"):
-            guidance.prepare(model_cpu, config.coarse.iterations)  # fits the beliefs if no iteration did
-        beliefs = getattr(guidance, "beliefs", {})
-        from_prior = lost and inst_id in beliefs
+        fallback = guidance.fallback_mesh(inst_id, model_cpu, config.coarse.iterations) if lost else None
+        from_prior = fallback is not None
         if from_prior:  # the Gaussians lost it (a mostly hidden object): the prior's solid stands in
-            mesh = beliefs[inst_id].mesh()
+            mesh = fallback
             hull = mesh.convex_hull
         instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull, from_prior))
     timings["export_instances"] = time.perf_counter() - t

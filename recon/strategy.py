@@ -10,26 +10,8 @@ from torch import Tensor
 
 from recon.gaussians import PARAM_NAMES, GaussianModel
 from recon.rasterize import RenderOutput
+from recon.training import edit_gaussians
 from recon.views import Workspace
-
-
-def _edit_params(model: GaussianModel, optimizer: torch.optim.Optimizer, keep: Tensor, extra: dict[str, Tensor]):
-    """Keep Gaussians `keep` (bool [N]) and append `extra` rows; Adam moments follow (zeros for new rows)."""
-    for group in optimizer.param_groups:
-        name = group["name"]
-        old = group["params"][0]
-        new_data = torch.cat([old.detach()[keep], extra[name]]) if name in extra else old.detach()[keep]
-        new = torch.nn.Parameter(new_data)
-        state = optimizer.state.pop(old, None)
-        if state:
-            for key in ("exp_avg", "exp_avg_sq"):
-                moment = state[key][keep]
-                if name in extra:
-                    moment = torch.cat([moment, torch.zeros_like(extra[name])])
-                state[key] = moment
-            optimizer.state[new] = state
-        group["params"] = [new]
-        model.params[name] = new
 
 
 @dataclass
@@ -106,7 +88,7 @@ class DensifyStrategy:
             lower = torch.as_tensor(self.workspace.lower, dtype=p["means"].dtype, device=p["means"].device)
             upper = torch.as_tensor(self.workspace.upper, dtype=p["means"].dtype, device=p["means"].device)
             keep &= ((p["means"] >= lower) & (p["means"] <= upper)).all(dim=1)
-        _edit_params(model, optimizer, keep, extra_t)
+        edit_gaussians(model, optimizer, keep, extra_t)
         self.history.append(
             {"step": step, "before": n_before, "cloned": int(clone.sum()), "split": int(split.sum()),
              "pruned": int((~keep).sum() - split.sum()), "after": len(model)}

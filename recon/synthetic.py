@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from recon.guidance import look_at_viewmat
+from recon.cameras import look_at_viewmat
 
 
 @dataclass

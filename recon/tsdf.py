@@ -8,7 +8,7 @@ import numpy as np
 import trimesh
 from skimage.measure import marching_cubes
 
-from recon.guidance import look_at_viewmat
+from recon.cameras import look_at_viewmat
 
 
 def views_around_box(

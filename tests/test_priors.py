@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from recon import load_preset, reconstruct
+from recon.cameras import look_at_viewmat
 from recon.config import DiffusionConfig
-from recon.guidance import look_at_viewmat
 from recon.synthetic import SHELF_WORKSPACE, Primitive, camera_intrinsics, front_views, render_primitives
 from recon.views import Workspace, make_views
 
@@ -30,7 +30,7 @@ def one_thread():
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    from tiny_diffusion import build_text_sd, build_zero123
+    from recon.priors.random_weights import build_text_sd, build_zero123
 
     root = tmp_path_factory.mktemp("weights")
     return {"zero123": build_zero123(root / "zero123"), "sd": build_text_sd(root / "sd"),
@@ -197,7 +197,7 @@ def test_crop_to_zero123_camera_maps_pixels_to_the_same_rays():
 # -- the built-in shelf prior ----------------------------------------------------------------------
 def _back_depth_accuracy(model, prims) -> float:
     """Fraction of object pixels, seen from behind and the sides, within 5 % of the true depth."""
-    from recon.coarse import render_model
+    from recon.render import render_model
 
     K = camera_intrinsics(64, 50.0)
     target = np.array([0.66, 0.0, 0.22])
@@ -248,7 +248,7 @@ def test_belief_of_a_cylinder_matches_its_radius_and_rests_on_the_board():
 
 # -- DBSCAN and refinement ---------------------------------------------------------------------------
 def test_dbscan_keeps_the_object_and_drops_a_detached_cluster():
-    from recon.refine import largest_cluster
+    from recon.stages.refine import largest_cluster
 
     rng = np.random.default_rng(0)
     body = rng.normal([0.7, 0.0, 0.22], 0.015, (400, 3))
@@ -259,8 +259,8 @@ def test_dbscan_keeps_the_object_and_drops_a_detached_cluster():
 
 def test_refinement_removes_a_planted_cluster_and_keeps_instances(views):
     from recon.gaussians import GaussianModel
-    from recon.refine import train_refine
-    from recon.segment import Segmentation
+    from recon.stages.refine import train_refine
+    from recon.stages.segment import Segmentation
 
     config = load_preset("dreamgrasp_builtin_fast", {"refine": {"iterations": 4, "dbscan_every": 2}})
     rng = torch.Generator().manual_seed(0)

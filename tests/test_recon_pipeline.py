@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from recon.coarse import ReconDiverged
 from recon.config import load_preset
 from recon.gaussians import GaussianModel
 from recon.io import write_views_folder
 from recon.metrics import iou as mask_iou
-from recon.pipeline import reconstruct, render_instance_masks
-from recon.segment import segment
+from recon.pipeline import reconstruct
+from recon.render import render_instance_masks
+from recon.stages.segment import segment
 from recon.synthetic import SHELF_WORKSPACE, demo_primitives, front_views
+from recon.training import ReconDiverged
 from recon.views import ReconInputError, Views
 
 LABELS = {1: "ball", 2: "box", 3: "can"}
@@ -33,7 +34,7 @@ def result(scene):
 
 
 def test_fast_preset_reproduces_the_input_views(result):
-    from recon.coarse import render_model
+    from recon.render import render_model
 
     v = result.views
     W, H = v.size
@@ -124,8 +125,8 @@ def test_bad_input_is_named(scene):
 
 def test_divergence_stops_with_a_clear_message(scene):
     """A prior that returns NaN (an fp16 diffusion model can) stops training with the iteration named."""
-    from recon.coarse import train_coarse
     from recon.gaussians import init_model
+    from recon.stages.coarse import train_coarse
     from recon.views import Workspace, make_views
 
     class NaNGuidance:

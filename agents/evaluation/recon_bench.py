@@ -69,8 +69,7 @@ def gaussian_predictions(result, cams) -> tuple[np.ndarray, dict[int, np.ndarray
     """Scene depth [V,H,W], per-instance depth alone, instance-id images, rendered from the Gaussians."""
     import torch
 
-    from recon.coarse import render_model
-    from recon.pipeline import render_instance_masks
+    from recon.render import render_instance_masks, render_model
 
     Ks = torch.tensor(np.stack([c.intrinsic_cv for c in cams]), dtype=torch.float32)
     V = torch.tensor(np.stack([c.extrinsic_cv for c in cams]), dtype=torch.float32)

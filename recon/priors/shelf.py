@@ -27,9 +27,10 @@ import trimesh
 from scipy import ndimage
 from torch import Tensor
 
+from recon.cameras import NovelCameras, hemisphere_cameras
 from recon.config import PriorConfig
 from recon.gaussians import GaussianModel, project_points
-from recon.guidance import NovelCameras, hemisphere_cameras
+from recon.priors.base import Guidance
 from recon.rasterize import RenderOutput, rasterize
 from recon.views import Views, Workspace
 
@@ -231,7 +232,7 @@ def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
     return float(values[order][np.searchsorted(c, 0.5 * c[-1])])
 
 
-class ShelfPrior:
+class ShelfPrior(Guidance):
     """The built-in prior (see the module docstring); `loss` for the scene, `instance_loss` per instance.
 
     Beliefs are keyed by mask id, taken to name the same object in every view (as the env's ids do).
@@ -365,3 +366,9 @@ class ShelfPrior:
         cams = self.cameras_around(belief, self.cfg.views)
         out = render_instance(cams.viewmats.to(means.device), cams.Ks.to(means.device), cams.width, cams.height)
         return self.match_terms(out, self._belief_render([belief], cams, means.device))
+
+    def fallback_mesh(self, instance_id: int, model: GaussianModel, step: int) -> trimesh.Trimesh | None:
+        """The believed solid of an instance the Gaussians lost (a mostly hidden object), fitted if no step did."""
+        self.prepare(model, step)
+        belief = self.beliefs.get(instance_id)
+        return None if belief is None else belief.mesh()

@@ -13,8 +13,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from recon.cameras import hemisphere_cameras
 from recon.config import DiffusionConfig
-from recon.guidance import hemisphere_cameras
+from recon.priors.base import Guidance
 from recon.priors.sds import LatentDiffusion, dtype_of, import_diffusion, require_folder, sds
 
 TEXT_LAYOUT = {
@@ -27,7 +28,7 @@ TEXT_LAYOUT = {
 }
 
 
-class TextGuidance:
+class TextGuidance(Guidance):
     """Text SDS per instance; `instance_loss` is called by the refinement stage."""
 
     name = "text"
@@ -86,6 +87,10 @@ class TextGuidance:
         e_cond, e_uncond = d.predict(torch.cat([z_t, z_t]), t, hidden).chunk(2)
         eps_hat = e_uncond + self.cfg.text_guidance_scale * (e_cond - e_uncond)
         return sds(latents, eps_hat, noise, d.alphas_cumprod, t), latents
+
+    def loss(self, model, render, step: int) -> Tensor:
+        """An instance-level prior only: nothing to say about the scene as a whole."""
+        return model.means.sum() * 0.0
 
     def instance_loss(self, render_instance, means: Tensor, instance_id: int, label: str, step: int) -> Tensor | None:
         """Render the instance from a hemisphere camera around its box and distil the text prior into it."""

@@ -18,8 +18,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from recon.cameras import look_at_viewmat
 from recon.config import DiffusionConfig
-from recon.guidance import look_at_viewmat
+from recon.priors.base import Guidance
 from recon.priors.sds import (
     LatentDiffusion,
     clip_preprocess,
@@ -138,7 +139,7 @@ class Reference:
     direction: np.ndarray  # [3] unit, centre -> camera
 
 
-class Zero123Guidance:
+class Zero123Guidance(Guidance):
     """View-conditioned SDS from both input views (see the module docstring)."""
 
     name = "zero123"

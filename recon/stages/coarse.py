@@ -2,25 +2,20 @@
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import torch
 from scipy.spatial import cKDTree
-from tqdm import tqdm
 
 from recon.config import CoarseConfig, ReconConfig
 from recon.gaussians import GaussianModel
-from recon.guidance import Guidance, NoGuidance
 from recon.losses import contrastive_loss, mask_loss, render_loss, sifr_from_model, spatial_similarity
-from recon.rasterize import RenderOutput, rasterize
+from recon.priors.base import Guidance, NoGuidance
+from recon.render import render_model
 from recon.strategy import DensifyStrategy
+from recon.training import TrainingLoop, make_optimizer
 from recon.views import Views, Workspace
-
-
-class ReconDiverged(RuntimeError):
-    """A loss became NaN or inf; the message names the iteration and the term."""
 
 
 def render_weight(cfg: CoarseConfig, step: int) -> float:
@@ -31,50 +26,6 @@ def render_weight(cfg: CoarseConfig, step: int) -> float:
         return cfg.render_weight_end
     t = (step - cfg.render_ramp_begin) / max(1, cfg.render_ramp_end - cfg.render_ramp_begin)
     return cfg.render_weight_start + t * (cfg.render_weight_end - cfg.render_weight_start)
-
-
-def make_optimizer(model: GaussianModel, config: ReconConfig) -> torch.optim.Adam:
-    o = config.optim
-    lrs = {
-        "means": o.lr_means, "log_scales": o.lr_scales, "quats": o.lr_quats,
-        "opacity_logits": o.lr_opacities, "color_logits": o.lr_colors, "features": o.lr_features,
-    }  # fmt: skip
-    return torch.optim.Adam([{"params": [model.params[k]], "lr": lr, "name": k} for k, lr in lrs.items()], eps=1e-15)
-
-
-def render_model(
-    model: GaussianModel, viewmats, Ks, width: int, height: int, backend: str, background=None, features=True
-) -> RenderOutput:
-    """Render the model's Gaussians (features with geometry detached, as the paper's feature losses need)."""
-    return rasterize(
-        model.means, model.quats, model.scales, model.opacities, model.colors, viewmats, Ks, width, height,
-        features=model.features if features else None, background=background, backend=backend,
-        detach_feature_geometry=True,
-    )  # fmt: skip
-
-
-def check_finite(terms: dict[str, torch.Tensor], stage: str, step: int) -> torch.Tensor:
-    """The summed loss, or ReconDiverged naming the stage, the iteration and the non-finite terms."""
-    loss = sum(terms.values())
-    if not torch.isfinite(loss):
-        bad = [k for k, v in terms.items() if not torch.isfinite(v)]
-        raise ReconDiverged(f"{stage} stage diverged at iteration {step}: non-finite {', '.join(bad)} loss")
-    return loss
-
-
-def normalise_quats(model: GaussianModel) -> None:
-    with torch.no_grad():
-        model.params["quats"].data = torch.nn.functional.normalize(model.params["quats"].data, dim=-1)
-
-
-def log_step(history: list[dict], step: int, last: int, model: GaussianModel, rgb, target, terms, bar) -> None:
-    """Every 10th and the last iteration: Gaussian count, input-view PSNR and each loss term."""
-    if step % 10 == 0 or step == last:
-        mse = torch.nn.functional.mse_loss(rgb.detach(), target).item()
-        record = {"step": step, "n": len(model), "psnr": -10 * math.log10(max(mse, 1e-10))}
-        record.update({k: float(v.detach()) for k, v in terms.items()})
-        history.append(record)
-        bar.set_postfix(n=len(model), psnr=f"{record['psnr']:.1f}")
 
 
 @dataclass
@@ -119,16 +70,11 @@ def train_coarse(
     neighbours = _Neighbours(cfg.knn_every)
     W, H = views.size
     viewmats, Ks = views.viewmats, views.K
-    object_mask = (views.masks > 0).float()[..., None]
     result = CoarseResult()
     start = time.perf_counter()
-    bar = tqdm(range(cfg.iterations), desc="coarse", disable=not progress, leave=False)
-    for step in bar:
-        if cfg.background == "random":
-            background = torch.rand(3, generator=generator).to(views.rgb.device)
-        else:
-            background = torch.full((3,), 1.0 if cfg.background == "white" else 0.0, device=views.rgb.device)
-        target = views.rgb * object_mask + background * (1 - object_mask)
+    loop = TrainingLoop("coarse", "coarse", views, cfg.iterations, cfg.background, generator, progress)
+    for step in loop:
+        background, target = loop.target()
         out = render_model(model, viewmats, Ks, W, H, config.backend, background)
         result.backend = out.backend
         terms = {
@@ -155,16 +101,9 @@ def train_coarse(
                 terms["spatial"] = cfg.spatial_weight * spatial_similarity(
                     model.means, model.features, nb, cfg.spatial_samples, generator
                 )
-        if not isinstance(guidance, NoGuidance):
-            terms["guidance"] = cfg.guidance_weight * guidance.loss(model, render_model, step)
-        loss = check_finite(terms, "coarse", step)
-        strategy.step_pre_backward(out)
-        loss.backward()
-        strategy.step_post_backward(model, optimizer, out, step, (W, H))
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
-        normalise_quats(model)
-        log_step(result.history, step, cfg.iterations - 1, model, out.rgb, target, terms, bar)
+        loop.add_guidance(terms, guidance, cfg.guidance_weight, model, step)
+        loop.step(step, model, optimizer, terms, out, target, strategy)
+    result.history = loop.history
     result.densify = strategy.history
     result.seconds = time.perf_counter() - start
     return model, result

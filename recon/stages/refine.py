@@ -20,16 +20,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 from sklearn.cluster import DBSCAN
-from tqdm import tqdm
 
-from recon.coarse import check_finite, log_step, make_optimizer, normalise_quats, render_model
 from recon.config import ReconConfig, RefineConfig
 from recon.gaussians import GaussianModel
-from recon.guidance import Guidance, NoGuidance
 from recon.losses import mask_loss, render_loss
+from recon.priors.base import Guidance, NoGuidance
 from recon.rasterize import rasterize
-from recon.segment import Segmentation
-from recon.strategy import _edit_params
+from recon.render import render_model
+from recon.stages.segment import Segmentation
+from recon.training import TrainingLoop, edit_gaussians, make_optimizer
 from recon.views import Views
 
 UNKNOWN = -2  # pixels of objects not matched to any instance
@@ -84,7 +83,7 @@ def train_refine(
     views: Views,
     config: ReconConfig,
     guidance: Guidance | None = None,
-    instance_guidance=None,
+    instance_guidance: Guidance | None = None,
     generator: torch.Generator | None = None,
     progress: bool = True,
     step_offset: int = 0,
@@ -107,7 +106,6 @@ def train_refine(
     index_images = instance_index_images(views, seg)
     W, H = views.size
     viewmats, Ks = views.viewmats, views.K
-    object_mask = (views.masks > 0).float()[..., None]
     result = RefineResult()
     start = time.perf_counter()
     K = len(seg.instance_ids)
@@ -124,19 +122,15 @@ def train_refine(
             keep_all[idx[~torch.from_numpy(kept)]] = False
             record["removed"][seg.instance_ids[k]] = int((~kept).sum())
         if not keep_all.all():
-            _edit_params(model, optimizer, keep_all.to(model.means.device), {})
+            edit_gaussians(model, optimizer, keep_all.to(model.means.device), {})
             instance = instance[keep_all.to(instance.device)]
         result.outlier_removal.append(record)
 
-    bar = tqdm(range(cfg.iterations), desc="refine", disable=not progress, leave=False)
-    for step in bar:
+    loop = TrainingLoop("refinement", "refine", views, cfg.iterations, cfg.background, generator, progress)
+    for step in loop:
         if step > 0 and step % cfg.dbscan_every == 0:
             remove_outliers(step)
-        if cfg.background == "random":
-            background = torch.rand(3, generator=generator).to(views.rgb.device)
-        else:
-            background = torch.full((3,), 1.0 if cfg.background == "white" else 0.0, device=views.rgb.device)
-        target = views.rgb * object_mask + background * (1 - object_mask)
+        background, target = loop.target()
         out = render_model(model, viewmats, Ks, W, H, config.backend, background, features=False)
         terms = {
             "render": cfg.render_weight * render_loss(out.rgb, target),
@@ -145,7 +139,7 @@ def train_refine(
         inst_terms = []
         inst_prior = []
         use_instance_prior = instance_guidance is not None and not isinstance(instance_guidance, NoGuidance)
-        if use_instance_prior and hasattr(instance_guidance, "prepare"):
+        if use_instance_prior:
             instance_guidance.prepare(model, step_offset + step)
         for k in range(K):
             idx = torch.nonzero(instance == k).flatten()
@@ -173,14 +167,9 @@ def train_refine(
             terms["instance_render"] = cfg.instance_render_weight * torch.stack(inst_terms).mean()
         if inst_prior:
             terms["instance_guidance"] = instance_weight(cfg, step) * torch.stack(inst_prior).sum()
-        if not isinstance(guidance, NoGuidance):
-            terms["guidance"] = cfg.guidance_weight * guidance.loss(model, render_model, step_offset + step)
-        loss = check_finite(terms, "refinement", step)
-        loss.backward()
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
-        normalise_quats(model)
-        log_step(result.history, step, cfg.iterations - 1, model, out.rgb, target, terms, bar)
+        loop.add_guidance(terms, guidance, cfg.guidance_weight, model, step_offset + step)
+        loop.step(step, model, optimizer, terms, out, target)
+    result.history = loop.history
     if cfg.iterations > 0:
         remove_outliers(cfg.iterations)
     result.seconds = time.perf_counter() - start

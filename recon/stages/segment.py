@@ -53,7 +53,7 @@ def segment(
     model: GaussianModel, views: Views, labels: dict[int, str], config: SegmentationConfig, backend: str
 ) -> Segmentation:
     """Assign Gaussians to instances by cosine similarity to the mask-mean features of a representative view."""
-    from recon.coarse import render_model
+    from recon.render import render_model
 
     W, H = views.size
     out = render_model(model, views.viewmats, views.K, W, H, backend)
