@@ -53,9 +53,9 @@ class OptimConfig:
 class StrategyConfig:
     """Densification and pruning (3DGS rules), as a strategy object runs them."""
 
-    refine_start: int = 100
-    refine_stop: int = 700
-    refine_every: int = 100
+    densify_start: int = 100  # first iteration at which Gaussians are cloned, split and pruned
+    densify_stop: int = 700  # no densification from this iteration on
+    densify_every: int = 100
     grad_threshold: float = 0.0002  # mean screen-space gradient norm (normalised image coordinates)
     clone_scale: float = 0.01  # fraction of the workspace extent: smaller Gaussians clone, larger split
     prune_opacity: float = 0.005

@@ -31,7 +31,7 @@ class DensifyStrategy:
 
     def step_post_backward(self, model: GaussianModel, optimizer, out: RenderOutput, step: int, size: tuple) -> None:
         cfg = self.config
-        if step >= cfg.refine_stop:
+        if step >= cfg.densify_stop:
             return
         n = len(model)
         if self.grad_sum is None or self.grad_sum.shape[0] != n:
@@ -46,11 +46,11 @@ class DensifyStrategy:
             visible = out.radii[v] > 0
             self.grad_sum += torch.where(visible, g.norm(dim=-1), torch.zeros_like(self.grad_sum))
             self.grad_count += visible.float()
-        if step >= cfg.refine_start and step % cfg.refine_every == 0 and step > 0:
-            self.refine(model, optimizer, step)
+        if step >= cfg.densify_start and step % cfg.densify_every == 0 and step > 0:
+            self.densify(model, optimizer, step)
 
     @torch.no_grad()
-    def refine(self, model: GaussianModel, optimizer, step: int) -> None:
+    def densify(self, model: GaussianModel, optimizer, step: int) -> None:
         cfg = self.config
         extent = self.workspace.extent
         avg = self.grad_sum / self.grad_count.clamp(min=1)

@@ -221,7 +221,7 @@ def test_builtin_prior_brings_the_unseen_back_of_a_symmetric_object_closer_to_th
     scene = front_views(prims, size=96)
     inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
     small = {"resolution": 96, "model": {"num_gaussians": 3000}, "coarse": {"iterations": 120},
-             "strategy": {"refine_start": 30, "refine_stop": 90, "refine_every": 30}}  # fmt: skip
+             "strategy": {"densify_start": 30, "densify_stop": 90, "densify_every": 30}}  # fmt: skip
     plain = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("cgc_fast", small), progress=False)
     prior = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("zero123star_builtin_fast", small),
                         progress=False)  # fmt: skip
@@ -297,7 +297,7 @@ def test_two_objects_one_behind_the_other_leave_no_mass_in_the_hull_ghosts():
     for i, belief in beliefs.items():
         assert np.allclose(belief.axis_xy, truth[i], atol=0.012), (i, belief.axis_xy)
     small = {"resolution": 96, "model": {"num_gaussians": 3000}, "coarse": {"iterations": 120},
-             "strategy": {"refine_start": 30, "refine_stop": 90, "refine_every": 30}}  # fmt: skip
+             "strategy": {"densify_start": 30, "densify_stop": 90, "densify_every": 30}}  # fmt: skip
 
     def far_mass(preset: str) -> float:
         r = reconstruct(inputs, {1: "a", 2: "b"}, SHELF_WORKSPACE, load_preset(preset, small), progress=False)

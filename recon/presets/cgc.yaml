@@ -17,6 +17,6 @@ coarse:
   sifr_weight: 0.0      # CGC has no SIFR
   spatial_weight: 0.0001
 strategy:
-  refine_start: 100
-  refine_stop: 700
-  refine_every: 100
+  densify_start: 100
+  densify_stop: 700
+  densify_every: 100

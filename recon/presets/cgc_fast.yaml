@@ -17,9 +17,9 @@ coarse:
   spatial_weight: 0.0001
   knn_every: 25
 strategy:
-  refine_start: 50
-  refine_stop: 200
-  refine_every: 50
+  densify_start: 50
+  densify_stop: 200
+  densify_every: 50
   max_gaussians: 20000
 export:
   views: 24
