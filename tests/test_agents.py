@@ -12,8 +12,10 @@ import trimesh
 from agents.agent import NoPlan
 from agents.collision import CollisionWorld, GripperBody
 from agents.evaluation import EpisodeSpec, run_episode, run_specs, summarize, wilson
+from agents.grasps import GraspConfig
 from agents.gripper import gripper_pieces
 from agents.perception import OraclePerception, SceneEstimate
+from agents.planners.common import PlannerConfig
 from agents.planners.declutter import DeclutterAgent
 from dreamgrasp_env import ENV_IDS
 from dreamgrasp_env.objects.collision import pieces_obj_file
@@ -202,3 +204,88 @@ def test_cli_refuses_bad_input(tmp_path) -> None:
     (other / "config.json").write_text(json.dumps({"env": ENV_IDS[1], "agent": "oracle"}))
     with pytest.raises(SystemExit, match="another run"):
         main(["eval", "--env", ENV_IDS[0], "--episodes", "1", "--out", str(other)])
+
+
+# ---------------------------------------------------------------- planners and sampler on hand-made geometry
+def _instance(i: int, label: str, mesh: trimesh.Trimesh):
+    from agents.perception import InstanceEstimate
+
+    return InstanceEstimate(i, label, mesh, mesh.convex_hull)
+
+
+def _hand_made_info(shelf: Shelf) -> dict:
+    """`reset` info as the retrieval env gives it: the shelf with its side table, and the target."""
+    b = shelf.interior_bounds
+    table = {"center": [0.36, -0.72, b[0, 2] / 2], "half_extents": [0.16, 0.14, b[0, 2] / 2]}  # as the env's
+    return {"shelf": {**shelf.as_dict(), "side_table": table}, "target": {"id": 1, "label": "cylinder"}}
+
+
+def test_retrieval_moves_the_obstacle_that_blocks_every_approach() -> None:
+    """A target cylinder at the back of the shelf, one tall cylinder right in front of it: the MPC must
+    first pick and place the obstacle, not reach for the target."""
+    from agents.planners.retrieval import RetrievalAgent, RetrievalConfig
+    from dreamgrasp_env import ActionMode
+
+    shelf = Shelf()
+    (x0, _, z0), (x1, _, _) = shelf.interior_bounds
+    target = trimesh.creation.cylinder(radius=0.025, height=0.12)
+    target.apply_translation([x1 - 0.06, 0.0, z0 + 0.06])
+    blocker = trimesh.creation.cylinder(radius=0.03, height=0.2)
+    blocker.apply_translation([x1 - 0.06 - 0.025 - 0.03 - 0.015, 0.0, z0 + 0.1])
+    scene = SceneEstimate({1: _instance(1, "cylinder", target), 2: _instance(2, "cylinder", blocker)}, "hand-made")
+
+    class HandMade:
+        name = "hand-made"
+
+        def perceive(self, obs, info):
+            return scene
+
+    grasp = GraspConfig(surface_points=300, keep=100, pool=1000)
+    config = RetrievalConfig(planner=PlannerConfig(grasp=grasp), target_trajectories=3, samples=4)
+    agent = RetrievalAgent(HandMade(), config, seed=0)
+    try:
+        agent.reset({}, _hand_made_info(shelf))
+        graspability, _ = agent.graspability(scene)
+        assert graspability < 0, "the obstacle must block every target trajectory"
+        action = agent.act({})
+        d = agent.decisions[0]
+        assert d.instance_id == 2 and action["mode"] == ActionMode.PLACE, d
+        assert d.sequences_sampled == 4 and d.after_collision == 0 and d.place is not None
+        assert np.allclose(action["grasp"], d.grasp, atol=1e-5) and np.allclose(action["place"], d.place, atol=1e-5)
+    finally:
+        agent.close()
+
+
+@pytest.mark.parametrize("shape", ["box", "cylinder"])
+def test_antipodal_pairs_have_the_expected_width_and_cone(shape: str) -> None:
+    """Box: every pair spans one of its side lengths (measured along the face normal; the closing line
+    may tilt inside the cone); cylinder: its diameter, up to the chord and tilt the cone allows. Both
+    contact normals lie within the friction cone of the closing line."""
+    from agents.grasps import sample_antipodal
+
+    if shape == "box":
+        sides = (0.05, 0.06, 0.12)
+        mesh = trimesh.creation.box(sides)
+    else:
+        sides = (0.06,)  # diameter
+        mesh = trimesh.creation.cylinder(radius=0.03, height=0.12, sections=64)
+    mesh.apply_translation([0.65, 0.0, 0.22])
+    cfg = GraspConfig(surface_points=400, keep=400)
+    grasps = sample_antipodal(mesh, 1, np.random.default_rng(0), cfg)
+    assert len(grasps) > 50
+    cone = np.arctan(cfg.friction)
+    for g in grasps:
+        p1, p2 = g.meta["contacts"]
+        assert np.isclose(g.width, np.linalg.norm(p2 - p1))
+        axis = (p2 - p1) / g.width
+        assert np.allclose(np.abs(g.pose[:3, 1] @ axis), 1.0)  # the grasp frame's y is the closing line
+        normals = [mesh.face_normals[trimesh.proximity.closest_point(mesh, p[None])[2][0]] for p in (p1, p2)]
+        for n, inward in zip(normals, (axis, -axis), strict=True):  # outward normals against the squeeze
+            assert np.arccos(np.clip(-n @ inward, -1, 1)) <= cone + 1e-6
+        if shape == "box":
+            across = abs(normals[0] @ (p2 - p1))  # the width measured across the two parallel faces
+            assert min(abs(across - e) for e in sides) < 1e-6, (across, sides)
+        else:
+            assert sides[0] * np.cos(cone) - 1e-6 <= g.width <= sides[0] / np.cos(cone) + 1e-6
+    best = grasps[0].width  # the best-scored pair squeezes straight across
+    assert min(abs(best - e) for e in sides) < 2e-3, (best, sides)
