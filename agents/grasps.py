@@ -73,6 +73,9 @@ def sample_antipodal(
         points = np.vstack([points, mesh.triangles_center[extra]])
         faces = np.r_[faces, extra]
     normals = mesh.face_normals[faces]
+    usable = np.linalg.norm(normals, axis=1) > 0.5  # zero-area faces have zero normals: no closing direction
+    if not usable.all():
+        points, faces, normals = points[usable], faces[usable], normals[usable]
     # Closing direction: into the object, tilted at random within the friction cone.
     tilt = rng.uniform(0, cone * 0.7, len(points))
     az = rng.uniform(0, 2 * np.pi, len(points))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from agents.perception import InstanceEstimate, SceneEstimate, recon_input
@@ -91,3 +92,87 @@ def test_recon_input_skips_a_labelled_object_hidden_in_both_views() -> None:
     info = {"labels": {1: "mug", 2: "bottle"}, "shelf": {"interior_bounds": [[0, 0, 0], [1, 1, 1]]}}
     given = recon_input(obs, info)
     assert given.labels == {2: "bottle"} and given.hidden == [1]
+
+
+class _Fixed:
+    """A perception that hands the planners a fixed, hand-made scene."""
+
+    name = "hand-made"
+
+    def __init__(self, scene: SceneEstimate) -> None:
+        self.scene = scene
+
+    def perceive(self, obs, info):
+        return self.scene
+
+
+def _shelf_scene():
+    """degenerate_scene() stood on the shelf's board: the good cylinder (1), the repairable one (7) beside it."""
+    from dreamgrasp_env.sim.shelf import Shelf
+
+    shelf = Shelf()
+    (x0, y0, z0), (x1, y1, _) = shelf.interior_bounds
+    scene = degenerate_scene()
+    offsets = {1: [0.0, 0.0], 2: [0.0, 0.12], 7: [0.0, -0.12]}
+    for i, inst in scene.instances.items():
+        dx, dy = offsets.get(i, [0.0, 0.0])
+        for m in {id(inst.mesh): inst.mesh, id(inst.hull): inst.hull}.values():
+            finite = np.isfinite(m.vertices).all(axis=1)
+            if len(m.vertices) and finite.any():
+                lo = m.vertices[finite].min(0)
+                m.vertices[finite] += [x1 - 0.1 + dx - 0.7, dy, z0 - lo[2]]
+    b = shelf.interior_bounds
+    table = {"center": [0.36, -0.72, b[0, 2] / 2], "half_extents": [0.16, 0.14, b[0, 2] / 2]}
+    info = {"shelf": {**shelf.as_dict(), "side_table": table}, "target": {"id": 1, "label": "thing"}}
+    return scene, info
+
+
+def test_planners_record_a_reason_for_degenerate_instances_instead_of_raising() -> None:
+    from agents.agent import NoPlan
+    from agents.grasps import GraspConfig
+    from agents.planners.common import PlannerConfig, world_of
+    from agents.planners.declutter import DeclutterAgent
+    from agents.planners.retrieval import RetrievalAgent, RetrievalConfig
+
+    scene, info = _shelf_scene()
+    from dreamgrasp_env.sim.shelf import ShelfGeometry
+
+    world = world_of(scene.checked(), ShelfGeometry.from_dict(info["shelf"]))
+    assert "lost object 4" in set(world.world.names.values())  # the single point's box is an obstacle
+    planner = PlannerConfig(grasp=GraspConfig(surface_points=200, keep=60, pool=600), max_ik_checks=6)
+    agent = DeclutterAgent(_Fixed(scene), planner, seed=0)
+    try:
+        agent.reset({}, info)  # no exception: the broken instances are set aside with reasons
+        assert agent.stop_reason.count("perception lost") == 1
+        for i in (3, 4, 5, 6):
+            assert f"{i} (" in agent.stop_reason
+        planned = {g.instance_id for g in agent.sequence}
+        assert planned <= {1, 2, 7}
+        with pytest.raises(NoPlan, match="perception lost 3"):
+            for _ in range(len(agent.sequence) + 1):
+                agent.act({})
+    finally:
+        agent.close()
+    config = RetrievalConfig(planner=planner, target_trajectories=2, samples=2)
+    retrieval = RetrievalAgent(_Fixed(scene), config, seed=0)
+    try:
+        try:
+            retrieval.reset({}, info)
+            retrieval.act({})
+        except NoPlan as err:  # an honest reason is fine; an exception from deep inside is not
+            assert str(err)
+    finally:
+        retrieval.close()
+
+
+def test_grasp_sampler_ignores_zero_area_faces() -> None:
+    """The RTreeError of a 6-object DreamGrasp episode: zero-area faces in the top band gave zero normals,
+    NaN closing directions and an R-tree query with NaN bounds."""
+    from agents.grasps import GraspConfig, sample_antipodal
+
+    mesh = trimesh.creation.cylinder(radius=0.03, height=0.12)
+    top = mesh.vertices[:, 2].argmax()
+    mesh = trimesh.Trimesh(mesh.vertices, np.vstack([mesh.faces, [[top, top, top]] * 20]), process=False)
+    assert not mesh.nondegenerate_faces().all()
+    grasps = sample_antipodal(mesh, 1, np.random.default_rng(0), GraspConfig(surface_points=200, keep=50))
+    assert grasps and all(np.all(np.isfinite(g.pose)) for g in grasps)

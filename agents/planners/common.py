@@ -16,6 +16,22 @@ def obstacle_name(instance_id: int) -> str:
     return f"object {instance_id}"
 
 
+def lost_name(instance_id: int) -> str:
+    return f"lost object {instance_id}"
+
+
+def perceive_checked(perception, obs: dict, info: dict) -> SceneEstimate:
+    """Perception's scene with unusable geometry repaired or moved to `lost_instances` (`SceneEstimate.checked`)."""
+    return perception.perceive(obs, info).checked()
+
+
+def lost_note(scene: SceneEstimate) -> str:
+    """What perception lost, for a stop reason ('' when nothing)."""
+    if not scene.lost_instances:
+        return ""
+    return "; perception lost " + ", ".join(f"{i} ({v.reason})" for i, v in sorted(scene.lost_instances.items()))
+
+
 @dataclass
 class PlannerConfig:
     """Settings shared by the planners (a named field per knob, as configs go)."""
@@ -44,7 +60,10 @@ def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspC
 
 
 def world_of(scene: SceneEstimate, shelf: ShelfGeometry) -> CollisionWorld:
-    return CollisionWorld(shelf, {obstacle_name(i): inst.hull for i, inst in scene.instances.items()})
+    """The shelf, every instance's hull, and the box where each lost instance may be (occupied, not free)."""
+    obstacles = {obstacle_name(i): inst.hull for i, inst in scene.instances.items()}
+    obstacles |= {lost_name(i): v.region for i, v in scene.lost_instances.items() if v.region is not None}
+    return CollisionWorld(shelf, obstacles)
 
 
 def carry_clear(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, poses: list[np.ndarray]) -> bool:

@@ -16,7 +16,16 @@ from agents.agent import Agent, Decision, NoPlan
 from agents.grasps import Grasp
 from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
-from agents.planners.common import PlannerConfig, arm_clear, candidate_grasps, carry_clear, check, world_of
+from agents.planners.common import (
+    PlannerConfig,
+    arm_clear,
+    candidate_grasps,
+    carry_clear,
+    check,
+    lost_note,
+    perceive_checked,
+    world_of,
+)
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
 
@@ -99,10 +108,12 @@ class DeclutterAgent(Agent):
         shelf = ShelfGeometry.from_dict(info["shelf"])
         self._motion_for(shelf)
         rng = np.random.default_rng(self.seed)
-        scene = self.perception.perceive(obs, info)
+        scene = perceive_checked(self.perception, obs, info)
         if not scene.instances:
-            raise NoPlan("perception returned no instances")
+            raise NoPlan("perception returned no instances" + lost_note(scene))
         self.sequence, self.decisions, self.stop_reason = plan_declutter(scene, shelf, self.motion, rng, self.config)
+        if scene.lost_instances:  # they stay in the shelf: the sequence cannot clear it
+            self.stop_reason = (self.stop_reason or "the planned sequence is done") + lost_note(scene)
         self._next = 0
 
     def act(self, obs: dict, info: dict | None = None) -> dict:

@@ -26,7 +26,9 @@ from agents.planners.common import (
     candidate_grasps,
     carry_clear,
     check,
+    lost_note,
     obstacle_name,
+    perceive_checked,
     world_of,
 )
 from dreamgrasp_env import ActionMode
@@ -99,9 +101,9 @@ class RetrievalAgent(Agent):
         self.slots = [
             np.array([c[0] + dx, c[1] + dy, c[2] + h[2]]) for dx in self.config.slots_x for dy in self.config.slots_y
         ]
-        scene = self.perception.perceive(obs, info)
+        scene = perceive_checked(self.perception, obs, info)
         if self.target not in scene.instances:
-            raise NoPlan(f"perception lost the target (instance {self.target})")
+            raise NoPlan(f"perception lost the target (instance {self.target})" + lost_note(scene))
         t = time.perf_counter()
         cands = candidate_grasps(
             SceneEstimate({self.target: scene.instances[self.target]}, scene.source),
@@ -266,9 +268,9 @@ class RetrievalAgent(Agent):
     def act(self, obs: dict, info: dict | None = None) -> dict:
         t = time.perf_counter()
         ik0 = self.motion.ik_checks
-        scene = self.perception.perceive(obs, info or self.info)
+        scene = perceive_checked(self.perception, obs, info or self.info)
         if self.target not in scene.instances:
-            raise NoPlan("the target is no longer perceived")
+            raise NoPlan("the target is no longer perceived" + lost_note(scene))
         score, best_target = self.graspability(scene)
         if score == 0:  # carry the target out to the bin
             pp = PickPlace(best_target, None, np.eye(4), -1)
