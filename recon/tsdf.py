@@ -79,6 +79,10 @@ def tsdf_fuse(
         return trimesh.Trimesh()
     verts, faces, _, _ = marching_cubes(volume, level=0.0, spacing=(voxel_size,) * 3)
     mesh = trimesh.Trimesh(verts + lo, faces, process=True)
+    # Where the level set runs through a grid corner, merged vertices collapse faces to zero area; their
+    # zero normals would poison anything that casts rays or samples normals on the mesh downstream.
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.remove_unreferenced_vertices()
     if mesh.volume < 0:  # outward normals, whatever the level-set orientation convention
         mesh.invert()
     return mesh

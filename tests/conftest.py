@@ -30,4 +30,3 @@ def find_front_grasp(env, mesh) -> np.ndarray | None:
                 if env.executor.planner.plan_grasp(vector_to_pose(g), clear=True) is not None:
                     return g
     return None
-

@@ -17,7 +17,7 @@ def test_tsdf_of_sphere_depths_is_within_millimetres():
         [render_primitives(sphere, K, np.linalg.inv(V), 96, 96)[2] for K, V in zip(Ks, viewmats, strict=True)]
     )
     mesh = tsdf_fuse(depths, Ks, viewmats, lower, upper, voxel_size=0.002, truncation=0.008)
-    assert mesh.is_watertight
+    assert mesh.is_watertight and mesh.nondegenerate_faces().all()
     # Chamfer, both ways: mesh vertices to the sphere, and sphere points to the mesh.
     to_sphere = np.abs(np.linalg.norm(mesh.vertices - centre, axis=1) - radius)
     rng = np.random.default_rng(0)
