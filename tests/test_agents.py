@@ -183,22 +183,25 @@ def test_wilson_interval_and_summary() -> None:
     assert 0.68 < lo < 0.70 and 0.97 < hi < 0.98  # textbook values for 18/20
     assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == 1.0
     rows = [
-        {"objects": "2", "success": "True", "steps": "2", "mean_plan_s": "1.0", "reason": ""},
-        {"objects": "2", "success": "False", "steps": "1", "mean_plan_s": "3.0", "reason": "collision"},
+        {"objects": "2", "seed": "0", "success": "True", "steps": "2", "mean_plan_s": "1.0", "reason": ""},
+        {"objects": "2", "seed": "1", "success": "False", "steps": "1", "mean_plan_s": "3.0", "reason": "collision"},
     ]
     (s,) = summarize(rows)
     assert s["success_rate"] == 0.5 and s["mean_steps"] == 1.5 and s["failure_reasons"] == {"collision": 1}
 
 
-def test_cli_refuses_bad_input(tmp_path) -> None:
+def test_cli_refuses_bad_input(tmp_path, capsys) -> None:
     from agents.cli import main
 
-    with pytest.raises(SystemExit, match="unknown agent"):
-        main(["eval", "--env", ENV_IDS[0], "--agent", "psychic", "--out", str(tmp_path / "a")])
-    with pytest.raises(SystemExit, match="unknown env"):
-        main(["eval", "--env", "DreamGrasp/Juggle-v0", "--out", str(tmp_path / "b")])
-    with pytest.raises(SystemExit, match="at least one episode"):
-        main(["eval", "--env", ENV_IDS[0], "--episodes", "0", "--out", str(tmp_path / "c")])
+    for args, message in (
+        (["--env", ENV_IDS[0], "--agent", "psychic"], "unknown agent"),
+        (["--env", "DreamGrasp/Juggle-v0"], "unknown env"),
+        (["--env", ENV_IDS[0], "--episodes", "0"], "at least one episode"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            main(["eval", *args, "--out", str(tmp_path / "a")])
+        assert stop.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
     other = tmp_path / "other"
     other.mkdir()
     (other / "config.json").write_text(json.dumps({"env": ENV_IDS[1], "agent": "oracle"}))
