@@ -26,13 +26,19 @@ def region_box(points: np.ndarray, pad: float = REGION_PAD_M) -> trimesh.Trimesh
     return trimesh.creation.box(bounds=np.stack([lo, hi]))
 
 
+def _faces_usable(mesh: trimesh.Trimesh) -> np.ndarray:
+    """Faces with area and a unit normal: trimesh zeroes the normal of a sliver too thin to orient, even where
+    `nondegenerate_faces` still keeps it, and a zero normal is what poisons the grasp sampler."""
+    return mesh.nondegenerate_faces() & (np.linalg.norm(mesh.face_normals, axis=1) > 0.5)
+
+
 def clean_mesh(mesh: trimesh.Trimesh | None) -> tuple[trimesh.Trimesh | None, str]:
     """(repaired copy, "") or (None, why it cannot be used)."""
     if mesh is None or len(mesh.vertices) == 0 or len(mesh.faces) == 0:
         return None, "empty mesh"
     v = np.asarray(mesh.vertices, dtype=float)
     finite = np.all(np.isfinite(v), axis=1)
-    if finite.all() and mesh.nondegenerate_faces().all():
+    if finite.all() and _faces_usable(mesh).all():
         ext = mesh.extents
         if np.any(ext < MIN_EXTENT_M):
             return None, f"flat: extents {np.round(ext, 4).tolist()} m"
@@ -42,7 +48,7 @@ def clean_mesh(mesh: trimesh.Trimesh | None) -> tuple[trimesh.Trimesh | None, st
     if len(faces) == 0:
         return None, "no face with finite vertices"
     out = trimesh.Trimesh(v, faces, process=True)  # merges duplicate vertices
-    out.update_faces(out.nondegenerate_faces())
+    out.update_faces(_faces_usable(out))
     out.remove_unreferenced_vertices()
     if len(out.faces) == 0:
         return None, "only degenerate (zero-area) faces"
