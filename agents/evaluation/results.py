@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 
 from agents.evaluation.episode import ROW_FIELDS
-from agents.evaluation.stats import failure_of
+from agents.evaluation.stats import failure_of, is_success
 
 log = logging.getLogger(__name__)
 INT_FIELDS = ("objects", "seed", "steps", "collisions", "decisions")
@@ -69,8 +69,7 @@ def repair(path: Path) -> list[dict]:
     if header == ROW_FIELDS and len(good) == len(rows) and not torn:
         return good
     for r in good:
-        failed = str(r.get("success")) not in ("True", "true", "1")
-        r["failure"] = (r.get("failure") or failure_of(r)) if failed else ""
+        r["failure"] = "" if is_success(r) else (r.get("failure") or failure_of(r))
     write_rows_atomically(path, good)
     return good
 
