@@ -35,23 +35,39 @@ def _check_agent(args, name: str) -> None:
         args.subparser.error(f"--agent: {error}")
 
 
+# `eval`'s scene options: a protocol fixes them all, so they are unset (argparse.SUPPRESS) unless given.
+EVAL_SCENE_DEFAULTS = {"env": None, "objects": [2, 4], "episodes": 20, "seed0": 0, "split": "test"}
+
+
 def cmd_eval(args) -> int:
     from agents.evaluation.evaluate import EvalSettings, RunFolderError, run_eval, summary_table
+    from agents.evaluation.protocols import ProtocolError
     from agents.evaluation.results import RunFolderBusy
 
-    _check_env(args, args.env)
+    given = [k for k in EVAL_SCENE_DEFAULTS if hasattr(args, k)]
+    if args.protocol is not None and given:
+        args.subparser.error(f"--{given[0].replace('_', '-')}: not allowed with --protocol (a protocol fixes the env, "
+                             "object count, seeds and split)")  # fmt: skip
+    if args.protocol is None and args.limit is not None:
+        args.subparser.error("--limit: only with --protocol (its first K scenes); use --episodes otherwise")
+    if args.protocol is None and not hasattr(args, "env"):
+        args.subparser.error("the following arguments are required: --env (or --protocol)")
     _check_agent(args, args.agent)
-    settings = EvalSettings(env=args.env, agent=args.agent, out=args.out, objects=args.objects,
-                            episodes=args.episodes, seed0=args.seed0, split=args.split, image_size=args.image_size,
-                            backend=args.backend, workers=args.workers, overwrite=args.overwrite,
-                            time_limit_s=args.time_limit, progress=not args.quiet)  # fmt: skip
+    common = dict(image_size=args.image_size, backend=args.backend, workers=args.workers, overwrite=args.overwrite,
+                  time_limit_s=args.time_limit, progress=not args.quiet)  # fmt: skip
     try:
+        if args.protocol is not None:
+            settings = EvalSettings.for_protocol(args.protocol, args.agent, args.out, args.limit, **common)
+        else:
+            scene = EVAL_SCENE_DEFAULTS | {k: getattr(args, k) for k in given}
+            _check_env(args, scene["env"])
+            settings = EvalSettings(agent=args.agent, out=args.out, **scene, **common)
         settings.check()
     except ValueError as error:
-        args.subparser.error(str(error))
+        args.subparser.error(str(error) if str(error).startswith("--") else f"--protocol: {error}")
     try:
         summary = run_eval(settings)
-    except (RunFolderError, RunFolderBusy) as error:
+    except (RunFolderError, RunFolderBusy, ProtocolError) as error:
         raise SystemExit(f"dreamgrasp eval: {error}") from None
     print(summary_table(summary))
     print(f"results in {args.out.resolve()}")
@@ -203,12 +219,19 @@ def build_parser() -> argparse.ArgumentParser:
     ro.set_defaults(func=cmd_rollout)
 
     ev = add_parser("eval", help="many seeded episodes: CSV rows, summary table, plot")
-    ev.add_argument("--env", required=True, help="env id")
+    ev.add_argument("--protocol", default=None, help="a published scene set: declutter-2/4/6, retrieval-4/6 "
+                    "(seeds 1000..1049; tune on the -dev variants, seeds 0..49); excludes the next five")  # fmt: skip
+    ev.add_argument("--limit", type=int, default=None, help="with --protocol: only its first K scenes")
+    ev.add_argument("--env", default=argparse.SUPPRESS, help="env id (required unless --protocol)")
+    d = EVAL_SCENE_DEFAULTS
+    ev.add_argument("--objects", type=int, nargs="+", default=argparse.SUPPRESS,
+                    help=f"object counts (default: {' '.join(map(str, d['objects']))})")  # fmt: skip
+    ev.add_argument("--episodes", type=int, default=argparse.SUPPRESS,
+                    help=f"episodes (seeds) per object count (default: {d['episodes']})")  # fmt: skip
+    ev.add_argument("--seed0", type=int, default=argparse.SUPPRESS, help=f"first seed (default: {d['seed0']})")
+    ev.add_argument("--split", default=argparse.SUPPRESS,
+                    help=f"object split: train, test or all (default: {d['split']})")  # fmt: skip
     ev.add_argument("--agent", default="oracle", help=agent_help)
-    ev.add_argument("--objects", type=int, nargs="+", default=[2, 4], help="object counts")
-    ev.add_argument("--episodes", type=int, default=20, help="episodes (seeds) per object count")
-    ev.add_argument("--seed0", type=int, default=0, help="first seed")
-    ev.add_argument("--split", default="test", help="object split: train, test or all")
     ev.add_argument("--image-size", type=int, default=None, help="default: 64 for oracle, 256 for recon agents")
     ev.add_argument("--backend", choices=["serial", "process", "ray"], default="serial", help="where episodes run")
     ev.add_argument("--workers", type=int, default=2, help="worker processes (process and ray backends)")

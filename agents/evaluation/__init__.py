@@ -1,20 +1,28 @@
 """Rollouts and measurement: one episode (`episode`), where episodes run (`backends`), rows on disk
 (`results`), success statistics (`stats`), the `eval` run folder (`evaluate`), step pictures
-(`pictures`) and the recognition benchmark (`recon_bench`)."""
+(`pictures`), the recognition benchmark (`recon_bench`) and the named evaluation protocols with their
+published scenes (`protocols`)."""
 
 from agents.evaluation.backends import BACKENDS, run_specs
 from agents.evaluation.episode import ROW_FIELDS, TIMING_FIELDS, EpisodeSpec, Failure, run_episode
 from agents.evaluation.evaluate import EvalSettings, run_eval
+from agents.evaluation.protocols import PROTOCOLS, Protocol, ProtocolError, get_protocol
 from agents.evaluation.results import read_rows
-from agents.evaluation.stats import summarize, wilson
+from agents.evaluation.stats import failure_cause, failure_table, summarize, wilson
 
 __all__ = [
     "BACKENDS",
+    "PROTOCOLS",
     "ROW_FIELDS",
     "TIMING_FIELDS",
     "EpisodeSpec",
     "EvalSettings",
     "Failure",
+    "Protocol",
+    "ProtocolError",
+    "failure_cause",
+    "failure_table",
+    "get_protocol",
     "read_rows",
     "run_episode",
     "run_eval",

@@ -1,4 +1,7 @@
-"""`dreamgrasp eval`: many seeded episodes into a run folder (config, CSV rows, summary, plot); resumable."""
+"""`dreamgrasp eval`: many seeded episodes into a run folder (config, CSV rows, summary, plot); resumable.
+
+The episodes are either `objects` x `episodes` seeds from `seed0`, or a named protocol's published
+scenes (`EvalSettings.for_protocol`), checked against the env before anything runs."""
 
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ from agents.evaluation.episode import EpisodeSpec
 from agents.evaluation.results import RowWriter, RunLock, read_rows, repair
 from agents.evaluation.stats import summarize
 
-IDENTITY_KEYS = ("env", "agent", "object_split", "image_size")  # a run folder holds one of each
+IDENTITY_KEYS = ("env", "agent", "object_split", "image_size", "protocol")  # a run folder holds one of each
 
 
 SPLITS = ("train", "test", "all")
@@ -34,6 +37,34 @@ class EvalSettings:
     overwrite: bool = False
     progress: bool = True
     time_limit_s: float | None = None  # per episode; None: none
+    seeds: list[int] | None = None  # these seeds instead of `episodes` from `seed0` (a protocol's)
+    protocol: str | None = None  # the protocol the seeds come from: its first scene is checked before running
+
+    @classmethod
+    def for_protocol(cls, name: str, agent: str, out: Path, limit: int | None = None, **kw) -> EvalSettings:
+        """The settings of a protocol's scenes (the first `limit` of them; all by default)."""
+        from agents.evaluation.protocols import get_protocol
+
+        p = get_protocol(name)
+        if limit is not None and not 1 <= limit <= len(p.seeds):
+            raise ValueError(f"--limit: {limit} is not within 1..{len(p.seeds)} (the scenes of {name})")
+        seeds = list(p.seeds[:limit])
+        return cls(p.env, agent, out, objects=[p.objects], episodes=len(seeds), seed0=seeds[0], split=p.split,
+                   seeds=seeds, protocol=name, **kw)  # fmt: skip
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(self.seeds) if self.seeds is not None else list(range(self.seed0, self.seed0 + self.episodes))
+
+    def title(self) -> str:
+        if not self.protocol:
+            return f"{self.env}, agent {self.agent}, split {self.split}"
+        from agents.evaluation.protocols import get_protocol
+
+        p = get_protocol(self.protocol)
+        part = "" if len(self.seed_list) == len(p.seeds) else \
+            f" (first {len(self.seed_list)} of its {len(p.seeds)} scenes: not the full protocol)"  # fmt: skip
+        return f"protocol {p.name}{part}: {p.describe()}, agent {self.agent}"
 
     def check(self) -> None:
         """Raise ValueError naming the first bad setting, before anything is written."""
@@ -47,9 +78,12 @@ class EvalSettings:
         for n in self.objects:
             if not lo <= n <= hi:
                 raise ValueError(f"--objects: {n} is not within {lo}..{hi} for {self.env}")
-        if self.episodes < 1:
+        if self.seeds is not None:
+            if not self.seeds or min(self.seeds) < 0:
+                raise ValueError(f"seeds: need at least one non-negative seed, got {self.seeds}")
+        elif self.episodes < 1:
             raise ValueError(f"--episodes: need at least one episode, got {self.episodes}")
-        if self.seed0 < 0:
+        elif self.seed0 < 0:
             raise ValueError(f"--seed0: seeds are non-negative, got {self.seed0}")
         if self.split not in SPLITS:
             raise ValueError(f"--split: {self.split!r} is not one of {', '.join(SPLITS)}")
@@ -96,17 +130,20 @@ def versions() -> dict[str, str]:
 
 
 def run_eval(s: EvalSettings) -> list[dict]:
-    """Run (or resume) the episodes of `s` into `s.out`; returns the per-object-count summary.
+    """Run (or resume) the episodes of `s` into `s.out`; returns the per-(env, object count) summary.
 
     The folder is locked while the run writes it; rows are appended whole as episodes finish, and a
-    rerun of the same command resumes, skipping the (objects, seed) pairs already done.
+    rerun of the same command resumes, skipping the (objects, seed) pairs already done. A protocol run
+    first resets its first scene and raises `ProtocolError` (nothing written) when the env no longer
+    gives the published instances.
     """
     from tqdm import tqdm
 
     s.check()
     image_size = s.image_size or (64 if s.agent == "oracle" else 256)
     out = s.out
-    config = {"env": s.env, "agent": s.agent, "object_split": s.split, "image_size": image_size}
+    config = {"env": s.env, "agent": s.agent, "object_split": s.split, "image_size": image_size,
+              "protocol": s.protocol}  # fmt: skip
     cfg_path, csv_path = out / "config.json", out / "episodes.csv"
     if cfg_path.exists() and not s.overwrite:
         old = json.loads(cfg_path.read_text())
@@ -114,18 +151,22 @@ def run_eval(s: EvalSettings) -> list[dict]:
         if differ:
             raise RunFolderError(f"{out} holds results of another run ({'; '.join(differ)}); "
                                  "use --overwrite or another --out")  # fmt: skip
+    seeds = s.seed_list
+    if s.protocol:
+        from agents.evaluation.protocols import check_published, get_protocol
+
+        check_published(get_protocol(s.protocol), seeds[0])
     with RunLock(out):
         if s.overwrite:
             csv_path.unlink(missing_ok=True)
         record = config | {"objects": s.objects, "episodes": s.episodes, "seed0": s.seed0, "backend": s.backend,
                            "workers": s.workers, "time_limit_s": s.time_limit_s, "versions": versions()}  # fmt: skip
+        if s.seeds is not None:
+            record["seeds"] = seeds
         atomic_write_text(cfg_path, json.dumps(record, indent=2))
         done = {(int(r["objects"]), int(r["seed"])) for r in repair(csv_path)}
         specs = [
-            EpisodeSpec(s.env, s.agent, n, s.seed0 + i, s.split)
-            for n in s.objects
-            for i in range(s.episodes)
-            if (n, s.seed0 + i) not in done
+            EpisodeSpec(s.env, s.agent, n, seed, s.split) for n in s.objects for seed in seeds if (n, seed) not in done
         ]
         if done:
             print(f"resuming: {len(done)} episodes already in {csv_path}, {len(specs)} to run")
@@ -139,8 +180,10 @@ def run_eval(s: EvalSettings) -> list[dict]:
 
             run_specs(specs, s.backend, s.workers, image_size, on_row, s.time_limit_s)
         rows = [r for r in read_rows(csv_path) if int(r["objects"]) in s.objects]
+        if s.seeds is not None:  # a protocol's scenes only (an earlier --limit run into this folder included)
+            rows = [r for r in rows if int(r["seed"]) in set(seeds)]
         summary = summarize(rows)
-        write_summary(out, record, summary, time.perf_counter() - t, f"{s.env}, agent {s.agent}, split {s.split}")
+        write_summary(out, record, summary, time.perf_counter() - t, s.title())
     return summary
 
 
@@ -150,17 +193,38 @@ def atomic_write_text(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
+PLAN_S_NOTE = (
+    "planning s / decision: median and 90th percentile over episodes of each episode's mean "
+    "(the rows hold no per-decision times)"
+)
+
+
+def _fmt(x: float | None, spec: str = ".2f") -> str:
+    return "-" if x is None else format(x, spec)  # None: no episode made a decision
+
+
 def summary_table(summary: list[dict]) -> str:
+    """Markdown: success per (env, objects), then per group the failure table, largest row first."""
     md = [
-        "| objects | episodes | success rate | 95% CI | mean steps | planning s / decision | failures |",
-        "|---|---|---|---|---|---|---|",
+        "| env | objects | episodes | success rate | 95% CI | mean steps | planning s / decision, median of "
+        "episode means | p90 of episode means |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         md.append(
-            f"| {r['objects']} | {r['episodes']} | {r['success_rate']:.2f} | "
+            f"| {r['env'].split('/')[-1]} | {r['objects']} | {r['episodes']} | {r['success_rate']:.2f} | "
             f"[{r['ci95_low']:.2f}, {r['ci95_high']:.2f}] | {r['mean_steps']:.1f} | "
-            f"{r['mean_plan_s_per_decision']:.2f} | {r['failure_reasons']} |"
+            f"{_fmt(r['plan_s_per_decision_median'])} | {_fmt(r['plan_s_per_decision_p90'])} |"
         )
+    md += ["", f"*{PLAN_S_NOTE}.*"]
+    for r in summary:
+        failed = r["episodes"] - r["successes"]
+        md += ["", f"Failures, {r['env'].split('/')[-1]} with {r['objects']} objects: {failed} of {r['episodes']} "
+               "episodes" + ("." if failed else " (none).")]  # fmt: skip
+        if failed:
+            md += ["", "| failure | detail | phase | episodes | share of episodes |", "|---|---|---|---|---|"]
+            md += [f"| {f['failure']} | {f['detail'] or '-'} | {f['phase'] or '-'} | {f['episodes']} | "
+                   f"{f['fraction']:.2f} |" for f in r["failure_table"]]  # fmt: skip
     return "\n".join(md)
 
 
@@ -168,7 +232,8 @@ def write_summary(out: Path, config: dict, summary: list[dict], wall_s: float, t
     """summary.md, summary.json and success_rate.png in the run folder."""
     table = summary_table(summary)
     atomic_write_text(out / "summary.md", f"# {title}\n\n{table}\n")
-    atomic_write_text(out / "summary.json", json.dumps({"config": config, "rows": summary, "wall_s": wall_s}, indent=2))
+    data = {"config": config, "rows": summary, "wall_s": wall_s, "notes": {"plan_s_per_decision": PLAN_S_NOTE}}
+    atomic_write_text(out / "summary.json", json.dumps(data, indent=2))
     plot_success(summary, out / "success_rate.png", title)
 
 

@@ -1,0 +1,166 @@
+"""Named evaluation protocols: a fixed (env, object count, object split, 50 seeds) to report numbers on.
+
+As Search-for-Grasp publishes 50 initial scenes per object count, each protocol names its 50 seeds
+and publishes the scenes they reset to (`protocols/<name>.json` beside this module: per seed, the
+object instance behind each id). `dreamgrasp eval --protocol NAME` runs exactly those seeds and
+first checks that the env still resets the first of them to the published instances, so a changed
+scene sampler cannot silently change the benchmark. Tune on the `-dev` protocols (seeds 0..49),
+report on the evaluation ones (seeds 1000..1049). `benchmarks/make_protocols.py` writes the files.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+DECLUTTER = "DreamGrasp/ShelfDeclutter-v0"
+RETRIEVAL = "DreamGrasp/TargetRetrieval-v0"
+EVAL_SEED0, DEV_SEED0, SCENES = 1000, 0, 50
+REGENERATE = "python benchmarks/make_protocols.py"
+SCENE_IMAGE_SIZE = 32  # the scene is drawn before anything renders; small images keep the resets cheap
+
+
+class ProtocolError(ValueError):
+    """A protocol's published scenes are missing or no longer what the env resets to."""
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """One published scene set: `objects` objects from `split` in `env`, one scene per seed."""
+
+    name: str
+    env: str
+    objects: int
+    split: str
+    seeds: tuple[int, ...]
+
+    @property
+    def dev(self) -> bool:
+        return self.name.endswith("-dev")
+
+    def describe(self) -> str:
+        return (f"{self.env}, {self.objects} objects, split {self.split}, "
+                f"seeds {self.seeds[0]}..{self.seeds[-1]} ({len(self.seeds)} scenes)")  # fmt: skip
+
+
+def _protocols() -> dict[str, Protocol]:
+    out = {}
+    for task, env, counts in (("declutter", DECLUTTER, (2, 4, 6)), ("retrieval", RETRIEVAL, (4, 6))):
+        for n in counts:
+            for suffix, seed0 in (("", EVAL_SEED0), ("-dev", DEV_SEED0)):
+                name = f"{task}-{n}{suffix}"
+                out[name] = Protocol(name, env, n, "test", tuple(range(seed0, seed0 + SCENES)))
+    return out
+
+
+PROTOCOLS: dict[str, Protocol] = _protocols()
+
+
+def get_protocol(name: str) -> Protocol:
+    """The protocol called `name`; ValueError listing the known names otherwise."""
+    try:
+        return PROTOCOLS[name]
+    except KeyError:
+        raise ValueError(f"unknown protocol {name!r}; known: {', '.join(PROTOCOLS)}") from None
+
+
+def published_folder() -> Path:
+    """Where the published scene files live (package data)."""
+    return Path(str(resources.files("agents.evaluation") / "protocols"))
+
+
+# ---------------------------------------------------------------------------- scenes
+def scene_of(seed: int, info: dict) -> dict:
+    """A reset's published record: the seed and the object instance (asset name) behind each id."""
+    scene: dict = {"seed": int(seed), "instances": {str(i): str(n) for i, n in sorted(info["instances"].items())}}
+    if "target" in info:
+        scene["target"] = int(info["target"]["id"])
+    return scene
+
+
+def make_env(p: Protocol):
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+
+    return gym.make(p.env, num_objects=p.objects, object_split=p.split, image_size=SCENE_IMAGE_SIZE)
+
+
+def generate(p: Protocol, env=None, progress=None) -> dict:
+    """Reset the env on every seed of `p`: the protocol's published record. `env` may be shared between
+    protocols with the same env, object count and split; progress(i, n) is called after each reset."""
+    own = env is None
+    env = make_env(p) if own else env
+    try:
+        scenes = []
+        for i, seed in enumerate(p.seeds):
+            _, info = env.reset(seed=seed)
+            scenes.append(scene_of(seed, info))
+            if progress:
+                progress(i + 1, len(p.seeds))
+    finally:
+        if own:
+            env.close()
+    return {"name": p.name, "env": p.env, "objects": p.objects, "split": p.split, "seeds": list(p.seeds),
+            "scenes": scenes}  # fmt: skip
+
+
+def dumps(record: dict) -> str:
+    """The published JSON, one scene per line (a regenerated file diffs scene by scene)."""
+    head = {k: v for k, v in record.items() if k != "scenes"}
+    lines = [f"  {json.dumps(k)}: {json.dumps(v)}," for k, v in head.items()]
+    scenes = ",\n".join(f"    {json.dumps(s)}" for s in record["scenes"])
+    return "{\n" + "\n".join(lines) + '\n  "scenes": [\n' + scenes + "\n  ]\n}\n"
+
+
+def load_published(p: Protocol, folder: Path | None = None) -> dict:
+    """The published record of `p`; ProtocolError when it is missing or was written for other settings."""
+    path = (folder or published_folder()) / f"{p.name}.json"
+    if not path.is_file():
+        raise ProtocolError(f"protocol {p.name}: no published scene file {path}; write it with "
+                            f"`{REGENERATE} --only {p.name}`")  # fmt: skip
+    record = json.loads(path.read_text())
+    want = {"env": p.env, "objects": p.objects, "split": p.split, "seeds": list(p.seeds)}
+    differ = [k for k, v in want.items() if record.get(k) != v]
+    if differ or len(record.get("scenes", [])) != len(p.seeds):
+        what = ", ".join(differ) or "scenes"
+        raise ProtocolError(f"protocol {p.name}: {path} was written for other settings ({what}); regenerate it "
+                            f"with `{REGENERATE} --only {p.name}`")  # fmt: skip
+    return record
+
+
+def compare_scene(p: Protocol, published: dict, actual: dict) -> str | None:
+    """None when the env reset `actual` matches the published scene, else what differs (one line)."""
+    seed = actual["seed"]
+    want, got = published["instances"], actual["instances"]
+    if want.keys() != got.keys():
+        return f"seed {seed} resets to ids {sorted(got, key=int)}, published {sorted(want, key=int)}"
+    for i in sorted(want, key=int):
+        if want[i] != got[i]:
+            return f"seed {seed} resets object {i} to {got[i]!r}, published {want[i]!r}"
+    if "target" in published and published["target"] != actual.get("target"):
+        return f"seed {seed} resets the target to {actual.get('target')}, published {published['target']}"
+    return None
+
+
+def check_published(p: Protocol, seed: int | None = None, folder: Path | None = None, env=None) -> None:
+    """Reset the env on one of the protocol's seeds (its first by default) and raise ProtocolError,
+    one line, when the scene is not the published one."""
+    record = load_published(p, folder)
+    seed = p.seeds[0] if seed is None else seed
+    published = next((s for s in record["scenes"] if s["seed"] == seed), None)
+    if published is None:
+        raise ProtocolError(f"protocol {p.name}: seed {seed} is not one of its scenes")
+    own = env is None
+    env = make_env(p) if own else env
+    try:
+        _, info = env.reset(seed=seed)
+    finally:
+        if own:
+            env.close()
+    diff = compare_scene(p, published, scene_of(seed, info))
+    if diff:
+        raise ProtocolError(f"protocol {p.name}: the env's scene sampler changed ({diff}); the published scenes "
+                            f"are stale: regenerate them with `{REGENERATE} --only {p.name}`")  # fmt: skip
