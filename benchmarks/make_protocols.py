@@ -49,13 +49,18 @@ def main(argv: list[str] | None = None) -> int:
     groups: dict[tuple, list] = {}
     for p in chosen:
         groups.setdefault((p.env, p.objects, p.split), []).append(p)
-    stale, t_all = [], time.perf_counter()
+    stale, failed, t_all = [], [], time.perf_counter()
     for ps in groups.values():
         env = make_env(ps[0])
         try:
             for p in ps:
                 t = time.perf_counter()
-                record = generate(p, env)
+                try:
+                    record = generate(p, env)
+                except ProtocolError as error:  # the others are still written
+                    print(f"{error}; {p.name} not written", flush=True)
+                    failed.append(p.name)
+                    continue
                 took = time.perf_counter() - t
                 path = folder / f"{p.name}.json"
                 if args.check:
@@ -76,10 +81,11 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             env.close()
     print(f"{len(chosen)} protocol(s) in {time.perf_counter() - t_all:.0f} s")
+    if failed:
+        print(f"failed: {', '.join(failed)} (a seed the env cannot reset: a scene sampler bug)")
     if stale:
         print(f"stale: {', '.join(stale)}; regenerate with {REGENERATE} --only {' '.join(stale)}")
-        return 1
-    return 0
+    return 1 if stale or failed else 0
 
 
 if __name__ == "__main__":

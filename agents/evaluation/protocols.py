@@ -96,7 +96,11 @@ def generate(p: Protocol, env=None, progress=None) -> dict:
     try:
         scenes = []
         for i, seed in enumerate(p.seeds):
-            _, info = env.reset(seed=seed)
+            try:
+                _, info = env.reset(seed=seed)
+            except Exception as error:  # a sampler that cannot draw this seed's scene: name the seed
+                raise ProtocolError(f"protocol {p.name}: seed {seed} does not reset "
+                                    f"({type(error).__name__}: {error})") from error  # fmt: skip
             scenes.append(scene_of(seed, info))
             if progress:
                 progress(i + 1, len(p.seeds))
