@@ -53,6 +53,11 @@ def third_person_camera(width: int = 320, height: int = 240) -> CameraConfig:
     return CameraConfig("third_person", width, height, 50.0, eye=(-0.35, -1.25, 0.95), target=(0.4, 0.0, 0.3))
 
 
+def _is_int(x) -> bool:
+    """An int argument: Python or NumPy integers, not bools (True is an int to isinstance)."""
+    return isinstance(x, int | np.integer) and not isinstance(x, bool)
+
+
 def pose_space() -> spaces.Box:
     """A pose 7-vector [x, y, z, qx, qy, qz, qw] of the grasp-target frame (z = approach), world frame."""
     low = np.array([-WORKSPACE_LIMIT] * 3 + [-1.0] * 4, dtype=np.float32)
@@ -95,20 +100,38 @@ class ShelfEnv(gym.Env):
         library: ObjectLibrary | None = None,
         **unknown: Any,
     ) -> None:
+        # Every argument is checked before anything is built; each error is one line naming the argument.
         if unknown:
             raise ValueError(f"{type(self).__name__}: unknown argument(s) {sorted(unknown)}")
         self.num_objects_range = self._check_num_objects(
             num_objects if num_objects is not None else self.default_num_objects
         )
-        if not isinstance(image_size, int | np.integer) or not 16 <= image_size <= 2048:
+        if not _is_int(image_size) or not 16 <= image_size <= 2048:
             raise ValueError(f"image_size must be an int in [16, 2048], got {image_size!r}")
-        if obs_mode not in OBS_MODES:
+        if not isinstance(obs_mode, str) or obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode is not None and (
+            not isinstance(render_mode, str) or render_mode not in self.metadata["render_modes"]
+        ):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        if max_steps is not None and (not isinstance(max_steps, int | np.integer) or max_steps < 1):
+        if max_steps is not None and (not _is_int(max_steps) or max_steps < 1):
             raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
-        self.library = library or default_library()
+        if not isinstance(object_split, str) or object_split not in ("train", "test", "all"):
+            raise ValueError(f"object_split must be 'train', 'test' or 'all', got {object_split!r}")
+        if shelf is not None and not isinstance(shelf, ShelfConfig):
+            raise ValueError(f"shelf must be a ShelfConfig or None, got {type(shelf).__name__} {shelf!r}")
+        if cameras is not None:
+            want = "cameras must be a list of two CameraConfig"
+            if not isinstance(cameras, list | tuple):
+                raise ValueError(f"{want}, got {type(cameras).__name__} {cameras!r}")
+            bad = [c for c in cameras if not isinstance(c, CameraConfig)]
+            if bad:
+                raise ValueError(f"{want}, got an element of type {type(bad[0]).__name__}: {bad[0]!r}")
+            if len(cameras) != 2:
+                raise ValueError(f"cameras: the observation has two views, got {len(cameras)} cameras")
+        if library is not None and not isinstance(library, ObjectLibrary):
+            raise ValueError(f"library must be an ObjectLibrary or None, got {type(library).__name__} {library!r}")
+        self.library = library if library is not None else default_library()
         self.object_pool = self.library.names(object_split)
         self.object_split = object_split
         self.image_size = int(image_size)
@@ -116,9 +139,7 @@ class ShelfEnv(gym.Env):
         self.render_mode = render_mode
         self.max_steps_arg = max_steps
         self.shelf = Shelf(shelf)
-        self.cameras = cameras or default_cameras(self.image_size)
-        if len(self.cameras) != 2:
-            raise ValueError(f"cameras: the observation has two views, got {len(self.cameras)} cameras")
+        self.cameras = list(cameras) if cameras is not None else default_cameras(self.image_size)
         self.cameras = [
             c if (c.width, c.height) == (self.image_size,) * 2 else c.with_size(self.image_size, self.image_size)
             for c in self.cameras
@@ -155,7 +176,14 @@ class ShelfEnv(gym.Env):
 
     # ------------------------------------------------------------------ configuration
     def _check_num_objects(self, n) -> tuple[int, int]:
-        lo, hi = (n, n) if isinstance(n, int | np.integer) else tuple(n)
+        if _is_int(n):
+            lo = hi = n
+        elif isinstance(n, tuple | list) and len(n) == 2 and all(_is_int(x) for x in n):
+            lo, hi = n
+        else:
+            raise ValueError(f"num_objects must be an int or a (min, max) pair of ints, got {type(n).__name__} {n!r}")
+        if lo > hi:
+            raise ValueError(f"num_objects (min, max) needs min <= max, got {n!r}")
         if not (self.min_objects <= lo <= hi <= MAX_OBJECTS):
             raise ValueError(
                 f"num_objects must be an int or (min, max) within [{self.min_objects}, {MAX_OBJECTS}], got {n!r}"

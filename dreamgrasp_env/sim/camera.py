@@ -7,7 +7,28 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet
 
-from dreamgrasp_env.utils.transforms import CV_TO_GL, invert, look_at_cv
+from dreamgrasp_env.utils.transforms import CV_TO_GL, invert, is_rigid, look_at_cv
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
+
+
+def _is_real(x) -> bool:
+    number = isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool | np.bool_)
+    return number and bool(np.isfinite(x))
+
+
+def _matrix(where: str, key: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """`value` as a finite float array of `shape`, or a ValueError naming the field."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.shape != shape or not np.all(np.isfinite(a)):
+        want = "x".join(map(str, shape)) if len(shape) > 1 else f"{shape[0]}-vector"
+        raise ValueError(f"{where}: {key} must be a finite {want} of numbers, got {value!r}")
+    return a
 
 
 @dataclass(frozen=True)
@@ -31,12 +52,35 @@ class CameraConfig:
     far: float = 4.0
 
     def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"CameraConfig {self.name!r}: width and height must be positive")
+        """Every field checked at construction, so a bad camera fails here and not as NaN extrinsics later."""
+        where = f"CameraConfig {self.name!r}"
+        for key in ("width", "height"):
+            value = getattr(self, key)
+            if not _is_int(value) or value <= 0:
+                raise ValueError(f"{where}: {key} must be a positive int, got {value!r}")
+        for key in ("fov_deg", "near", "far"):
+            if not _is_real(getattr(self, key)):
+                raise ValueError(f"{where}: {key} must be a finite number, got {getattr(self, key)!r}")
         if not 1.0 < self.fov_deg < 179.0:
-            raise ValueError(f"CameraConfig {self.name!r}: fov_deg must be in (1, 179), got {self.fov_deg}")
+            raise ValueError(f"{where}: fov_deg must be in (1, 179), got {self.fov_deg}")
         if not 0.0 < self.near < self.far:
-            raise ValueError(f"CameraConfig {self.name!r}: need 0 < near < far")
+            raise ValueError(f"{where}: need 0 < near < far, got near {self.near}, far {self.far}")
+        if self.K is not None:
+            K = _matrix(where, "K", self.K, (3, 3))
+            if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
+                raise ValueError(f"{where}: K needs positive focal lengths and a last row 0 0 1, got {K.tolist()}")
+        if self.cam2world_matrix is not None:
+            if not is_rigid(_matrix(where, "cam2world_matrix", self.cam2world_matrix, (4, 4)), atol=1e-4):
+                raise ValueError(f"{where}: cam2world_matrix is not rigid (rotation with det +1, last row 0 0 0 1)")
+            return  # eye, target and up are not used
+        eye, target, up = (_matrix(where, key, getattr(self, key), (3,)) for key in ("eye", "target", "up"))
+        forward = target - eye
+        if np.linalg.norm(forward) < 1e-9:
+            raise ValueError(f"{where}: eye and target are the same point {eye.tolist()}; the camera looks nowhere")
+        if np.linalg.norm(up) < 1e-9:
+            raise ValueError(f"{where}: up is the zero vector")
+        if np.linalg.norm(np.cross(forward / np.linalg.norm(forward), up / np.linalg.norm(up))) < 1e-6:
+            raise ValueError(f"{where}: up {up.tolist()} is parallel to the viewing direction (target - eye)")
 
     def with_size(self, width: int, height: int) -> CameraConfig:
         """The same camera at another resolution (K scaled when given explicitly)."""
