@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
 import os
+import socket
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -14,9 +22,137 @@ from pybullet_utils.bullet_client import BulletClient
 TIME_STEP = 1.0 / 240.0
 
 
+class GuiUnavailable(RuntimeError):
+    """A PyBullet GUI was asked for but cannot open; the message says why and what to do instead."""
+
+
 def display_available() -> bool:
     """True when a GUI window could open (an X display is set)."""
     return bool(os.environ.get("DISPLAY"))
+
+
+_XOPEN_PROBE = """
+import ctypes, sys
+x11 = ctypes.CDLL(sys.argv[1])
+x11.XOpenDisplay.restype = ctypes.c_void_p
+x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+sys.exit(0 if x11.XOpenDisplay(sys.argv[2].encode()) else 3)
+"""
+
+
+def x_display_problem(display: str, timeout: float = 5.0) -> str | None:
+    """Why no X client could open `display` (":0", "host:1.0", "unix:2"), or None when one can.
+
+    PyBullet's GUI calls exit() from C when XOpenDisplay fails, taking the interpreter with it, so
+    the display is tried here first: a connection to the server's socket (/tmp/.X11-unix/X<n>,
+    Linux's abstract socket of that name, or TCP port 6000 + n), then, when libX11 is installed,
+    XOpenDisplay itself in a child process (it has no time-out of its own, and it also finds a
+    server that refuses this client, e.g. for want of an Xauthority cookie).
+    """
+    host, _, rest = display.rpartition(":")
+    number = rest.split(".")[0]
+    if not number.isdigit():
+        return f"DISPLAY={display!r} is not of the form [host]:number[.screen]"
+    if not _x_socket_answers(host, int(number), min(timeout, 2.0)):
+        return f"no X server listens at DISPLAY={display!r}"
+    lib = ctypes.util.find_library("X11")
+    if lib is None:
+        return None  # a server listens; nothing more can be checked without libX11
+    try:
+        probe = subprocess.run([sys.executable, "-c", _XOPEN_PROBE, lib, display], capture_output=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return f"the X server at DISPLAY={display!r} did not answer within {timeout:g} s"
+    if probe.returncode != 0:
+        return f"the X server at DISPLAY={display!r} refused a connection (is this user authorised? see xauth)"
+    return None
+
+
+def _x_socket_answers(host: str, number: int, timeout: float) -> bool:
+    if host in ("", "unix"):  # local: the server's socket file, or Linux's abstract socket of that name
+        for path in (f"/tmp/.X11-unix/X{number}", f"\0/tmp/.X11-unix/X{number}"):
+            with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+                sock.settimeout(timeout)
+                try:
+                    sock.connect(path)
+                    return True
+                except OSError:
+                    pass
+        if host == "unix":
+            return False
+        host = "localhost"  # libX11 tries TCP on localhost too
+    try:
+        with socket.create_connection((host, 6000 + number), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+_STDOUT_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def quiet_c_stdout() -> Iterator[None]:
+    """Send file descriptor 1 to /dev/null for the block, then restore it.
+
+    PyBullet's C code prints (`argv[0]=` on every connect, thread start-up lines in GUI mode) to
+    the process's stdout, where it would corrupt output meant for parsing (`dreamgrasp rollout`'s
+    JSON). Python's buffers are flushed before the switch and C's stdio buffers before the switch
+    back, so nothing written by either side before the block is lost or lands inside it.
+    """
+    with _STDOUT_LOCK:
+        for stream in (sys.stdout, sys.__stdout__):
+            try:
+                if stream is not None:
+                    stream.flush()
+            except (OSError, ValueError):
+                pass
+        try:
+            saved = os.dup(1)
+        except OSError:  # no fd 1 to protect
+            yield
+            return
+        _c_fflush()
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(devnull, 1)
+            finally:
+                os.close(devnull)
+            yield
+        finally:
+            _c_fflush()  # what C buffered inside the block goes to /dev/null, not after it
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+def _c_fflush() -> None:
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # no C library handle (Windows): nothing buffered to worry about
+        pass
+
+
+def connect(gui: bool) -> tuple[Any, bool]:
+    """A new `BulletClient` (GUI when asked for and a display is set, else DIRECT) and whether it is a GUI.
+
+    Raises `GuiUnavailable` instead of letting PyBullet end the process when DISPLAY names no
+    reachable X server, and a RuntimeError when PyBullet refuses the connection.
+    """
+    display = os.environ.get("DISPLAY", "")
+    use_gui = gui and display_available()
+    problem = x_display_problem(display) if use_gui else None
+    if problem:
+        raise GuiUnavailable(
+            f"render_mode='human' opens a PyBullet window, but {problem}; "
+            "start an X server (e.g. Xvfb), fix DISPLAY, or use render_mode='rgb_array'"
+        )
+    mode = pybullet.GUI if use_gui else pybullet.DIRECT
+    with quiet_c_stdout():
+        client = BulletClient(connection_mode=mode)
+    if getattr(client, "_client", -1) < 0:
+        what = "a GUI (only one per process)" if use_gui else "a DIRECT"
+        raise RuntimeError(f"PyBullet refused {what} connection")
+    return client, use_gui
 
 
 class BodyKind(Enum):
@@ -46,9 +182,8 @@ class BulletSim:
     """
 
     def __init__(self, gui: bool = False, time_step: float = TIME_STEP) -> None:
-        mode = pybullet.GUI if (gui and display_available()) else pybullet.DIRECT
-        self.client: Any = BulletClient(connection_mode=mode)
-        self.gui = mode == pybullet.GUI
+        self.client: Any = None
+        self.client, self.gui = connect(gui)
         self.time_step = time_step
         self.reset()
 
