@@ -81,9 +81,12 @@ def cmd_reconstruct(args) -> int:
 
     try:
         config = load_preset(args.preset, {"seed": args.seed} if args.seed is not None else None)
-        views, labels, workspace = read_views_folder(args.input)
     except (ReconInputError, FileNotFoundError, KeyError, TypeError) as error:
         raise SystemExit(f"dreamgrasp reconstruct: {error}") from None
+    try:
+        views, labels, workspace = read_views_folder(args.input)
+    except ReconInputError as error:  # a bad views folder is bad input: one line, exit 2, nothing written
+        args.subparser.error(f"--input: {error}")
     if (args.out / "summary.json").exists() and not args.overwrite:
         raise SystemExit(f"{args.out} already holds a reconstruction; pass --overwrite to replace it")
     try:
