@@ -34,6 +34,13 @@ RANDOM_URDFS = [f"{i:03d}" for i in range(10)]  # a fixed subset of pybullet_dat
 RANDOM_URDF_TEST = {"008", "009"}
 MIN_BLOB_HEIGHT = 0.06
 
+# Instances that fail the library's acceptance check (`agents.evaluation.library_check`: alone in
+# the shelf, the oracle grasps and carries them out at >= 95 % of seeded placements), with the
+# measured reason. They stay addressable by name but are never drawn into a scene.
+EXCLUDED: dict[str, str] = {
+    "teddy": "no placement: 0.14 m tall and wide, it tips or leaves the board in 50 of 50 draws",
+}
+
 
 @dataclass(frozen=True)
 class ObjectSpec:
@@ -111,11 +118,15 @@ class ObjectLibrary:
                 f"random/{idx}", "toy", "random", split, f"random_urdfs/{idx}/{idx}.obj", "stable", target_extent=0.068
             )
 
-    def names(self, split: str = "all") -> list[str]:
-        """Instance names of a split ("train", "test" or "all"), in a fixed order."""
+    def names(self, split: str = "all", include_excluded: bool = False) -> list[str]:
+        """Instance names of a split ("train", "test" or "all"), in a fixed order; without `EXCLUDED` ones."""
         if split not in ("train", "test", "all"):
             raise ValueError(f"split must be 'train', 'test' or 'all', got {split!r}")
-        return [n for n, s in self.specs.items() if split == "all" or s.split == split]
+        return [
+            n
+            for n, s in self.specs.items()
+            if (split == "all" or s.split == split) and (include_excluded or n not in EXCLUDED)
+        ]
 
     def spec(self, name: str) -> ObjectSpec:
         try:

@@ -2,7 +2,12 @@
 
 Every mesh is watertight, z up, standing on z = 0. Cups, mugs and glasses are hollow: the open
 cavity is what makes concave regions hard for reconstruction, and it must be reproducible.
-Parameter ranges are T2SQNet's TablewareNet ranges, in metres.
+Parameter ranges are T2SQNet's TablewareNet ranges, in metres, with the widths capped so that every
+instance fits a Panda hand, as a lab picks objects its gripper can hold: the hand opens 8 cm and a
+grasp keeps 1 cm spare (`agents.grasps.GraspConfig.width_margin`), so a body, bowl or cup is at most
+6.6 cm across somewhere a front or side approach can reach (radius <= 3.3 cm; cups and glasses,
+which taper, <= 3.4 and 3.6 cm at the rim). TablewareNet's mugs go to 10 cm across: only their 4 mm rim
+could be pinched, from above, which the 30 cm compartment leaves no room for.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ def _curve(r0: float, z0: float, r1: float, z1: float, n: int = 6, bulge: float 
 
 
 def wine_glass(rng: np.random.Generator) -> trimesh.Trimesh:
-    cup_r = rng.uniform(0.03, 0.057)
+    cup_r = rng.uniform(0.028, 0.036)
     height = rng.uniform(0.155, 0.264)
     cup_h = height * rng.uniform(0.4, 0.6)
     stem_h = height - cup_h
@@ -57,7 +62,7 @@ def wine_glass(rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def bottle(rng: np.random.Generator) -> trimesh.Trimesh:
-    body_r = rng.uniform(0.03, 0.055)
+    body_r = rng.uniform(0.026, 0.033)
     body_h = rng.uniform(0.10, 0.23)
     neck_h = rng.uniform(0.03, 0.05)
     top_r = rng.uniform(0.008, 0.012)
@@ -72,7 +77,7 @@ def bottle(rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def beer_bottle(rng: np.random.Generator) -> trimesh.Trimesh:
-    body_r = rng.uniform(0.025, 0.05)
+    body_r = rng.uniform(0.025, 0.033)
     height = rng.uniform(0.12, 0.19)
     top_r = rng.uniform(0.014, 0.016)
     body_h = height * 0.55
@@ -83,7 +88,7 @@ def beer_bottle(rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def cup(rng: np.random.Generator) -> trimesh.Trimesh:
-    top_r = rng.uniform(0.025, 0.05)
+    top_r = rng.uniform(0.025, 0.034)
     height = rng.uniform(0.05, 0.22)
     bottom_r = top_r * rng.uniform(0.7, 1.0)
     bottom_t = 0.006
@@ -100,7 +105,7 @@ def cup(rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def mug(rng: np.random.Generator) -> trimesh.Trimesh:
-    radius = rng.uniform(0.025, 0.05)
+    radius = rng.uniform(0.025, 0.033)
     height = rng.uniform(0.08, 0.12)
     body = _revolve(
         [
