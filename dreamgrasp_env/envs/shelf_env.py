@@ -198,9 +198,11 @@ class ShelfEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
+        self._requested = self._check_options(options)
         for draw in range(MAX_DRAWS):  # noqa: B007 - `draw` is reported after the loop
             self._build_world()
             n = int(rng.integers(self.num_objects_range[0], self.num_objects_range[1] + 1))
+            n = len(self._requested) if self._requested else n
             try:
                 objects = self._sample_scene(rng, n)
             except SceneRejected:
@@ -218,6 +220,23 @@ class ShelfEnv(gym.Env):
         self._scene_draws = draw + 1
         return self._observation(), self._reset_info()
 
+    def _check_options(self, options: dict | None) -> list[str] | None:
+        """`options={"objects": [names]}` stands exactly these library instances in the shelf (any split)."""
+        if not options:
+            return None
+        unknown = sorted(set(options) - {"objects"})
+        if unknown:
+            raise ValueError(f"reset options: unknown key(s) {unknown}; the only option is 'objects'")
+        names = options["objects"]
+        if isinstance(names, str) or not isinstance(names, list | tuple) or not names:
+            raise ValueError(f"reset options['objects'] must be a non-empty list of instance names, got {names!r}")
+        missing = [n for n in names if n not in self.library.specs]
+        if missing or len(set(names)) != len(names):
+            raise ValueError(f"reset options['objects']: unknown or repeated instance names {missing or names}")
+        if not 1 <= len(names) <= MAX_OBJECTS:
+            raise ValueError(f"reset options['objects']: 1 to {MAX_OBJECTS} names, got {len(names)}")
+        return list(names)
+
     def _build_world(self) -> None:
         """A fresh world every reset, so the same seed gives bit-identical physics whatever came before."""
         self.sim.reset()
@@ -232,7 +251,10 @@ class ShelfEnv(gym.Env):
         self.executor = PickPlaceExecutor(self.sim, self.robot, self.kin, self.shelf)
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
-        assets = choose_instances(rng, self.library, self.object_pool, n)
+        if self._requested:
+            assets = [self.library.asset(name) for name in self._requested]
+        else:
+            assets = choose_instances(rng, self.library, self.object_pool, n)
         placements = sample_placements(rng, assets, self.shelf)
         if placements is None:
             return None
@@ -467,6 +489,9 @@ class TargetRetrievalEnv(ShelfEnv):
     default_num_objects = 4
     min_objects = 3
     TARGET_MAX_RADIUS = 0.038  # fits the 0.08 m opening with room
+    FINGER_ROOM = 0.02  # footprint gap between objects: a finger (1.9 cm wide at its tip) fits between two
+    MIN_TARGET_PIXELS = 50  # the target shows at least this many pixels in one view ...
+    VISIBILITY_SIZE = 128  # ... rendered at this size whatever `image_size` is, so scenes do not depend on it
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -491,10 +516,15 @@ class TargetRetrievalEnv(ShelfEnv):
         return ActionMode(int(arr))
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
-        graspable = [nm for nm in self.object_pool if self.library.footprint_radius(nm) <= self.TARGET_MAX_RADIUS]
-        target = self.library.asset(graspable[int(rng.integers(len(graspable)))])
-        others = [nm for nm in self.object_pool if nm != target.spec.name]
-        obstacles = choose_instances(rng, self.library, others, n - 1)
+        if self._requested:  # the first name is the target
+            if len(self._requested) < self.min_objects:
+                raise ValueError(f"reset options['objects']: a retrieval scene has at least {self.min_objects} objects")
+            target, *obstacles = (self.library.asset(name) for name in self._requested)
+        else:
+            graspable = [nm for nm in self.object_pool if self.library.footprint_radius(nm) <= self.TARGET_MAX_RADIUS]
+            target = self.library.asset(graspable[int(rng.integers(len(graspable)))])
+            others = [nm for nm in self.object_pool if nm != target.spec.name]
+            obstacles = choose_instances(rng, self.library, others, n - 1)
         assets = [target, *obstacles]
         # Target at the back; the first obstacles in a screen in front of it, the rest anywhere in front.
         x_ranges = [(0.65, 0.9)] + [(0.0, 0.4)] * (n - 1)  # back, but within the arm's reach
@@ -515,16 +545,24 @@ class TargetRetrievalEnv(ShelfEnv):
         radii = [a.footprint_radius for a in assets]
         for i in range(n):
             for j in range(i + 1, n):
-                if np.linalg.norm(rest[i].xy - rest[j].xy) < radii[i] + radii[j] + 0.008:
-                    return None  # the screen made two footprints overlap
+                if np.linalg.norm(rest[i].xy - rest[j].xy) < radii[i] + radii[j] + self.FINGER_ROOM:
+                    return None  # the screen left no finger's room between two footprints
         objects = build_scene(self.sim.client, self.shelf, assets, rest, rng)
         gt = {o.instance_id: o for o in objects}
         c = self.sim.client
         meshes = {i: instance_truth(c, o.body, i, o.label, o.asset.spec.name, o.asset.mesh).mesh for i, o in gt.items()}
         if not is_retrieval_scene(meshes[1], [meshes[i] for i in meshes if i != 1], self.shelf):
             raise SceneRejected("target not blocked, or not retrievable once cleared")
+        if max(self._visible_pixels(gt[1].body)) < self.MIN_TARGET_PIXELS:
+            raise SceneRejected("the target is hidden in both views: no perception could find it")
         self.target_id = 1
         return objects
+
+    def _visible_pixels(self, body: int) -> list[int]:
+        """Pixels of `body` in each camera at `VISIBILITY_SIZE`."""
+        size = self.VISIBILITY_SIZE
+        views = [render(self.sim.client, cam.with_size(size, size)) for cam in self.cameras]
+        return [int(np.count_nonzero(v.body_ids == body)) for v in views]
 
     def _reset_info(self) -> dict:
         info = super()._reset_info()
