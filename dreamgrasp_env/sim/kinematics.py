@@ -32,6 +32,11 @@ class IKResult:
 # reports real contacts, not this margin).
 ARM_CLEARANCE = 0.01
 _PINV_RCOND = 1e-15 * 7  # numpy's pinv cut-off for a 6x7 matrix (rcond * max(M, N))
+# DLS steps stop once this close: a fifth of what `solve_ik` accepts (2 mm, 0.02 rad) and well under the
+# arm's tracking error; polishing to 0.1 mm cost three times the iterations for nothing the env can see.
+POLISH_POS_TOL = 4e-4
+POLISH_ANGLE_TOL = 4e-3
+STALL_WINDOW = 8  # DLS iterations
 
 
 class PandaKinematics:
@@ -167,12 +172,18 @@ class PandaKinematics:
         q_target = np.asarray(quat_xyzw, dtype=float)
         q_target = q_target / np.linalg.norm(q_target)
         zeros = [0.0] * 9
-        for _ in range(self.dls_iterations):
+        checkpoint = np.inf
+        for it in range(self.dls_iterations):
             p, quat = self.fk(q)
             ep = position - p
             er = rotvec_between(quat, q_target)  # rotation taking the current orientation to the target
-            if np.linalg.norm(ep) < 1e-4 and np.linalg.norm(er) < 1e-3:
+            err = np.linalg.norm(ep) + 0.1 * np.linalg.norm(er)
+            if np.linalg.norm(ep) < POLISH_POS_TOL and np.linalg.norm(er) < POLISH_ANGLE_TOL:
                 break
+            if it % STALL_WINDOW == 0:  # a seed that does not halve its error in a window is stuck (a limit)
+                if err > 0.5 * checkpoint:
+                    break
+                checkpoint = err
             jl, ja = c.calculateJacobian(self.body, GRASP_LINK, [0.0, 0.0, 0.0], list(q) + [0.04, 0.04], zeros, zeros)
             J = np.vstack([np.array(jl)[:, :7], np.array(ja)[:, :7]])
             # One SVD gives both the damped least-squares step J^T (J J^T + l^2 I)^-1 e and the
