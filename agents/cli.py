@@ -172,7 +172,7 @@ def cmd_demo(args) -> int:
             f"{env_id}: success={row['success']} steps={row['steps']} reason={row['reason'] or '-'} "
             f"planning {row['planning_s']:.1f} s, execution {row['execution_s']:.1f} s"
         )
-    print(f"pictures and episode.json per env in {args.out.resolve()}")
+    print(f"pictures and episode.json per env in {args.out.resolve()}", file=sys.stderr)
     return 0
 
 
@@ -183,7 +183,7 @@ def cmd_rollout(args) -> int:
     _check_agent(args, args.agent)
     row = run_episode(EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split), args.out)
     print(json.dumps(row, indent=2))
-    print(f"pictures and episode.json in {args.out.resolve()}")
+    print(f"pictures and episode.json in {args.out.resolve()}", file=sys.stderr)
     return 0 if row["success"] or not row["reason"].startswith("error") else 1
 
 

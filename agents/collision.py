@@ -65,11 +65,22 @@ class GripperBody:
     attached_faces: np.ndarray | None = None  # the hull's triangles, when `attached` is a hull already
 
 
-def inflate(hull: trimesh.Trimesh, margin: float) -> np.ndarray:
-    """Vertices of a hull grown by about `margin` in every direction (vertices pushed along their normals)."""
+def inflate(hull: trimesh.Trimesh, margin: float, max_stretch: float = 3.0) -> np.ndarray:
+    """Vertices of a hull grown so that every face moves out by at least `margin`.
+
+    Each vertex moves along its normal by margin / cos of the largest angle to an adjacent face's normal
+    (at most `max_stretch` margins): pushing vertices by `margin` alone moves a box's faces out by only
+    margin / sqrt(3), 7 mm of a 12 mm margin.
+    """
+    v = np.asarray(hull.vertices)
     if margin <= 0:
-        return np.asarray(hull.vertices)
-    return np.asarray(hull.vertices) + hull.vertex_normals * margin
+        return v
+    normals = hull.vertex_normals
+    faces = np.asarray(hull.faces)
+    cos = np.ones(len(v))
+    dots = np.einsum("fkd,fd->fk", normals[faces], hull.face_normals)  # [F,3] vertex normal . face normal
+    np.minimum.at(cos, faces.ravel(), dots.ravel())
+    return v + normals * (margin / np.clip(cos, 1.0 / max_stretch, 1.0))[:, None]
 
 
 class CollisionWorld:

@@ -39,18 +39,31 @@ class AgentMotion:
         plan = self.planner.plan_place(pose, clear=True)
         return None if plan is None else plan.paths
 
+    def frame(self, q: np.ndarray) -> np.ndarray:
+        """World pose (4x4) of the grasp frame at arm configuration q (FK)."""
+        return pose_to_matrix(*self.kin.fk(q))
+
+    def joint_move_poses(self, q0: np.ndarray, q1: np.ndarray, samples: int = 12) -> list[np.ndarray]:
+        """Grasp-frame poses along the joint-space move q0 -> q1 (the env's ruckig moves are synchronised
+        point-to-point moves: straight lines in joint space), excluding q0."""
+        return [self.frame(q0 + (q1 - q0) * i / samples) for i in range(1, samples + 1)]
+
+    def path_poses(self, paths: list[np.ndarray]) -> list[np.ndarray]:
+        """Grasp-frame poses at every configuration of the given joint paths."""
+        return [self.frame(q) for path in paths for q in path]
+
     def carry_poses(self, paths: list[np.ndarray], samples: int = 12) -> list[np.ndarray]:
         """Grasp-frame poses (4x4) along the joint move from the retreat's end back home, via FK.
 
         The env carries the object home this way (home hangs it over the bin); checking these poses
         with the object's hull attached catches a tall object swung into the shelf's top.
         """
-        q0 = paths[-1][-1]
-        out = []
-        for i in range(1, samples + 1):
-            p, q = self.kin.fk(q0 + (HOME_Q - q0) * i / samples)
-            out.append(pose_to_matrix(p, q))
-        return out
+        return self.joint_move_poses(paths[-1][-1], HOME_Q, samples)
+
+    def place_carry_poses(self, place_paths: list[np.ndarray], samples: int = 12) -> list[np.ndarray]:
+        """Grasp-frame poses from home to the place's start, then in and down onto the spot (the env's carry
+        after the pick's carry home)."""
+        return self.joint_move_poses(HOME_Q, place_paths[0][0], samples) + self.path_poses(place_paths[:2])
 
     def arm_link_poses(self, paths: list[np.ndarray], stride: int = 2) -> list[list[np.ndarray]]:
         """World poses (4x4) of the wrist links (`ARM_LINKS`) at every `stride`-th configuration of the paths."""

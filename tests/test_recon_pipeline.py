@@ -157,5 +157,6 @@ def test_cli_reconstructs_a_views_folder(scene, tmp_path, capsys):
     assert "instance 1 (ball)" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="already holds"):
         main(["reconstruct", "--input", str(folder), "--preset", str(preset), "--out", str(tmp_path / "o")])
-    with pytest.raises(SystemExit, match="no cameras.json"):
+    with pytest.raises(SystemExit) as e:
         main(["reconstruct", "--input", str(tmp_path), "--out", str(tmp_path / "o2")])
+    assert e.value.code == 2 and "no cameras.json" in capsys.readouterr().err

@@ -105,10 +105,11 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
             row["planning_s"] += time.perf_counter() - t
             while not done:
                 t = time.perf_counter()
-                action = agent.act(obs, info)
+                action = agent.act(obs, info)  # info: reset's, updated by the last step's (its outcome)
                 row["planning_s"] += time.perf_counter() - t
                 t = time.perf_counter()
                 obs, reward, terminated, truncated, step_info = env.step(action)
+                info = {**info, **step_info}
                 row["execution_s"] += time.perf_counter() - t
                 row["sim_s"] += step_info["sim_time"]
                 row["steps"] += 1

@@ -6,9 +6,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from agents.collision import CollisionWorld, TrajectoryCheck, check_grasp_trajectory
+from agents.collision import CollisionWorld, GripperBody, TrajectoryCheck, check_grasp_trajectory
 from agents.grasps import FingerClearance, Grasp, GraspConfig, sample_antipodal
+from agents.gripper import MAX_OPENING
 from agents.perception import SceneEstimate
+from dreamgrasp_env.sim.panda import HOME_Q
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
 
@@ -66,14 +68,90 @@ def world_of(scene: SceneEstimate, shelf: ShelfGeometry) -> CollisionWorld:
     return CollisionWorld(shelf, obstacles)
 
 
-def carry_clear(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, poses: list[np.ndarray]) -> bool:
-    """True when the gripper holding the object's hull misses the shelf along the carry home."""
-    from agents.collision import GripperBody
+@dataclass
+class Held:
+    """The grasped instance's hull in the grasp frame the env will really close in (FK at the end of the
+    pick plan's approach: the env may have flipped the pose about its approach axis)."""
 
+    instance_id: int
+    frame: np.ndarray  # [4,4] world grasp frame at closing
+    local: np.ndarray  # [V,3] hull vertices in that frame
+    faces: np.ndarray  # [F,3]
+    width: float
+
+    def body(self) -> GripperBody:
+        return GripperBody(self.width + 0.004, self.local, self.faces)
+
+
+def held_hull(scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> Held:
+    frame = motion.frame(paths[0][-1])
     hull = scene.instances[grasp.instance_id].hull
-    local = (np.c_[hull.vertices, np.ones(len(hull.vertices))] @ np.linalg.inv(grasp.pose).T)[:, :3]
-    body = GripperBody(grasp.width + 0.004, local, np.asarray(hull.faces))
-    return not world.hits(body, poses, ignore={obstacle_name(grasp.instance_id)})
+    local = (np.c_[hull.vertices, np.ones(len(hull.vertices))] @ np.linalg.inv(frame).T)[:, :3]
+    return Held(grasp.instance_id, frame, local, np.asarray(hull.faces), grasp.width)
+
+
+def carry_clear(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> bool:
+    """True when the gripper holding the object's hull misses the shelf and the other objects along the
+    carry home (retreat's end -> home, where the arm hangs over the bin)."""
+    held = held_hull(scene, grasp, motion, paths)
+    return not world.hits(held.body(), motion.carry_poses(paths), ignore={obstacle_name(grasp.instance_id)})
+
+
+@dataclass
+class PlaceCheck:
+    """Whether a pick-and-place can be executed as checked, and where it leaves the object."""
+
+    ok: bool
+    move: np.ndarray  # [4,4] world transform of the object (pick pose -> place pose), as FK predicts it
+    why: str = ""  # what it would touch, when not ok
+
+
+def support_of(shelf: ShelfGeometry, hull_bottom: np.ndarray) -> str | None:
+    """The shelf part (world name) an object whose lowest point is `hull_bottom` would stand on."""
+    for b in shelf.boxes:
+        c, h = np.asarray(b.center), np.asarray(b.half_extents)
+        top = c[2] + h[2]
+        if np.all(np.abs(hull_bottom[:2] - c[:2]) <= h[:2]) and -0.005 <= hull_bottom[2] - top <= 0.03:
+            return f"shelf/{b.name}"
+    return None
+
+
+def place_check(
+    world: CollisionWorld,
+    scene: SceneEstimate,
+    grasp: Grasp,
+    motion,
+    grasp_paths: list[np.ndarray],
+    place_paths: list[np.ndarray],
+) -> PlaceCheck:
+    """The whole carry of a pick-and-place, as the env executes it: the held hull from home to the place's
+    start, in and down onto the spot (the support it lands on excepted), upright at release; the open
+    hand backing out past the object where it now stands; the wrist against the other objects along
+    the place paths. The shelf's own clearance of the arm is IK's (`AgentMotion.place_paths`)."""
+    own = obstacle_name(grasp.instance_id)
+    held = held_hull(scene, grasp, motion, grasp_paths)
+    release = motion.frame(place_paths[1][-1])
+    move = release @ np.linalg.inv(held.frame)
+    if move[2, 2] < np.cos(np.deg2rad(10.0)):
+        return PlaceCheck(False, move, "the place pose would not leave the object upright")
+    placed = scene.instances[grasp.instance_id].hull.copy()
+    placed.apply_transform(move)
+    lowest = placed.vertices[np.argmin(placed.vertices[:, 2])]
+    bottom = np.r_[placed.bounds.mean(0)[:2], lowest[2]]
+    support = support_of(world.shelf, bottom)
+    if support is None:
+        return PlaceCheck(False, move, "no surface under the place pose")
+    into = motion.joint_move_poses(HOME_Q, place_paths[0][0]) + motion.path_poses(place_paths[:1])
+    hit = world.hits(held.body(), into, ignore={own})
+    hit |= world.hits(held.body(), motion.path_poses(place_paths[1:2]), ignore={own, support})
+    if hit:
+        return PlaceCheck(False, move, "carried object touches " + ", ".join(sorted(hit)))
+    after = world_of(scene.moved(grasp.instance_id, move), world.shelf)
+    hit = after.hits(GripperBody(MAX_OPENING), motion.path_poses(place_paths[2:3]), ignore={own})
+    hit |= world.arm_hits(motion.arm_link_poses(place_paths), ignore={own})
+    if hit:
+        return PlaceCheck(False, move, "hand or wrist touches " + ", ".join(sorted(hit)))
+    return PlaceCheck(True, move)
 
 
 def check(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, attach_hull: bool = True) -> TrajectoryCheck:

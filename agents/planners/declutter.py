@@ -63,7 +63,7 @@ def plan_declutter(
                     break
                 checked += 1
                 paths = motion.grasp_paths(g.pose)
-                ok = paths is not None and carry_clear(world, remaining, g, motion.carry_poses(paths))
+                ok = paths is not None and carry_clear(world, remaining, g, motion, paths)
                 plans[key] = (paths, motion.arm_link_poses(paths)) if ok else None
             # The wrist against the objects still there: a blocker removed earlier frees it.
             if plans[key] is not None and arm_clear(world, g, plans[key][1]):

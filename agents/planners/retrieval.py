@@ -7,17 +7,22 @@ shelf, out of the target's approach corridor, or on a grid on the side table), p
 moving the obstacle's hull, scores it by the target's
 graspability afterwards, and executes the first action of the best. As soon as some target
 trajectory is collision-free, the target is grasped and carried out.
+
+The paper uses "only a single recognition step": with `replan="predict"` (the default) the agent
+perceives once, at reset, and afterwards plans on its own prediction (each executed pick-and-place
+moves that obstacle's hull where the place put it: object permanence). It perceives again only
+when the env's step contradicts the prediction (the step failed, or the gripper took another
+object). `replan="perceive"` perceives before every decision.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from agents.agent import Agent, Decision, NoPlan
-from agents.collision import check_grasp_trajectory
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
 from agents.planners.common import (
@@ -29,6 +34,7 @@ from agents.planners.common import (
     lost_note,
     obstacle_name,
     perceive_checked,
+    place_check,
     world_of,
 )
 from dreamgrasp_env import ActionMode
@@ -52,10 +58,13 @@ class RetrievalConfig:
     shelf_spot_clearance: float = 0.015  # footprint gap to other objects and the walls
     shelf_spots_tried: int = 4  # per obstacle grasp, the spots nearest the obstacle first
     shelf_wall_margin: float = 0.06  # footprint to side wall: the hand is 0.21 m wide (as the scene sampler keeps)
+    replan: str = "predict"  # "predict": one recognition, then the predicted scene; "perceive": every step
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.samples < 1:
             raise ValueError("horizon and samples must be at least 1")
+        if self.replan not in ("predict", "perceive"):
+            raise ValueError(f"unknown replan {self.replan!r}; choose predict or perceive")
         if self.place_region not in ("shelf", "side_table", "both"):
             raise ValueError(f"unknown place_region {self.place_region!r}; choose shelf, side_table or both")
 
@@ -76,13 +85,14 @@ def _rz(yaw: float) -> np.ndarray:
 
 
 class RetrievalAgent(Agent):
-    """MPC retrieval; re-perceives and re-plans at every step."""
+    """MPC retrieval from one recognition (`RetrievalConfig.replan`)."""
 
     name = "retrieval"
 
     def __init__(self, perception: Perception, config: RetrievalConfig | None = None, seed: int = 0) -> None:
         super().__init__(perception, seed)
         self.config = config or RetrievalConfig()
+        self.perceptions = 0  # how many times the scene was perceived this episode
 
     # ------------------------------------------------------------------ setup
     def reset(self, obs: dict, info: dict) -> None:
@@ -94,17 +104,26 @@ class RetrievalAgent(Agent):
         self.target = int(info["target"]["id"])
         self.rng = np.random.default_rng(self.seed)
         self.decisions = []
+        self.perceptions = 0
         self.used_slots: set[int] = set()
-        self.moved: set[int] = set()  # obstacles put down inside the shelf
+        self.off_shelf: set[int] = set()  # obstacles put down on the side table: they no longer block
+        self.pending: PickPlace | None = None  # the last action, whose outcome the prediction assumes
+        self.predicted: SceneEstimate | None = None
         table = info["shelf"]["side_table"]
         c, h = np.array(table["center"]), np.array(table["half_extents"])
         self.slots = [
             np.array([c[0] + dx, c[1] + dy, c[2] + h[2]]) for dx in self.config.slots_x for dy in self.config.slots_y
         ]
+        t = time.perf_counter()
+        self._recognise(obs, info)
+        self.setup_time = time.perf_counter() - t
+
+    def _recognise(self, obs: dict, info: dict) -> SceneEstimate:
+        """Perceive, and (re)build the target's trajectory set and the obstacles' candidate grasps."""
         scene = perceive_checked(self.perception, obs, info)
+        self.perceptions += 1
         if self.target not in scene.instances:
             raise NoPlan(f"perception lost the target (instance {self.target})" + lost_note(scene))
-        t = time.perf_counter()
         cands = candidate_grasps(
             SceneEstimate({self.target: scene.instances[self.target]}, scene.source),
             self.rng,
@@ -112,20 +131,43 @@ class RetrievalAgent(Agent):
         )[self.target]
         self.target_set: list[Grasp] = []
         self.target_arm: list[list] = []  # wrist link poses along each target trajectory
-        for g in cands:  # best first; IK depends on the shelf only, so this set is fixed
-            if len(self.target_set) >= self.config.target_trajectories or self.motion.ik_checks > 80:
+        budget = self.motion.ik_checks + 80
+        for g in cands:  # best first; IK depends on the shelf only, so the set holds while the target stays
+            if len(self.target_set) >= self.config.target_trajectories or self.motion.ik_checks > budget:
                 break
             paths = self.motion.grasp_paths(g.pose)
             if paths is not None:
                 self.target_set.append(g)
                 self.target_arm.append(self.motion.arm_link_poses(paths))
-        # Obstacle grasps once: an obstacle that is moved leaves the shelf, the others stay where they are.
-        others = scene.without(self.target)
-        self.obstacle_grasps = candidate_grasps(others, self.rng, self.config.obstacle_grasp)
-        self.plan_cache: dict[int, list | None] = {}  # id(grasp) -> wrist link poses of its plan, or None
-        self.setup_time = time.perf_counter() - t
         if not self.target_set:
             raise NoPlan("no IK-feasible grasp trajectory for the target even in an empty shelf")
+        others = scene.without(self.target)
+        self.obstacle_grasps = candidate_grasps(others, self.rng, self.config.obstacle_grasp)
+        self.plans: dict[int, list | None] = {}  # id(grasp) -> joint paths of its pick (carry home checked), or None
+        self.predicted = scene
+        return scene
+
+    def _scene(self, obs: dict, info: dict) -> tuple[SceneEstimate, bool]:
+        """The scene to plan on, and whether it was perceived now (else: predicted)."""
+        contradicted = self.pending is not None and (
+            info.get("reason") is not None or info.get("grasped") != self.pending.grasp.instance_id
+        )
+        if not self.decisions:  # reset perceived for the first decision
+            return self.predicted, True
+        if self.config.replan == "perceive" or contradicted:
+            return self._recognise(obs, info), True
+        return self.predicted, False
+
+    def _predict(self, pp: PickPlace) -> None:
+        """Object permanence: the obstacle is where the place put it, its grasps moved with it."""
+        j = pp.grasp.instance_id
+        self.predicted = self.predicted.moved(j, pp.move)
+        self.obstacle_grasps[j] = [
+            replace(g, pose=pp.move @ g.pose, meta=dict(g.meta)) for g in self.obstacle_grasps[j]
+        ]
+        if pp.slot >= 0:
+            self.used_slots.add(pp.slot)
+            self.off_shelf.add(j)
 
     # ------------------------------------------------------------------ model
     def graspability(self, scene: SceneEstimate) -> tuple[int, Grasp]:
@@ -145,7 +187,7 @@ class RetrievalAgent(Agent):
                 break
         return -best[0], self.target_set[best[1]]
 
-    def _place_for(self, scene: SceneEstimate, grasp: Grasp, slot: int) -> PickPlace:
+    def _place_for(self, scene: SceneEstimate, grasp: Grasp, slot: int, frame: np.ndarray | None = None) -> PickPlace:
         """Move the object onto a side-table slot, turned about its axis so the gripper points away from the base."""
         mesh = scene.instances[grasp.instance_id].mesh
         lo, hi = mesh.bounds
@@ -157,7 +199,7 @@ class RetrievalAgent(Agent):
         to_origin[:3, 3] = -base
         to_spot[:3, 3] = spot + np.array([0.0, 0.0, PLACE_DROP])
         move = to_spot @ _rz(dyaw) @ to_origin
-        return PickPlace(grasp, move @ grasp.pose, move, slot)
+        return PickPlace(grasp, move @ (grasp.pose if frame is None else frame), move, slot)
 
     def _footprint(self, scene: SceneEstimate, i: int) -> tuple[np.ndarray, float]:
         """xy centre and radius of an instance's hull footprint."""
@@ -199,19 +241,20 @@ class RetrievalAgent(Agent):
         spots.sort(key=lambda e: e[0])
         return [p for _, p in spots]
 
-    def _place_in_shelf(self, scene: SceneEstimate, grasp: Grasp, spot: np.ndarray) -> PickPlace:
+    def _place_in_shelf(
+        self, scene: SceneEstimate, grasp: Grasp, spot: np.ndarray, frame: np.ndarray | None = None
+    ) -> PickPlace:
         """Slide the object to `spot` on the board, the hand keeping its orientation (it went in that way)."""
         c, _ = self._footprint(scene, grasp.instance_id)
         move = np.eye(4)
         move[:2, 3] = spot - c
         move[2, 3] = PLACE_DROP
-        return PickPlace(grasp, move @ grasp.pose, move, -1)
+        return PickPlace(grasp, move @ (grasp.pose if frame is None else frame), move, -1)
 
     def _obstacle_actions(self, scene: SceneEstimate, budget: list[int]) -> dict[int, list[PickPlace]]:
-        """Per obstacle, a few executable pick-and-place actions in the current scene."""
+        """Per obstacle still in the shelf, a few pick-and-place actions checked end to end (`place_check`)."""
         world = world_of(scene, self.shelf)
-        # An obstacle already moved inside the shelf stays there: its grasps were planned at its old pose.
-        cands = {j: g for j, g in self.obstacle_grasps.items() if j in scene.instances and j not in self.moved}
+        cands = {j: g for j, g in self.obstacle_grasps.items() if j in scene.instances and j not in self.off_shelf}
         region = self.config.place_region
         free_slots = [s for s in range(len(self.slots)) if s not in self.used_slots] if region != "shelf" else []
         out: dict[int, list[PickPlace]] = {}
@@ -223,31 +266,26 @@ class RetrievalAgent(Agent):
             for g in free:
                 if spent >= per_obstacle or len(acts) >= 2 or not (free_slots or spots):
                     break
-                if id(g) not in self.plan_cache:
+                if id(g) not in self.plans:
                     spent += 1
                     paths = self.motion.grasp_paths(g.pose)
-                    ok = paths is not None and carry_clear(world, scene, g, self.motion.carry_poses(paths))
-                    self.plan_cache[id(g)] = self.motion.arm_link_poses(paths) if ok else None
-                arm = self.plan_cache[id(g)]
-                if arm is None or not arm_clear(world, g, arm):
+                    ok = paths is not None and carry_clear(world, scene, g, self.motion, paths)
+                    self.plans[id(g)] = paths if ok else None
+                paths = self.plans[id(g)]
+                if paths is None or not arm_clear(world, g, self.motion.arm_link_poses(paths)):
                     continue
-                placed = False
-                for spot in spots[: self.config.shelf_spots_tried]:
-                    pp = self._place_in_shelf(scene, g, spot)
-                    # the carried hull on the straight way in, the open hand on the way out
-                    hull = scene.instances[j].hull.copy()
-                    hull.apply_transform(pp.move)
-                    way = check_grasp_trajectory(world, pp.place, g.width, hull, ignore={obstacle_name(j)})
-                    if way.cost > 0:
+                # Place with the hand as the env will really hold the object (the pick may use the flip of
+                # g.pose about its approach axis): the same hand pose moved keeps the object upright.
+                frame = self.motion.frame(paths[0][-1])
+                tries = [self._place_in_shelf(scene, g, p, frame) for p in spots[: self.config.shelf_spots_tried]]
+                tries += [self._place_for(scene, g, s, frame) for s in free_slots[:2]]
+                for pp in tries:
+                    place_paths = self.motion.place_paths(pp.place)
+                    if place_paths is None:
                         continue
-                    if self.motion.place_paths(pp.place) is not None:
-                        acts.append(pp)
-                        placed = True
-                        break
-                for s in free_slots[:2] if not placed else []:
-                    pp = self._place_for(scene, g, s)
-                    if self.motion.place_paths(pp.place) is not None:
-                        acts.append(pp)
+                    checked = place_check(world, scene, g, self.motion, paths, place_paths)
+                    if checked.ok:  # the prediction is where FK says the object ends up
+                        acts.append(replace(pp, move=checked.move))
                         break
             if acts:
                 out[j] = acts
@@ -268,14 +306,13 @@ class RetrievalAgent(Agent):
     def act(self, obs: dict, info: dict | None = None) -> dict:
         t = time.perf_counter()
         ik0 = self.motion.ik_checks
-        scene = perceive_checked(self.perception, obs, info or self.info)
-        if self.target not in scene.instances:
-            raise NoPlan("the target is no longer perceived" + lost_note(scene))
+        scene, perceived = self._scene(obs, info or self.info)
         score, best_target = self.graspability(scene)
         if score == 0:  # carry the target out to the bin
             pp = PickPlace(best_target, None, np.eye(4), -1)
             free = self._free_target_trajectories(scene)
-            return self._record(t, ik0, pp, "target graspable: retrieving it", score, free, sequences=0)
+            self.pending = pp
+            return self._record(t, ik0, pp, "target graspable: retrieving it", score, free, 0, perceived)
         budget = [self.config.planner.max_ik_checks]
         actions = self._obstacle_actions(scene, budget)
         if not actions:
@@ -301,16 +338,23 @@ class RetrievalAgent(Agent):
             if best is None or value > best[0]:
                 best = (value, seq)
         value, seq = best
-        if seq[0].slot >= 0:
-            self.used_slots.add(seq[0].slot)
-        else:
-            self.moved.add(seq[0].grasp.instance_id)
+        self.predicted = scene
+        self._predict(seq[0])
+        self.pending = seq[0]
         note = f"obstacle move, predicted graspability {value:+.2f}"
         # No target trajectory is collision-free (that is why an obstacle moves): after_collision 0.
-        return self._record(t, ik0, seq[0], note, score, 0, sequences=self.config.samples)
+        return self._record(t, ik0, seq[0], note, score, 0, self.config.samples, perceived)
 
     def _record(
-        self, t: float, ik0: int, pp: PickPlace, note: str, score: int, after_collision: int, sequences: int
+        self,
+        t: float,
+        ik0: int,
+        pp: PickPlace,
+        note: str,
+        score: int,
+        after_collision: int,
+        sequences: int,
+        perceived: bool,
     ) -> dict:
         """Log the decision and build its action (`CARRY_OUT` when `pp.place` is None). The counts are
         of the target set: its IK-feasible trajectories (candidates_sampled, after_ik) and those with
@@ -329,7 +373,7 @@ class RetrievalAgent(Agent):
                 grasp=grasp.round(5).tolist(),
                 place=None if place is None else place.round(5).tolist(),
                 note=note,
-                extra={"graspability": score},
+                extra={"graspability": score, "perceived": perceived, "perceptions": self.perceptions},
                 sequences_sampled=sequences,
             )
         )
