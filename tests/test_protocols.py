@@ -177,6 +177,10 @@ def test_planning_seconds_per_decision_median_and_p90() -> None:
     median, p90 = plan_s_quantiles(rows)  # the episode that made no decision does not count
     assert median == pytest.approx(0.55) and p90 == pytest.approx(np.percentile(means, 90)) == pytest.approx(0.91)
     assert all(math.isnan(x) for x in plan_s_quantiles([_row(0, decisions=0)]))
+    # Rows with each decision's time count every decision, not the episode's mean: one slow first
+    # decision (the whole declutter plan) and three cheap ones give a median of the cheap ones.
+    timed = [_row(i, mean_plan_s=1.0, decisions=4) | {"decision_s": "3.400 0.200 0.200 0.200"} for i in range(3)]
+    assert plan_s_quantiles(timed) == pytest.approx((0.2, 3.4))
     (s,) = summarize(rows)
     assert (s["plan_s_per_decision_median"], s["plan_s_per_decision_p90"]) == pytest.approx((0.55, 0.91))
     (s,) = summarize([_row(0, "error", "error: X: y", decisions=0)])
@@ -260,7 +264,7 @@ def test_eval_runs_the_first_scene_of_a_protocol(tmp_path, monkeypatch, capsys) 
     assert summary["rows"][0]["episodes"] == 1 and "plan_s_per_decision" in summary["notes"]
     md = (out / "summary.md").read_text()
     assert md.startswith("# protocol declutter-2-dev (first 1 of its 50 scenes: not the full protocol)")
-    assert "median of episode means" in md and "median of episode means" in printed
+    assert "planning s / decision, median" in md and "planning s / decision, median" in printed
     # another protocol into the same folder is refused, naming the setting
     with pytest.raises(SystemExit, match="protocol 'declutter-2-dev' here, 'declutter-4-dev' now"):
         main(["eval", "--protocol", "declutter-4-dev", "--limit", "1", "--out", str(out), "-q"])

@@ -33,8 +33,9 @@ ROW_FIELDS = [
     "sim_s",
     "decisions",
     "failure",
+    "decision_s",
 ]
-TIMING_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s")
+TIMING_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s", "decision_s")
 
 
 class Failure(StrEnum):
@@ -64,7 +65,7 @@ class EpisodeSpec:
 def empty_row(spec: EpisodeSpec) -> dict:
     return {"env": spec.env_id, "agent": spec.agent, "objects": spec.objects, "seed": spec.seed, "success": False,
             "steps": 0, "collisions": 0, "reason": "", "planning_s": 0.0, "mean_plan_s": 0.0, "execution_s": 0.0,
-            "sim_s": 0.0, "decisions": 0, "failure": ""}  # fmt: skip
+            "sim_s": 0.0, "decisions": 0, "failure": "", "decision_s": ""}  # fmt: skip
 
 
 def failed_row(spec: EpisodeSpec, failure: Failure, reason: str) -> dict:
@@ -148,6 +149,7 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
         decisions = [d.as_dict() for d in agent.decisions] if agent is not None else []
         row["decisions"] = len(decisions)
         row["mean_plan_s"] = float(np.mean([d["planning_time"] for d in decisions])) if decisions else 0.0
+        row["decision_s"] = " ".join(f"{d['planning_time']:.3f}" for d in decisions)  # each decision's seconds
         log["decisions"] = decisions
         log["row"] = row
         recon_result = getattr(agent.perception, "last", None) if agent is not None else None

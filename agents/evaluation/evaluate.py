@@ -194,8 +194,8 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 PLAN_S_NOTE = (
-    "planning s / decision: median and 90th percentile over episodes of each episode's mean "
-    "(the rows hold no per-decision times)"
+    "planning s / decision: median and 90th percentile over every decision of the episodes "
+    "(rows' decision_s; rows written before it count with their episode mean)"
 )
 
 
@@ -206,8 +206,8 @@ def _fmt(x: float | None, spec: str = ".2f") -> str:
 def summary_table(summary: list[dict]) -> str:
     """Markdown: success per (env, objects), then per group the failure table, largest row first."""
     md = [
-        "| env | objects | episodes | success rate | 95% CI | mean steps | planning s / decision, median of "
-        "episode means | p90 of episode means |",
+        "| env | objects | episodes | success rate | 95% CI | mean steps | planning s / decision, median | "
+        "p90 |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:

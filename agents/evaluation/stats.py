@@ -161,14 +161,18 @@ def failure_table(rows: list[dict]) -> list[dict]:
 
 
 def plan_s_quantiles(rows: list[dict]) -> tuple[float, float]:
-    """(median, 90th percentile) of planning seconds per decision over the episodes that made a decision.
-
-    The rows hold each episode's mean (`mean_plan_s`), not every decision's time, so these are quantiles of
-    episode means (numpy's linear interpolation); nan when no episode decided anything."""
-    means = [float(r["mean_plan_s"]) for r in rows if r.get("decisions") in (None, "") or int(r["decisions"]) > 0]
-    if not means:
+    """(median, 90th percentile) of planning seconds per decision, over every decision of the rows
+    (`decision_s`); rows written before that field count with their episode mean (`mean_plan_s`).
+    nan when no episode decided anything."""
+    times: list[float] = []
+    for r in rows:
+        if r.get("decision_s"):
+            times += [float(x) for x in str(r["decision_s"]).split()]
+        elif r.get("decisions") in (None, "") or int(r["decisions"]) > 0:
+            times.append(float(r["mean_plan_s"]))
+    if not times:
         return (math.nan, math.nan)
-    return float(np.median(means)), float(np.percentile(means, 90))
+    return float(np.median(times)), float(np.percentile(times, 90))
 
 
 def summarize(rows: list[dict]) -> list[dict]:

@@ -85,6 +85,7 @@ class ShelfEnv(gym.Env):
     task_name = "base"
     default_num_objects: int | tuple[int, int] = (2, 5)
     min_objects = 1
+    max_draws = MAX_DRAWS  # scene draws per reset before giving up
 
     def __init__(
         self,
@@ -199,7 +200,7 @@ class ShelfEnv(gym.Env):
         super().reset(seed=seed)
         rng = self.np_random
         self._requested = self._check_options(options)
-        for draw in range(MAX_DRAWS):  # noqa: B007 - `draw` is reported after the loop
+        for draw in range(self.max_draws):  # noqa: B007 - `draw` is reported after the loop
             self._build_world()
             n = int(rng.integers(self.num_objects_range[0], self.num_objects_range[1] + 1))
             n = len(self._requested) if self._requested else n
@@ -210,7 +211,7 @@ class ShelfEnv(gym.Env):
             if objects is not None:
                 break
         else:
-            raise RuntimeError(f"no valid scene in {MAX_DRAWS} draws; fewer objects or a larger shelf would fit")
+            raise RuntimeError(f"no valid scene in {self.max_draws} draws; fewer objects or a larger shelf would fit")
         self.objects = {o.instance_id: o for o in objects}
         for o in objects:
             self.sim.register(f"object {o.instance_id} ({o.label})", o.body, BodyKind.OBJECT)
@@ -488,6 +489,7 @@ class TargetRetrievalEnv(ShelfEnv):
     task_name = "retrieval"
     default_num_objects = 4
     min_objects = 3
+    max_draws = 4 * MAX_DRAWS  # a hidden-but-visible target behind a screen with finger room is a rarer draw
     TARGET_MAX_RADIUS = 0.038  # fits the 0.08 m opening with room
     FINGER_ROOM = 0.02  # footprint gap between objects: a finger (1.9 cm wide at its tip) fits between two
     MIN_TARGET_PIXELS = 50  # the target shows at least this many pixels in one view ...

@@ -37,8 +37,18 @@ MIN_BLOB_HEIGHT = 0.06
 # Instances that fail the library's acceptance check (`agents.evaluation.library_check`: alone in
 # the shelf, the oracle grasps and carries them out at >= 95 % of seeded placements), with the
 # measured reason. They stay addressable by name but are never drawn into a scene.
+# Measured with `python benchmarks/library_graspability.py --seeds 8 --execute` (2026-12-16).
 EXCLUDED: dict[str, str] = {
     "teddy": "no placement: 0.14 m tall and wide, it tips or leaves the board in 50 of 50 draws",
+    "toy_prism": "no placement: never settles upright on the board (0 of 8 seeds, 50 draws each)",
+    "toy_cylinder": "no placement: rolls or tips on the board (0 of 8 seeds); before, 2 of 4 grasps closed on air",
+    "random/000": "no placement: never settles upright on the board (0 of 8 seeds, 50 draws each)",
+    # The next four are 6-7 cm tall and fail at the same placement (seed 1): no straight front
+    # approach reaches that low spot. Tilted approaches from above would bring them back.
+    "random/003": "7 of 8 placements: no executable grasp at seed 1",
+    "random/004": "7 of 8 placements: no executable grasp at seed 1",
+    "random/009": "7 of 8 placements: no executable grasp at seed 1",
+    "toy_cube": "7 of 8 placements: no executable grasp at seed 1",
 }
 
 
