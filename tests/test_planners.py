@@ -131,3 +131,94 @@ def test_a_pick_whose_lift_would_clip_the_top_board_is_not_planned(height: float
     finally:
         motion.close()
     assert bool(sequence) == plannable, why
+
+
+def test_retrieval_perceives_again_only_when_a_step_contradicts_its_prediction() -> None:
+    """One recognition at reset; after an obstacle move that went as planned the agent plans on its
+    prediction (the obstacle's hull where the place put it); after a failed step it perceives again.
+    With replan="perceive" it perceives before every decision."""
+    shelf = Shelf()
+    (x0, _, z0), (x1, _, _) = shelf.interior_bounds
+    target = _cylinder(1, 0.025, 0.12, (x1 - 0.06, 0.0), z0)
+    blocker = _cylinder(2, 0.03, 0.2, (x1 - 0.06 - 0.025 - 0.03 - 0.015, 0.0), z0)
+    scene = SceneEstimate({1: target, 2: blocker}, "hand-made")
+    calls = []
+
+    class Counting:
+        name = "hand-made"
+
+        def perceive(self, obs, info):
+            calls.append(1)
+            return scene
+
+    for replan in ("predict", "perceive"):
+        calls.clear()
+        config = RetrievalConfig(planner=PlannerConfig(grasp=GRASPS), target_trajectories=3, samples=4, replan=replan)
+        agent = RetrievalAgent(Counting(), config, seed=0)
+        try:
+            agent.reset({}, _info(shelf))
+            agent.act({}, _info(shelf))
+            moved = agent.pending
+            assert moved is not None and moved.grasp.instance_id == 2 and moved.place is not None
+            ok_step = {**_info(shelf), "reason": None, "grasped": 2}
+            predicted, perceived = agent._scene({}, ok_step)
+            if replan == "predict":
+                assert not perceived and len(calls) == 1
+                # object permanence: the blocker's hull is where the place put it
+                expect = blocker.hull.copy()
+                expect.apply_transform(moved.move)
+                assert np.allclose(predicted.instances[2].hull.bounds, expect.bounds, atol=1e-6)
+                assert not np.allclose(predicted.instances[2].hull.bounds, blocker.hull.bounds, atol=1e-3)
+                failed_step = {**_info(shelf), "reason": "dropped", "grasped": 2}
+                _, perceived = agent._scene({}, failed_step)
+                assert perceived and len(calls) == 2
+            else:
+                assert perceived and len(calls) == 2
+        finally:
+            agent.close()
+
+
+def test_a_grasp_that_closes_on_air_is_reported_and_replanned_not_counted_as_removed() -> None:
+    """Perception first sees the mug 10 cm beside where it stands (as a reconstruction can misplace an
+    instance): the planned grasp closes on air. The env reports `empty_grasp` and removes
+    nothing; the agent perceives again, re-plans on what it sees now and carries the mug out."""
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+    from agents.perception import OraclePerception
+    from agents.planners.declutter import DeclutterAgent
+
+    class FirstLookFloats:
+        name = "floating-then-oracle"
+
+        def __init__(self, env) -> None:
+            self.oracle = OraclePerception(env)
+            self.calls = 0
+
+        def perceive(self, obs, info):
+            scene = self.oracle.perceive(obs, info)
+            self.calls += 1
+            if self.calls == 1:  # 10 cm sideways, towards the middle: the open fingers pass beside the mug
+                for i, inst in list(scene.instances.items()):
+                    aside = np.eye(4)
+                    aside[1, 3] = -0.10 * np.sign(inst.mesh.centroid[1])
+                    scene = scene.moved(i, aside)
+            return scene
+
+    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=1, image_size=32)
+    perception = FirstLookFloats(env)
+    agent = DeclutterAgent(perception, PlannerConfig(), seed=0)
+    try:
+        obs, info = env.reset(seed=0, options={"objects": ["mug/00"]})
+        agent.reset(obs, info)
+        obs, reward, terminated, _, step = env.step(agent.act(obs, info))
+        assert step["reason"] == "empty_grasp" and step["removed"] == [] and reward == 0 and not terminated, step
+        info = {**info, **step}
+        action = agent.act(obs, info)
+        assert agent.replans == 1 and perception.calls == 2
+        assert "re-planned" in agent.decisions[1].note
+        obs, reward, terminated, _, step = env.step(action)
+        assert step["removed"] == [1] and step["is_success"] and terminated, step
+    finally:
+        agent.close()
+        env.close()

@@ -94,29 +94,56 @@ def plan_declutter(
 
 
 class DeclutterAgent(Agent):
-    """Plans the whole sequence at reset from one perception, then executes it step by step."""
+    """Plans the whole sequence at reset from one perception, then executes it step by step.
+
+    A step that did not go as planned (the fingers closed on air, the object slipped out, the pose
+    was unreachable: `info["reason"]`) leaves that object in the shelf; the agent then perceives
+    again and re-plans the rest, up to `max_replans` times, rather than counting it as removed.
+    """
 
     name = "declutter"
+    max_replans = 2
 
     def __init__(self, perception: Perception, config: PlannerConfig | None = None, seed: int = 0) -> None:
         super().__init__(perception, seed)
         self.config = config or PlannerConfig()
         self.sequence: list[Grasp] = []
         self.stop_reason = ""
+        self.replans = 0
 
     def reset(self, obs: dict, info: dict) -> None:
-        shelf = ShelfGeometry.from_dict(info["shelf"])
-        self._motion_for(shelf)
-        rng = np.random.default_rng(self.seed)
+        self.shelf = ShelfGeometry.from_dict(info["shelf"])
+        self._motion_for(self.shelf)
+        self.rng = np.random.default_rng(self.seed)
+        self.decisions = []
+        self.replans = 0
+        self._plan(obs, info)
+
+    def _plan(self, obs: dict, info: dict) -> None:
         scene = perceive_checked(self.perception, obs, info)
         if not scene.instances:
             raise NoPlan("perception returned no instances" + lost_note(scene))
-        self.sequence, self.decisions, self.stop_reason = plan_declutter(scene, shelf, self.motion, rng, self.config)
+        done = list(self.decisions)
+        self.sequence, decisions, self.stop_reason = plan_declutter(
+            scene, self.shelf, self.motion, self.rng, self.config
+        )
+        for d in decisions:  # number them after the decisions already executed
+            d.step += len(done)
+        self.decisions = done + decisions
         if scene.lost_instances:  # they stay in the shelf: the sequence cannot clear it
             self.stop_reason = (self.stop_reason or "the planned sequence is done") + lost_note(scene)
         self._next = 0
 
     def act(self, obs: dict, info: dict | None = None) -> dict:
+        reason = (info or {}).get("reason")
+        if self._next > 0 and reason is not None and reason != "collision":
+            if self.replans >= self.max_replans:
+                raise NoPlan(f"the last step failed ({reason}) after {self.replans} re-plans")
+            self.replans += 1
+            first_new = len(self.decisions)
+            self._plan(obs, info)
+            if len(self.decisions) > first_new:
+                self.decisions[first_new].note += f"re-planned from a new perception after a failed step ({reason})"
         if self._next >= len(self.sequence):
             raise NoPlan(self.stop_reason or "the planned sequence is done")
         g = self.sequence[self._next]
