@@ -52,16 +52,7 @@ def test_an_unknown_protocol_is_one_line_naming_the_known_ones() -> None:
     assert all(name in message for name in PROTOCOLS)
 
 
-# TargetRetrieval-v0 cannot draw every 6-object scene: seeds 40 and 1012 end in "no valid scene in 50 draws"
-# (the sampler's limit), so make_protocols.py cannot publish these two yet; strict, so that publishing them
-# (once the sampler draws them) says to drop this mark.
-UNPUBLISHABLE = {"retrieval-6", "retrieval-6-dev"}
-
-
-UNPUBLISHED = pytest.mark.xfail(raises=ProtocolError, strict=True, reason="the sampler cannot reset every seed")
-
-
-@pytest.mark.parametrize("name", [pytest.param(n, marks=UNPUBLISHED) if n in UNPUBLISHABLE else n for n in PROTOCOLS])
+@pytest.mark.parametrize("name", list(PROTOCOLS))
 def test_every_protocol_has_a_published_file_for_its_settings(name) -> None:
     """The package ships a scene file per protocol, written for the protocol's env, count, split and seeds
     (benchmarks/make_protocols.py writes them)."""

@@ -66,18 +66,23 @@ def _run_process(specs, workers, image_size, on_row, time_limit) -> None:
     ctx = mp.get_context("spawn")  # a fresh interpreter per worker: one env per worker, made inside it
     todo = list(specs)
     deaths = {id(s): 0 for s in specs}
+    batch = workers * TASKS_PER_WORKER
     while todo:
         lost: list[EpisodeSpec] = []
-        with ProcessPoolExecutor(workers, mp_context=ctx, max_tasks_per_child=TASKS_PER_WORKER) as pool:
-            futures = {pool.submit(_run_spec, (s, image_size, time_limit)): s for s in todo}
-            pending = set(futures)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    try:
-                        on_row(fut.result())
-                    except BrokenProcessPool:
-                        lost.append(futures[fut])
+        # Workers are recycled by giving each pool one batch, not with max_tasks_per_child: on Python
+        # 3.11-3.13 a pool whose workers retire at that limit stops replacing them and hangs with work
+        # queued (CPython gh-115634; this run hung after 2 workers x 8 episodes).
+        for start in range(0, len(todo), batch):
+            with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+                futures = {pool.submit(_run_spec, (s, image_size, time_limit)): s for s in todo[start : start + batch]}
+                pending = set(futures)
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        try:
+                            on_row(fut.result())
+                        except BrokenProcessPool:
+                            lost.append(futures[fut])
         todo = []
         for s in lost:
             deaths[id(s)] += 1
