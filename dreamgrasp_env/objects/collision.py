@@ -1,14 +1,32 @@
-"""Collision shapes for object meshes: the hull when convex, else coacd pieces cached on disk by mesh hash."""
+"""Collision shapes for object meshes: the hull when convex, else coacd pieces cached on disk by mesh hash.
+
+The cache also holds the OBJ files PyBullet loads (the pieces as a compound of hulls, and visual
+meshes). Every cached file is checked when read: an .npz must hold part_0..part_{N-1}, each a finite
+[n, 3] float array with n >= 4 (and match the SHA-256 kept in its zip comment when it has one); an
+.obj must carry its header (key, counts, SHA-256 of the body) and end line. A file that fails is
+logged as a warning naming it and rebuilt; every write goes to a temporary file in the same folder
+and is renamed over the old one, so readers in other processes see the old file or the new, never
+a torn one.
+"""
 
 from __future__ import annotations
 
 import hashlib
+import io
+import logging
 import os
+import re
+import tempfile
+import threading
+import zipfile
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -48,22 +66,101 @@ def is_convex(mesh: trimesh.Trimesh, tol: float = 0.02) -> bool:
     return hull > 0 and mesh.is_volume and abs(hull - mesh.volume) <= tol * hull
 
 
+class CacheFileInvalid(ValueError):
+    """A cached file that cannot be used as it is (the message says why); it is rebuilt."""
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file in the same folder and an atomic rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# ---------------------------------------------------------------- coacd pieces (.npz)
+_NPZ_TAG = b"dreamgrasp-pieces-sha256:"
+
+
+def _pieces_digest(key: str, pieces: list[np.ndarray]) -> str:
+    h = hashlib.sha256(key.encode())
+    for p in pieces:
+        a = np.ascontiguousarray(p, dtype="<f8")
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _pieces_npz(key: str, pieces: list[np.ndarray]) -> bytes:
+    """The .npz bytes: part_0..part_{N-1} and, in the zip comment, a SHA-256 of key and pieces."""
+    buf = io.BytesIO()
+    np.savez(buf, **{f"part_{i}": np.asarray(v, dtype=np.float64) for i, v in enumerate(pieces)})
+    with zipfile.ZipFile(buf, "a") as zf:  # numpy ignores the comment; older readers load the file as before
+        zf.comment = _NPZ_TAG + _pieces_digest(key, pieces).encode()
+    return buf.getvalue()
+
+
+def _check_pieces(pieces: list[np.ndarray]) -> None:
+    for i, p in enumerate(pieces):
+        if p.dtype.kind != "f" or p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 4:
+            raise CacheFileInvalid(f"part_{i} is {p.dtype} {p.shape}, not a float [n>=4, 3] array")
+        if not np.isfinite(p).all():
+            raise CacheFileInvalid(f"part_{i} has non-finite values")
+
+
+def read_pieces(path: Path, key: str) -> list[np.ndarray]:
+    """The pieces stored at `path` for cache key `key`; raises CacheFileInvalid saying what is wrong."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            comment = zf.comment
+        with np.load(path, allow_pickle=False) as data:
+            names = set(data.files)
+            expected = {f"part_{i}" for i in range(len(names))}
+            if not names or names != expected:
+                raise CacheFileInvalid(f"arrays {sorted(names)}, expected part_0..part_{len(names) - 1}")
+            pieces = [np.asarray(data[f"part_{i}"]) for i in range(len(names))]
+    except CacheFileInvalid:
+        raise
+    except Exception as error:  # BadZipFile, EOFError, zlib.error, ValueError, ...: all mean unreadable
+        raise CacheFileInvalid(f"unreadable ({type(error).__name__}: {error})") from error
+    _check_pieces(pieces)
+    if comment.startswith(_NPZ_TAG) and comment[len(_NPZ_TAG) :].decode(errors="replace") != _pieces_digest(
+        key, pieces
+    ):
+        raise CacheFileInvalid("content does not match its SHA-256")
+    return [p.astype(np.float64, copy=False) for p in pieces]
+
+
 def convex_pieces(mesh: trimesh.Trimesh, params: CoacdParams | None = None) -> tuple[list[np.ndarray], bool]:
     """Vertex arrays of convex pieces covering the mesh, and whether the cache was hit.
 
     Convex meshes return their hull. Others run coacd once; the result is stored as .npz keyed by
-    the mesh hash, so later episodes (and other processes) load it in milliseconds.
+    the mesh hash, so later episodes (and other processes) load it in milliseconds. A cached file
+    that does not load or fails its checks is logged and recomputed (coacd is seeded: the same pieces).
     """
     if is_convex(mesh):
         return [np.asarray(mesh.convex_hull.vertices)], True
     params = params or CoacdParams()
-    path = cache_dir() / f"{mesh_key(mesh, params)}.npz"
+    key = mesh_key(mesh, params)
+    path = cache_dir() / f"{key}.npz"
     if path.exists():
         try:
-            data = np.load(path)
-            return [data[k] for k in sorted(data.files, key=lambda s: int(s.split("_")[1]))], True
-        except (OSError, ValueError, KeyError):
-            path.unlink(missing_ok=True)  # a torn write from another process; recompute
+            return read_pieces(path, key), True
+        except CacheFileInvalid as error:
+            log.warning("coacd cache file %s is invalid (%s); recomputing it", path, error)
+    pieces = _run_coacd(mesh, params)
+    _write_atomic(path, _pieces_npz(key, pieces))
+    return pieces, False
+
+
+def _run_coacd(mesh: trimesh.Trimesh, params: CoacdParams) -> list[np.ndarray]:
     import coacd
 
     coacd.set_log_level("error")
@@ -79,11 +176,90 @@ def convex_pieces(mesh: trimesh.Trimesh, params: CoacdParams | None = None) -> t
         mcts_nodes=params.mcts_nodes,
         seed=params.seed,
     )
-    pieces = [np.asarray(v, dtype=np.float64) for v, _ in parts]
-    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-    np.savez(tmp, **{f"part_{i}": v for i, v in enumerate(pieces)})
-    os.replace(tmp, path)
-    return pieces, False
+    return [np.asarray(v, dtype=np.float64) for v, _ in parts]
+
+
+# ---------------------------------------------------------------- OBJ files for PyBullet
+_OBJ_HEADER = re.compile(
+    rb"# dreamgrasp (?P<kind>\w+) v1 key=(?P<key>\w+) objects=(?P<o>\d+) vertices=(?P<v>\d+) "
+    rb"faces=(?P<f>\d+) sha256=(?P<sha>[0-9a-f]{64})\n"
+)
+_OBJ_END = b"# end\n"
+_VALID: dict[Path, tuple[int, int, int]] = {}  # path -> (inode, size, mtime) when last found valid
+_VALID_LOCK = threading.Lock()
+
+
+def _obj_bytes(kind: str, key: str, body: list[str]) -> bytes:
+    text = "\n".join(body).encode() + b"\n"
+    counts = {t: sum(line.startswith(f"{t} ") for line in body) for t in ("o", "v", "f")}
+    header = (
+        f"# dreamgrasp {kind} v1 key={key} objects={counts['o']} vertices={counts['v']} faces={counts['f']} "
+        f"sha256={hashlib.sha256(text).hexdigest()}\n"
+    )
+    return header.encode() + text + _OBJ_END
+
+
+def check_obj(path: Path, kind: str, key: str) -> None:
+    """Raise CacheFileInvalid unless `path` is a complete cached OBJ of this kind and key."""
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise CacheFileInvalid(f"unreadable ({error})") from error
+    first, _, rest = data.partition(b"\n")
+    m = _OBJ_HEADER.fullmatch(first + b"\n")
+    if m is None:
+        raise CacheFileInvalid("no dreamgrasp header line" if data else "empty file")
+    if (m["kind"].decode(), m["key"].decode()) != (kind, key):
+        raise CacheFileInvalid(f"header names {m['kind'].decode()} {m['key'].decode()}, expected {kind} {key}")
+    if not rest.endswith(_OBJ_END):
+        raise CacheFileInvalid("no end line (truncated)")
+    body = rest[: -len(_OBJ_END)]
+    if hashlib.sha256(body).hexdigest() != m["sha"].decode():
+        raise CacheFileInvalid("body does not match its SHA-256")
+    lines = body.split(b"\n")
+    for tag, want in ((b"o", m["o"]), (b"v", m["v"]), (b"f", m["f"])):
+        got = sum(line.startswith(tag + b" ") for line in lines)
+        if got != int(want):
+            raise CacheFileInvalid(f"{got} {tag.decode()} lines, header says {int(want)}")
+
+
+def _read_or_none(path: Path) -> bytes | None:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None
+
+
+def _cached_obj(kind: str, key: str, make_body: Callable[[], list[str]]) -> Path:
+    """`<cache>/<kind>_<key>.obj`, checked once per process (again whenever the file changes), rebuilt when invalid."""
+    path = cache_dir() / f"{kind}_{key}.obj"
+    try:
+        st = path.stat()
+        stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
+    except FileNotFoundError:
+        stamp = None
+    if stamp is not None and _VALID.get(path) == stamp:
+        return path
+    problem = None
+    if stamp is not None:
+        try:
+            check_obj(path, kind, key)
+            with _VALID_LOCK:
+                _VALID[path] = stamp
+            return path
+        except CacheFileInvalid as error:
+            problem = error
+    data = _obj_bytes(kind, key, make_body())
+    if problem is not None:
+        if _read_or_none(path) == data.partition(b"\n")[2].removesuffix(_OBJ_END):
+            log.info("cache file %s has no header (written by an older version); adding it", path)
+        else:
+            log.warning("cache file %s is invalid (%s); rebuilding it", path, problem)
+    _write_atomic(path, data)
+    st = path.stat()
+    with _VALID_LOCK:
+        _VALID[path] = (st.st_ino, st.st_size, st.st_mtime_ns)
+    return path
 
 
 def pieces_obj_file(pieces: list[np.ndarray]) -> Path:
@@ -94,8 +270,8 @@ def pieces_obj_file(pieces: list[np.ndarray]) -> Path:
     h = hashlib.sha256()
     for p in pieces:
         h.update(np.round(p, 6).tobytes())
-    path = cache_dir() / f"pieces_{h.hexdigest()[:24]}.obj"
-    if not path.exists():
+
+    def body() -> list[str]:
         lines, base = [], 1
         for i, p in enumerate(pieces):
             hull = trimesh.convex.convex_hull(p)
@@ -103,7 +279,31 @@ def pieces_obj_file(pieces: list[np.ndarray]) -> Path:
             lines += [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in hull.vertices]
             lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in hull.faces]
             base += len(hull.vertices)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text("\n".join(lines) + "\n")
-        os.replace(tmp, path)
-    return path
+        return lines
+
+    return _cached_obj("pieces", h.hexdigest()[:24], body)
+
+
+def visual_obj_file(mesh: trimesh.Trimesh) -> Path:
+    """An OBJ of the mesh with its vertex normals, for `createVisualShape(fileName=...)`.
+
+    PyBullet keeps the data of visual shapes made from vertex lists past `resetSimulation` (about
+    0.4 MB per reset of a 2-object scene); shapes loaded from files do not grow. Vertices and normals
+    are written exactly (repr), so the pictures are bit-identical to those of the vertex lists.
+    """
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    normals = np.ascontiguousarray(mesh.vertex_normals, dtype=np.float64)
+    faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    h = hashlib.sha256()
+    for a in (vertices, normals, faces):
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+
+    def body() -> list[str]:
+        lines = ["o mesh"]
+        lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in vertices.tolist()]
+        lines += [f"vn {x!r} {y!r} {z!r}" for x, y, z in normals.tolist()]
+        lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in (faces + 1).tolist()]
+        return lines
+
+    return _cached_obj("visual", h.hexdigest()[:24], body)
