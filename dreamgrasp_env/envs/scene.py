@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dreamgrasp_env.objects.collision import pieces_obj_file
+from dreamgrasp_env.objects.collision import pieces_obj_file, visual_obj_file
 from dreamgrasp_env.objects.library import ObjectAsset, ObjectLibrary
 from dreamgrasp_env.sim.shelf import Shelf
 from dreamgrasp_env.utils.transforms import quat_to_matrix, yaw_quat
@@ -58,13 +58,14 @@ def random_color(rng: np.random.Generator) -> tuple[float, float, float, float]:
 
 
 def spawn_object(client, asset: ObjectAsset, position: np.ndarray, quat: np.ndarray, color) -> int:
-    """Create a dynamic body from the asset's mesh (visual) and convex pieces (collision)."""
-    mesh = asset.mesh
+    """Create a dynamic body from the asset's mesh (visual) and convex pieces (collision).
+
+    Both shapes come from cached OBJ files: visual shapes made from vertex lists stay in PyBullet's
+    memory after `resetSimulation`, so an env that rebuilds its world every reset would grow.
+    """
     vis = client.createVisualShape(
         client.GEOM_MESH,
-        vertices=mesh.vertices.tolist(),
-        indices=mesh.faces.reshape(-1).tolist(),
-        normals=mesh.vertex_normals.tolist(),
+        fileName=str(visual_obj_file(asset.mesh)),
         rgbaColor=color,
         specularColor=[0.3, 0.3, 0.3],
     )
