@@ -187,8 +187,12 @@ def cmd_rollout(args) -> int:
     return 0 if row["success"] or not row["reason"].startswith("error") else 1
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults shown on every option; description and epilog (the examples) kept line by line."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    fmt = _HelpFormatter
     parser = argparse.ArgumentParser(prog="dreamgrasp", description=__doc__.splitlines()[0], formatter_class=fmt)
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     verbosity = argparse.ArgumentParser(add_help=False)
@@ -196,15 +200,23 @@ def build_parser() -> argparse.ArgumentParser:
     verbosity.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only, no progress bars")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    def add_parser(name: str, **kw) -> argparse.ArgumentParser:
-        """A subcommand: defaults in its help, -v/-q, and its own error() for bad input."""
-        p = sub.add_parser(name, formatter_class=fmt, parents=[verbosity], **kw)
+    def add_parser(name: str, examples: list[str], **kw) -> argparse.ArgumentParser:
+        """A subcommand: defaults in its help, copy-paste examples at its end, -v/-q, its own error()."""
+        epilog = "examples:\n" + "\n".join(f"  {line}" for line in examples)
+        p = sub.add_parser(name, formatter_class=fmt, parents=[verbosity], epilog=epilog, **kw)
         p.set_defaults(subparser=p)
         return p
 
     agent_help = "oracle, cgc, zero123star, dreamgrasp or recon:<preset>"
 
-    demo = add_parser("demo", help="one seeded episode of each env with the DreamGrasp agent, pictures, a summary")
+    demo = add_parser(
+        "demo",
+        [
+            "dreamgrasp demo --out runs/demo",
+            "dreamgrasp demo --agent oracle --objects 2 --image-size 128 --out runs/demo-oracle",
+        ],
+        help="one seeded episode of each env with the DreamGrasp agent, pictures, a summary",
+    )
     demo.add_argument("--agent", default="dreamgrasp", help=agent_help)
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
     demo.add_argument("--seed", type=int, default=2, help="declutter seed (a scene the DreamGrasp agent clears)")
@@ -213,7 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--image-size", type=int, default=256, help="camera image size, pixels")
     demo.set_defaults(func=cmd_demo)
 
-    ro = add_parser("rollout", help="one episode: a PNG per step and a JSON log")
+    ro = add_parser(
+        "rollout",
+        [
+            "dreamgrasp rollout --env DreamGrasp/ShelfDeclutter-v0 --objects 2 --seed 0 --out runs/rollout",
+            "dreamgrasp rollout --env DreamGrasp/TargetRetrieval-v0 --agent recon:cgc_fast --out runs/rollout-cgc",
+        ],
+        help="one episode: a PNG per step and a JSON log",
+    )
     ro.add_argument("--env", required=True, help="env id")
     ro.add_argument("--agent", default="oracle", help=agent_help)
     ro.add_argument("--seed", type=int, default=0, help="episode seed")
@@ -222,7 +241,15 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--out", type=Path, required=True, help="output folder")
     ro.set_defaults(func=cmd_rollout)
 
-    ev = add_parser("eval", help="many seeded episodes: CSV rows, summary table, plot")
+    ev = add_parser(
+        "eval",
+        [
+            "dreamgrasp eval --protocol declutter-2-dev --limit 5 --out runs/eval/declutter-2-dev",
+            "dreamgrasp eval --env DreamGrasp/ShelfDeclutter-v0 --objects 2 4 --episodes 10 --out runs/eval/oracle",
+            "dreamgrasp eval --protocol retrieval-4 --agent dreamgrasp --backend process --out runs/eval/r4",
+        ],
+        help="many seeded episodes: CSV rows, summary table, plot",
+    )
     ev.add_argument("--protocol", default=None, help="a published scene set: declutter-2/4/6, retrieval-4/6 "
                     "(seeds 1000..1049; tune on the -dev variants, seeds 0..49); excludes the next five")  # fmt: skip
     ev.add_argument("--limit", type=int, default=None, help="with --protocol: only its first K scenes")
@@ -244,7 +271,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")
     ev.set_defaults(func=cmd_eval)
 
-    rc = add_parser("reconstruct", help="recon from a views folder: Gaussians (PLY), instance meshes, summary, picture")
+    rc = add_parser(
+        "reconstruct",
+        [
+            "dreamgrasp capture --objects 3 --seed 0 --out runs/views/seed0",
+            "dreamgrasp reconstruct --input runs/views/seed0 --preset cgc_fast --out runs/recon/seed0",
+        ],
+        help="recon from a views folder: Gaussians (PLY), instance meshes, summary, picture",
+    )
     rc.add_argument("--input", type=Path, required=True, help="folder with cameras.json, labels.json, *_rgb/_mask.png")
     rc.add_argument("--preset", default="cgc_fast", help="a preset shipped with recon, or a YAML path")
     rc.add_argument("--seed", type=int, default=None, help="override the preset's seed")
@@ -252,7 +286,14 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--overwrite", action="store_true", help="replace a reconstruction in --out")
     rc.set_defaults(func=cmd_reconstruct)
 
-    cap = add_parser("capture", help="write an env observation as a views folder")
+    cap = add_parser(
+        "capture",
+        [
+            "dreamgrasp capture --objects 3 --seed 0 --out runs/views/seed0",
+            "dreamgrasp capture --env DreamGrasp/TargetRetrieval-v0 --split train --image-size 128 --out runs/views/r1",
+        ],
+        help="write an env observation as a views folder",
+    )
     cap.add_argument("--env", default=ENV_DEFAULT, help="env id")
     cap.add_argument("--seed", type=int, default=0, help="scene seed")
     cap.add_argument("--objects", type=int, default=4, help="objects per scene")
@@ -261,7 +302,14 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--out", type=Path, required=True, help="output folder")
     cap.set_defaults(func=cmd_capture)
 
-    rb = add_parser("recon-bench", help="the paper's recognition benchmark: depth accuracy and mask IoU")
+    rb = add_parser(
+        "recon-bench",
+        [
+            "dreamgrasp recon-bench --preset oracle --objects 2 --scenes 3 --out runs/bench/oracle",
+            "dreamgrasp recon-bench --preset cgc_fast --scenes 5 --out runs/bench/cgc_fast",
+        ],
+        help="the paper's recognition benchmark: depth accuracy and mask IoU",
+    )
     rb.add_argument("--preset", required=True, help="a recon preset, or oracle / oracle_shifted (ruler checks)")
     rb.add_argument("--objects", type=int, nargs="+", default=[2, 3, 4, 5], help="object counts")
     rb.add_argument("--scenes", type=int, default=20, help="scenes per object count")
@@ -271,7 +319,14 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")
     rb.set_defaults(func=cmd_recon_bench)
 
-    cmp_ = add_parser("recon-compare", help="recon-bench runs side by side, on the scenes they share")
+    cmp_ = add_parser(
+        "recon-compare",
+        [
+            "dreamgrasp recon-compare runs/bench/oracle runs/bench/cgc_fast",
+            "dreamgrasp recon-compare runs/bench/oracle runs/bench/cgc_fast --out runs/bench/compare.md",
+        ],
+        help="recon-bench runs side by side, on the scenes they share",
+    )
     cmp_.add_argument("runs", type=Path, nargs="+", help="recon-bench output folders")
     cmp_.add_argument("--all", action="store_true", help="every scene of every run, not only the shared ones")
     cmp_.add_argument("--out", type=Path, help="also write the table here (Markdown) and a .json beside it")
