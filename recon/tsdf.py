@@ -1,10 +1,11 @@
-"""TSDF fusion of depth maps into a mesh (numpy + scikit-image marching cubes), and the views to fuse."""
+"""TSDF fusion of depth maps into a mesh (vectorised torch + scikit-image marching cubes), and the views to fuse."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import torch
 import trimesh
 from skimage.measure import marching_cubes
 
@@ -44,37 +45,16 @@ def tsdf_fuse(
     A pixel with no surface marks its whole ray as free space (so silhouettes carve the volume).
     Voxels that views see only from deeper than the truncation behind a surface are inside; voxels
     no view sees are outside. Returns an empty mesh when nothing is occupied.
+
+    Vectorised in float32 torch: camera coordinates are built from the grid's three axes by
+    broadcasting (the voxel grid itself is never materialised), and the running mean is a sum and
+    a count divided once at the end.
     """
     pad = 2 * truncation
-    lo, hi = np.asarray(lower) - pad, np.asarray(upper) + pad
+    lo, hi = np.asarray(lower, dtype=float) - pad, np.asarray(upper, dtype=float) + pad
     dims = np.maximum(2, np.ceil((hi - lo) / voxel_size).astype(int) + 1)
-    axes = [lo[i] + voxel_size * np.arange(dims[i]) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    tsdf = np.zeros(len(grid))
-    weight = np.zeros(len(grid))
-    seen = np.zeros(len(grid), dtype=bool)
-    H, W = depths.shape[1:]
-    for depth, K, V in zip(depths, Ks, viewmats, strict=True):
-        cam = grid @ V[:3, :3].T + V[:3, 3]
-        z = cam[:, 2]
-        front = z > 1e-6
-        u = np.where(front, K[0, 0] * cam[:, 0] / np.where(front, z, 1) + K[0, 2], -1)
-        v = np.where(front, K[1, 1] * cam[:, 1] / np.where(front, z, 1) + K[1, 2], -1)
-        col, row = np.floor(u).astype(int), np.floor(v).astype(int)
-        inside = front & (col >= 0) & (col < W) & (row >= 0) & (row < H)
-        d = np.zeros(len(grid))
-        d[inside] = depth[row[inside], col[inside]]
-        empty = inside & ((d <= 0) | ~np.isfinite(d))
-        sdf = np.where(empty, truncation, d - z)
-        use = inside & (sdf >= -truncation)
-        seen |= inside
-        value = np.clip(sdf / truncation, -1.0, 1.0)
-        tsdf[use] = (tsdf[use] * weight[use] + value[use]) / (weight[use] + 1)
-        weight[use] += 1
-    # Seen by some view but always more than the truncation behind a surface: inside the object.
-    tsdf[(weight == 0) & seen] = -1.0
-    tsdf[(weight == 0) & ~seen] = 1.0
-    volume = tsdf.reshape(*dims)
+    with torch.no_grad():
+        volume = _fuse_volume(depths, Ks, viewmats, lo, dims, voxel_size, truncation)
     if volume.min() >= 0 or volume.max() <= 0:
         return trimesh.Trimesh()
     verts, faces, _, _ = marching_cubes(volume, level=0.0, spacing=(voxel_size,) * 3)
@@ -86,3 +66,43 @@ def tsdf_fuse(
     if mesh.volume < 0:  # outward normals, whatever the level-set orientation convention
         mesh.invert()
     return mesh
+
+
+def _camera_coordinate(V: np.ndarray, r: int, axes: list[torch.Tensor]) -> torch.Tensor:
+    """Row r of V @ [x, y, z, 1] over the grid spanned by `axes` (float64 per axis, float32 on the grid)."""
+    x = (V[r, 0] * axes[0]).float().view(-1, 1, 1)
+    y = (V[r, 1] * axes[1]).float().view(1, -1, 1)
+    z = (V[r, 2] * axes[2] + V[r, 3]).float().view(1, 1, -1)
+    return x + y + z
+
+
+def _fuse_volume(depths, Ks, viewmats, lo, dims, voxel_size, truncation) -> np.ndarray:
+    """The fused TSDF volume [nx, ny, nz] (see `tsdf_fuse`)."""
+    axes = [torch.from_numpy(lo[i] + voxel_size * np.arange(dims[i])) for i in range(3)]
+    shape = tuple(int(d) for d in dims)
+    tsdf = torch.zeros(shape)
+    weight = torch.zeros(shape)
+    seen = torch.zeros(shape, dtype=torch.bool)
+    M, H, W = depths.shape
+    depth_flat = torch.from_numpy(np.where(np.isfinite(depths), depths, 0.0)).float().reshape(M, -1)
+    for m in range(M):
+        V, K = viewmats[m], Ks[m]
+        z = _camera_coordinate(V, 2, axes)
+        front = z > 1e-6
+        inv_z = 1.0 / torch.where(front, z, torch.ones_like(z))
+        col = torch.floor(_camera_coordinate(V, 0, axes) * inv_z * float(K[0, 0]) + float(K[0, 2]))
+        row = torch.floor(_camera_coordinate(V, 1, axes) * inv_z * float(K[1, 1]) + float(K[1, 2]))
+        inside = front & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+        pix = torch.where(inside, row * W + col, torch.zeros_like(row)).long()
+        d = torch.where(inside, depth_flat[m][pix], torch.zeros_like(z))
+        empty = d <= 0
+        sdf = torch.where(empty, torch.full_like(z, truncation), d - z)
+        use = inside & (sdf >= -truncation)
+        seen |= inside
+        tsdf += torch.where(use, (sdf / truncation).clamp(-1.0, 1.0), torch.zeros_like(z))
+        weight += use.float()
+    volume = tsdf / weight.clamp(min=1)
+    # Seen by some view but always more than the truncation behind a surface: inside the object.
+    volume[(weight == 0) & seen] = -1.0
+    volume[(weight == 0) & ~seen] = 1.0
+    return volume.numpy()
