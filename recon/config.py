@@ -32,8 +32,11 @@ class ModelConfig:
 
     num_gaussians: int = 30000
     feature_dim: int = 8  # D_f, the instance-feature dimension
-    init: str = "visual_hull"  # "visual_hull" (inside every view's masks) or "random" (uniform in the workspace)
+    # "visual_hull" (inside every view's masks), "random" (uniform in the workspace) or "belief" (on the built-in
+    # prior's believed solids plus the visual hull within belief_band of them; features one direction per instance)
+    init: str = "visual_hull"
     init_opacity: float = 0.1
+    belief_band: float = 0.01  # metres: hull points outside every solid but this close to one also start Gaussians
     init_scale_factor: float = 1.0  # initial scale = factor x mean distance to the 3 nearest neighbours
 
 
@@ -91,6 +94,11 @@ class CoarseConfig:
     spatial_neighbours: int = 5
     knn_every: int = 50  # iterations between neighbour-list rebuilds
     background: str = "random"  # "random" per iteration, or "black" / "white"
+    # Stop before `iterations` once the loss stops falling (recon.training.Plateau): from min_iterations on, when
+    # the mean loss of the last plateau_window iterations is under plateau_tolerance below the window before.
+    plateau_window: int = 0  # 0: always run all iterations
+    plateau_tolerance: float = 0.01
+    plateau_min_iterations: int = 0
 
 
 @dataclass
@@ -117,6 +125,7 @@ class PriorConfig:
     outside_weight: float = 100.0  # opacity x distance (length_unit) beyond outside_margin from every belief
     outside_margin: float = 0.015
     scene_view: bool = True  # one novel camera per iteration sees all beliefs (catches far ghosts)
+    camera_bank: int = 0  # > 0: novel cameras drawn from this many fixed ones per solid, belief renders kept
     floor_z: float | None = None  # the board height; None = the workspace's lower z
 
 
@@ -156,6 +165,9 @@ class RefineConfig:
     dbscan_min_samples: int = 1
     lr_scale: float = 1.0  # learning rates of the coarse stage times this
     background: str = "random"
+    plateau_window: int = 0  # as in CoarseConfig: 0 = always run all iterations
+    plateau_tolerance: float = 0.01
+    plateau_min_iterations: int = 0
 
 
 @dataclass

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -27,16 +28,53 @@ class ReconDiverged(RuntimeError):
     """A loss became NaN or inf; the message names the iteration and the term."""
 
 
-def make_optimizer(model: GaussianModel, config: ReconConfig) -> torch.optim.Adam:
+class Adam:
+    """torch.optim.Adam's update (no weight decay, no amsgrad) with the same param_groups / state layout.
+
+    torch.optim's first optimizer of a process imports torch._dynamo, 2-3 s on two cores: a tenth of a
+    fast reconstruction's budget. `edit_gaussians` works on either.
+    """
+
+    def __init__(self, groups: list[dict], betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+        self.param_groups = [dict(g) for g in groups]
+        self.betas, self.eps = betas, eps
+        self.state: dict[Tensor, dict] = {}
+
+    @torch.no_grad()
+    def step(self) -> None:
+        beta1, beta2 = self.betas
+        for group in self.param_groups:
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                state = self.state.get(p)
+                if not state:
+                    state = {"step": 0, "exp_avg": torch.zeros_like(p), "exp_avg_sq": torch.zeros_like(p)}
+                    self.state[p] = state
+                state["step"] += 1
+                t, m, v = state["step"], state["exp_avg"], state["exp_avg_sq"]
+                m.lerp_(p.grad, 1 - beta1)
+                v.mul_(beta2).addcmul_(p.grad, p.grad, value=1 - beta2)
+                denom = (v.sqrt() / math.sqrt(1 - beta2**t)).add_(self.eps)
+                p.addcdiv_(m, denom, value=-group["lr"] / (1 - beta1**t))
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        for group in self.param_groups:
+            for p in group["params"]:
+                p.grad = None
+
+
+def make_optimizer(model: GaussianModel, config: ReconConfig) -> Adam:
     o = config.optim
     lrs = {
         "means": o.lr_means, "log_scales": o.lr_scales, "quats": o.lr_quats,
         "opacity_logits": o.lr_opacities, "color_logits": o.lr_colors, "features": o.lr_features,
     }  # fmt: skip
-    return torch.optim.Adam([{"params": [model.params[k]], "lr": lr, "name": k} for k, lr in lrs.items()], eps=1e-15)
+    return Adam([{"params": [model.params[k]], "lr": lr, "name": k} for k, lr in lrs.items()], eps=1e-15)
 
 
-def edit_gaussians(model: GaussianModel, optimizer: torch.optim.Optimizer, keep: Tensor, extra: dict[str, Tensor]):
+def edit_gaussians(model: GaussianModel, optimizer: Adam | torch.optim.Optimizer, keep: Tensor,
+                   extra: dict[str, Tensor]) -> None:  # fmt: skip
     """Keep Gaussians `keep` (bool [N]) and append `extra` rows; Adam moments follow (zeros for new rows)."""
     for group in optimizer.param_groups:
         name = group["name"]
@@ -79,6 +117,24 @@ def log_step(history: list[dict], step: int, last: int, model: GaussianModel, rg
         bar.set_postfix(n=len(model), psnr=f"{record['psnr']:.1f}")
 
 
+@dataclass
+class Plateau:
+    """Stop a stage when its loss stops falling: from `min_iterations` on, once the mean loss of the last
+    `window` iterations is less than `tolerance` (relative) below the mean of the `window` before them.
+    window 0: never (the stage runs all its iterations)."""
+
+    window: int = 0
+    tolerance: float = 0.01
+    min_iterations: int = 0
+
+    def reached(self, losses: list[float], step: int) -> bool:
+        if self.window <= 0 or step + 1 < max(self.min_iterations, 2 * self.window):
+            return False
+        recent = sum(losses[-self.window :]) / self.window
+        before = sum(losses[-2 * self.window : -self.window]) / self.window
+        return recent > (1.0 - self.tolerance) * before
+
+
 class TrainingLoop:
     """The iterations of one stage over `views`; `stage` names it in the progress bar and in ReconDiverged.
 
@@ -90,15 +146,25 @@ class TrainingLoop:
     """
 
     def __init__(self, stage: str, desc: str, views: Views, iterations: int, background: str,
-                 generator: torch.Generator, progress: bool = True) -> None:  # fmt: skip
+                 generator: torch.Generator, progress: bool = True,
+                 plateau: Plateau | None = None) -> None:  # fmt: skip
         self.stage, self.views, self.iterations = stage, views, iterations
         self.background, self.generator = background, generator
         self.object_mask = (views.masks > 0).float()[..., None]
         self.history: list[dict] = []
         self.bar = tqdm(range(iterations), desc=desc, disable=not progress, leave=False)
+        self.plateau = plateau if plateau is not None and plateau.window > 0 else None
+        self.losses: list[float] = []
+        self.ran = 0  # iterations done (fewer than `iterations` when the loss reached a plateau)
+        self.stopped = False
 
     def __iter__(self) -> Iterator[int]:
-        return iter(self.bar)
+        for step in self.bar:
+            yield step
+            self.ran = step + 1
+            if self.stopped:
+                self.bar.close()
+                return
 
     def target(self) -> tuple[Tensor, Tensor]:
         """This iteration's background colour (random per iteration, black or white) and the input views over it."""
@@ -116,7 +182,7 @@ class TrainingLoop:
         if not isinstance(guidance, NoGuidance):
             terms["guidance"] = weight * guidance.loss(model, render_model, step)
 
-    def step(self, step: int, model: GaussianModel, optimizer: torch.optim.Optimizer, terms: dict[str, Tensor],
+    def step(self, step: int, model: GaussianModel, optimizer: Adam, terms: dict[str, Tensor],
              out: RenderOutput, target: Tensor, strategy=None) -> None:  # fmt: skip
         """Check, backward (densification hooks around it when `strategy` is given), Adam step, log."""
         loss = check_finite(terms, self.stage, step)
@@ -128,4 +194,7 @@ class TrainingLoop:
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
         normalise_quats(model)
-        log_step(self.history, step, self.iterations - 1, model, out.rgb, target, terms, self.bar)
+        self.losses.append(float(loss.detach()))
+        self.stopped = self.plateau is not None and self.plateau.reached(self.losses, step)
+        last = step if self.stopped else self.iterations - 1
+        log_step(self.history, step, last, model, out.rgb, target, terms, self.bar)

@@ -14,7 +14,7 @@ from recon.losses import contrastive_loss, mask_loss, render_loss, sifr_from_mod
 from recon.priors.base import Guidance, NoGuidance
 from recon.render import render_model
 from recon.strategy import DensifyStrategy
-from recon.training import TrainingLoop, make_optimizer
+from recon.training import Plateau, TrainingLoop, make_optimizer
 from recon.views import Views, Workspace
 
 
@@ -34,6 +34,7 @@ class CoarseResult:
     densify: list[dict] = field(default_factory=list)
     seconds: float = 0.0
     backend: str = ""
+    iterations: int = 0  # done: fewer than configured when the loss reached a plateau
 
 
 class _Neighbours:
@@ -72,7 +73,8 @@ def train_coarse(
     viewmats, Ks = views.viewmats, views.K
     result = CoarseResult()
     start = time.perf_counter()
-    loop = TrainingLoop("coarse", "coarse", views, cfg.iterations, cfg.background, generator, progress)
+    plateau = Plateau(cfg.plateau_window, cfg.plateau_tolerance, cfg.plateau_min_iterations)
+    loop = TrainingLoop("coarse", "coarse", views, cfg.iterations, cfg.background, generator, progress, plateau)
     for step in loop:
         background, target = loop.target()
         out = render_model(model, viewmats, Ks, W, H, config.backend, background)
@@ -105,5 +107,6 @@ def train_coarse(
         loop.step(step, model, optimizer, terms, out, target, strategy)
     result.history = loop.history
     result.densify = strategy.history
+    result.iterations = loop.ran
     result.seconds = time.perf_counter() - start
     return model, result

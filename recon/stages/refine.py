@@ -28,7 +28,7 @@ from recon.priors.base import Guidance, NoGuidance
 from recon.rasterize import rasterize
 from recon.render import render_model
 from recon.stages.segment import Segmentation
-from recon.training import TrainingLoop, edit_gaussians, make_optimizer
+from recon.training import Plateau, TrainingLoop, edit_gaussians, make_optimizer
 from recon.views import Views
 
 UNKNOWN = -2  # pixels of objects not matched to any instance
@@ -75,6 +75,7 @@ class RefineResult:
     history: list[dict] = field(default_factory=list)
     outlier_removal: list[dict] = field(default_factory=list)
     seconds: float = 0.0
+    iterations: int = 0  # done: fewer than configured when the loss reached a plateau
 
 
 def train_refine(
@@ -126,7 +127,8 @@ def train_refine(
             instance = instance[keep_all.to(instance.device)]
         result.outlier_removal.append(record)
 
-    loop = TrainingLoop("refinement", "refine", views, cfg.iterations, cfg.background, generator, progress)
+    plateau = Plateau(cfg.plateau_window, cfg.plateau_tolerance, cfg.plateau_min_iterations)
+    loop = TrainingLoop("refinement", "refine", views, cfg.iterations, cfg.background, generator, progress, plateau)
     for step in loop:
         if step > 0 and step % cfg.dbscan_every == 0:
             remove_outliers(step)
@@ -170,7 +172,8 @@ def train_refine(
         loop.add_guidance(terms, guidance, cfg.guidance_weight, model, step_offset + step)
         loop.step(step, model, optimizer, terms, out, target)
     result.history = loop.history
+    result.iterations = loop.ran
     if cfg.iterations > 0:
-        remove_outliers(cfg.iterations)
+        remove_outliers(loop.ran)
     result.seconds = time.perf_counter() - start
     return model, instance, result
