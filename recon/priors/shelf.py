@@ -147,7 +147,16 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
     regions: dict[int, list[np.ndarray]] = {i: [] for i in ids}
 
     def edt(region: np.ndarray) -> np.ndarray:  # distance to the region's edge (the workspace's edge counts)
-        return ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1] * cell
+        # Computed on the region's box plus a one-cell ring (all outside): the nearest outside cell of any
+        # cell in the box is never beyond that ring, so this is the whole-plane transform, at a fraction of it.
+        out = np.zeros(region.shape)
+        rows, cols = np.flatnonzero(region.any(1)), np.flatnonzero(region.any(0))
+        if len(rows) == 0:
+            return out
+        padded = np.pad(region, 1)  # padded index = index + 1
+        r0, r1, c0, c1 = rows[0], rows[-1] + 3, cols[0], cols[-1] + 3
+        out[r0 : r1 - 2, c0 : c1 - 2] = ndimage.distance_transform_edt(padded[r0:r1, c0:c1])[1:-1, 1:-1] * cell
+        return out
 
     for z in zs:
         lab = plane_labels(views, xs, ys, float(z))
@@ -232,6 +241,14 @@ def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
     return float(values[order][np.searchsorted(c, 0.5 * c[-1])])
 
 
+@dataclass
+class _Target:
+    """What the losses read of a belief render: alpha and depth [V, H, W]."""
+
+    alpha: Tensor
+    depth: Tensor
+
+
 class ShelfPrior(Guidance):
     """The built-in prior (see the module docstring); `loss` for the scene, `instance_loss` per instance.
 
@@ -249,6 +266,7 @@ class ShelfPrior(Guidance):
         self.rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
         self.beliefs: dict[int, Belief] = {}
         self._belief_gaussians: dict = {}
+        self._bank: dict = {}  # camera_bank: cameras per solid and the belief renders made from them
         self.updated_at = -1
         self.floor_z = float(workspace.lower[2]) if cfg.floor_z is None else float(cfg.floor_z)
 
@@ -257,6 +275,7 @@ class ShelfPrior(Guidance):
         """Fit the beliefs (from the silhouettes: they do not depend on the model, so once)."""
         self.beliefs = silhouette_beliefs(self.views, self.workspace, self.floor_z, self.cfg)
         self._belief_gaussians: dict = {}
+        self._bank: dict = {}
         self.updated_at = step
 
     def summary(self) -> dict:
@@ -277,6 +296,40 @@ class ShelfPrior(Guidance):
         return rasterize(pts, quats, scale, opacity, color, cams.viewmats.to(device), cams.Ks.to(device), cams.width,
                          cams.height, backend=self.backend)  # fmt: skip
 
+    def _targets(self, beliefs: list[Belief], around: Belief, count: int, device) -> tuple[NovelCameras, _Target]:
+        """`count` cameras around `around` and the render of `beliefs` from them (the loss's target).
+
+        prior.camera_bank 0: fresh random cameras, the beliefs rendered each call. N > 0: the cameras are
+        drawn from N fixed random ones per solid, and each bank camera's belief render is made once and
+        kept (the beliefs never change), so a long stage renders each belief view once instead of per call.
+        """
+        bank = self.cfg.camera_bank
+        if bank <= 0:
+            cams = self.cameras_around(around, count)
+            out = self._belief_render(beliefs, cams, device)
+            return cams, _Target(out.alpha, out.depth)
+        key = (tuple(b.instance_id for b in beliefs), around.instance_id, str(device))
+        if key not in self._bank:
+            if (around.instance_id, "cams") not in self._bank:
+                self._bank[(around.instance_id, "cams")] = self.cameras_around(around, bank)
+            H, W = self.cfg.resolution, self.cfg.resolution
+            self._bank[key] = (torch.zeros(bank, H, W, device=device), torch.zeros(bank, H, W, device=device),
+                               torch.zeros(bank, dtype=torch.bool))  # fmt: skip
+        all_cams: NovelCameras = self._bank[(around.instance_id, "cams")]
+        alpha, depth, done = self._bank[key]
+        idx = torch.as_tensor(self.rng.choice(bank, size=min(count, bank), replace=False))
+        cams = NovelCameras(all_cams.viewmats[idx], all_cams.Ks[idx], all_cams.width, all_cams.height,
+                            all_cams.elevations[idx], all_cams.azimuths[idx])  # fmt: skip
+        todo = idx[~done[idx]]
+        if len(todo):
+            sub = NovelCameras(all_cams.viewmats[todo], all_cams.Ks[todo], all_cams.width, all_cams.height,
+                               all_cams.elevations[todo], all_cams.azimuths[todo])  # fmt: skip
+            out = self._belief_render(beliefs, sub, device)
+            alpha[todo.to(alpha.device)], depth[todo.to(depth.device)] = out.alpha, out.depth
+            done[todo] = True
+        dev_idx = idx.to(alpha.device)
+        return cams, _Target(alpha[dev_idx], depth[dev_idx])
+
     def cameras_around(self, belief: Belief, count: int) -> NovelCameras:
         """Cameras on a hemisphere around the believed solid, at a distance that fits it in view."""
         fov = self.cfg.fov_deg
@@ -284,7 +337,7 @@ class ShelfPrior(Guidance):
         return hemisphere_cameras(belief.centre, distance, count, self.cfg.resolution, fov, self.rng,
                                   tuple(self.cfg.elevation_range_deg))  # fmt: skip
 
-    def match_terms(self, render: RenderOutput, target: RenderOutput) -> Tensor:
+    def match_terms(self, render: RenderOutput, target: RenderOutput | _Target) -> Tensor:
         """Alpha MSE everywhere plus relative depth L1 where both are opaque."""
         alpha_t = target.alpha.detach()
         term = self.cfg.alpha_weight * torch.mean((render.alpha - alpha_t) ** 2)
@@ -332,11 +385,11 @@ class ShelfPrior(Guidance):
         if self.cfg.scene_view:
             targets.append(self.union)
         for belief in targets:
-            cams = self.cameras_around(belief, 1)
             dev = model.means.device
+            cams, target = self._targets(all_beliefs, belief, 1, dev)
             out = render(model, cams.viewmats.to(dev), cams.Ks.to(dev), cams.width, cams.height, self.backend,
                          features=False)  # fmt: skip
-            total = total + self.match_terms(out, self._belief_render(all_beliefs, cams, dev)) / len(targets)
+            total = total + self.match_terms(out, target) / len(targets)
         return total
 
     @property
@@ -363,9 +416,9 @@ class ShelfPrior(Guidance):
         belief = self.beliefs.get(instance_id)
         if belief is None:
             return None
-        cams = self.cameras_around(belief, self.cfg.views)
+        cams, target = self._targets([belief], belief, self.cfg.views, means.device)
         out = render_instance(cams.viewmats.to(means.device), cams.Ks.to(means.device), cams.width, cams.height)
-        return self.match_terms(out, self._belief_render([belief], cams, means.device))
+        return self.match_terms(out, target)
 
     def fallback_mesh(self, instance_id: int, model: GaussianModel, step: int) -> trimesh.Trimesh | None:
         """The believed solid of an instance the Gaussians lost (a mostly hidden object), fitted if no step did."""
