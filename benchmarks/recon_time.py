@@ -2,20 +2,30 @@
 
     python benchmarks/recon_time.py [--preset cgc_fast dreamgrasp_builtin_fast] [--seed 2] [--objects 4]
 
-Prints a table (seconds per stage, ms per coarse iteration, Gaussians, instance IoU at the input
-views) and writes runs/bench/recon_time.{md,json} plus the reconstruction under runs/bench/recon/.
+Prints a table (wall and process-CPU seconds per stage, ms per iteration, Gaussians, instance IoU at
+the input views) and writes runs/bench/recon_time_<preset>.{md,json} plus the reconstruction under
+runs/bench/recon_<preset>/.
+
+How loaded the machine was goes with every number: the load average before and after, and per stage
+the CPU seconds the process got (on 2 cores a stage that had both is near 2x its wall seconds). OpenMP
+waits passively unless OMP_WAIT_POLICY says otherwise: its default spin-wait made the same run 4x
+slower in wall time (568 s against 140 s) while another process kept the two cores busy.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import shutil
-import sys
-from pathlib import Path
+import os
 
-import gymnasium as gym
-import numpy as np
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch (OpenMP) is loaded
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -23,6 +33,12 @@ import dreamgrasp_env  # noqa: E402,F401
 from recon.metrics import iou as mask_iou  # noqa: E402
 from recon.pipeline import reconstruct  # noqa: E402
 from recon.render import render_instance_masks  # noqa: E402
+
+STAGES = [
+    ("init (beliefs, Gaussians)", "init"), ("coarse stage", "coarse"), ("segmentation", "segment"),
+    ("refinement stage", "refine"), ("instance TSDF export", "export_instances"),
+    ("scene TSDF export", "export_scene"), ("total", "total"),
+]  # fmt: skip
 
 
 def main() -> None:
@@ -40,8 +56,14 @@ def main() -> None:
         time_preset(preset, views, info["labels"], lower, upper, args.seed)
 
 
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def time_preset(preset: str, views: dict, labels: dict, lower, upper, seed: int) -> None:
+    load_before = load()
     result = reconstruct(views, labels, {"lower": lower, "upper": upper}, preset)
+    load_after = load()
     v = result.views
     W, H = v.size
     ids = render_instance_masks(result.instances, v.K, v.viewmats, W, H, result.backend).numpy()
@@ -49,20 +71,18 @@ def time_preset(preset: str, views: dict, labels: dict, lower, upper, seed: int)
         inst.id: [round(mask_iou(ids[j] == inst.id, v.masks[j].numpy() == inst.id), 3) for j in range(v.count)]
         for inst in result.instances
     }
-    t = result.timings
-    iters = result.config.coarse.iterations
-    rows = [
-        ("init (visual hull)", t["init"]), ("coarse stage", t["coarse"]), ("segmentation", t["segment"]),
-        ("refinement stage", t.get("refine", 0.0)),
-        ("instance TSDF export", t["export_instances"]), ("scene TSDF export", t["export_scene"]),
-        ("total", t["total"]),
-    ]  # fmt: skip
-    refine_iters = result.config.refine.iterations
-    lines = [f"preset {preset}: {iters} + {refine_iters} iterations at {W}x{H}, backend {result.backend}, "
-             f"priors {result.guidance} / {result.instance_guidance}, {len(result.model)} Gaussians at the end",
-             "", "| stage | s |", "|---|---|"]  # fmt: skip
-    lines += [f"| {name} | {sec:.2f} |" for name, sec in rows]
-    lines += ["", f"ms per coarse iteration: {1e3 * t['coarse'] / iters:.1f}"]
+    t, cpu = result.timings, result.cpu_timings
+    iters = result.coarse.iterations
+    refine_iters = 0 if result.refine is None else result.refine.iterations
+    cfg = result.config
+    lines = [f"preset {preset}: {iters} (of {cfg.coarse.iterations}) + {refine_iters} (of {cfg.refine.iterations}) "
+             f"iterations at {W}x{H}, init {cfg.model.init}, backend {result.backend}, priors {result.guidance} / "
+             f"{result.instance_guidance}, {len(result.model)} Gaussians at the end",
+             f"load average (1, 5, 15 min) before {load_before}, after {load_after}; "
+             f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, {os.cpu_count()} CPUs",
+             "", "| stage | wall s | CPU s |", "|---|---|---|"]  # fmt: skip
+    lines += [f"| {name} | {t.get(key, 0.0):.2f} | {cpu.get(key, 0.0):.2f} |" for name, key in STAGES]
+    lines += ["", f"ms per coarse iteration: {1e3 * t['coarse'] / max(iters, 1):.1f}"]
     if refine_iters:
         lines += [f"ms per refinement iteration: {1e3 * t['refine'] / refine_iters:.1f}"]
     lines += ["",
@@ -73,8 +93,10 @@ def time_preset(preset: str, views: dict, labels: dict, lower, upper, seed: int)
     print(table)
     out = Path("runs/bench")
     out.mkdir(parents=True, exist_ok=True)
+    preset = Path(preset).stem if preset.endswith((".yaml", ".yml")) else preset  # a preset file: its name
     (out / f"recon_time_{preset}.md").write_text(table + "\n")
-    record = {"timings_s": t, "ious": ious, "preset": preset, "seed": seed, "versions": result.versions,
+    record = {"timings_s": t, "cpu_timings_s": cpu, "load_before": load_before, "load_after": load_after,
+              "ious": ious, "preset": preset, "seed": seed, "versions": result.versions,
               "config": result.config.to_dict()}  # fmt: skip
     (out / f"recon_time_{preset}.json").write_text(json.dumps(record, indent=1))
     shutil.rmtree(out / f"recon_{preset}", ignore_errors=True)

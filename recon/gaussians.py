@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -13,6 +15,7 @@ from torch import Tensor, nn
 from recon.views import ReconInputError, Views, Workspace
 
 PARAM_NAMES = ("means", "log_scales", "quats", "opacity_logits", "color_logits", "features")
+INIT_METHODS = ("visual_hull", "random", "belief")
 SH_C0 = 0.28209479177387814  # degree-0 spherical-harmonic constant of the 3DGS PLY layout
 
 
@@ -130,7 +133,7 @@ def initial_points(
     lower = torch.tensor(workspace.lower, dtype=torch.float32)
     upper = torch.tensor(workspace.upper, dtype=torch.float32)
     if method not in ("visual_hull", "random"):
-        raise KeyError(f"unknown model.init {method!r}; choose visual_hull or random")
+        raise KeyError(f"unknown model.init {method!r}; choose {', '.join(INIT_METHODS)}")
     kept: list[Tensor] = []
     n_kept, tries = 0, 0
     while n_kept < count and tries < 200:
@@ -150,6 +153,11 @@ def initial_points(
         raise ReconInputError(
             "the masks' visual hull inside the workspace is (nearly) empty: do the cameras, masks and workspace agree?"
         )
+    return points, point_colours(points, views)
+
+
+def point_colours(points: Tensor, views: Views) -> Tensor:
+    """[P, 3] mean input-view colour at each point's projection (0.5 where no view sees it)."""
     pix, _, inside = project_points(points, views)
     W, H = views.size
     col = pix[..., 0].long().clamp(0, W - 1)
@@ -157,20 +165,76 @@ def initial_points(
     colours = torch.stack([views.rgb[v, row[v], col[v]] for v in range(views.count)])  # [V, P, 3]
     weight = inside.float()[..., None]
     colours = (colours * weight).sum(0) / weight.sum(0).clamp(min=1)
-    colours = torch.where(weight.sum(0) > 0, colours, torch.full_like(colours, 0.5))
-    return points, colours
+    return torch.where(weight.sum(0) > 0, colours, torch.full_like(colours, 0.5))
 
 
-def init_model(views: Views, workspace: Workspace, config, generator: torch.Generator) -> GaussianModel:
-    """A model of `config.num_gaussians` Gaussians (config: ModelConfig) placed by `config.init`."""
-    points, colours = initial_points(views, workspace, config.num_gaussians, config.init, generator)
+class Solid(Protocol):
+    """What `solid_points` reads of a believed solid (`recon.priors.shelf.Belief` is one)."""
+
+    points: np.ndarray  # [P, 3] surface samples
+
+    def distance_outside(self, points: np.ndarray) -> np.ndarray: ...
+
+
+def solid_points(
+    views: Views, workspace: Workspace, count: int, solids: Mapping[int, Solid], band: float,
+    generator: torch.Generator,
+) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
+    """Points on believed solids, topped up from the visual hull near them: (points, colours, owner [P]).
+
+    The surface samples of every solid come first (a random `count` of them when there are more);
+    the rest are visual-hull points outside every solid but within `band` metres of one (where the
+    solid is too small: a handle, a box's corners), each owned by the nearest solid. No point lands
+    in the hull's ghosts or inside a solid, where the visual-hull init spends most of its Gaussians.
+    owner indexes sorted(solids).
+    """
+    ids = sorted(solids)
+    surface = torch.cat([torch.as_tensor(solids[i].points, dtype=torch.float32) for i in ids])
+    owner = torch.cat([torch.full((len(solids[i].points),), k) for k, i in enumerate(ids)])
+    if len(surface) > count:
+        pick = torch.randperm(len(surface), generator=generator)[:count]
+        surface, owner = surface[pick], owner[pick]
+    room = count - len(surface)
+    if room > 0 and band > 0:
+        hull, _ = initial_points(views, workspace, max(8 * room, 20000), "visual_hull", generator)
+        dist = np.stack([solids[i].distance_outside(hull.numpy().astype(float)) for i in ids])  # [K, P]
+        near, nearest = dist.min(0), dist.argmin(0)
+        band_pts = np.flatnonzero((near > 0) & (near <= band))[:room]
+        surface = torch.cat([surface, hull[band_pts]])
+        owner = torch.cat([owner, torch.as_tensor(nearest[band_pts])])
+    return surface, point_colours(surface, views), owner
+
+
+def init_model(
+    views: Views, workspace: Workspace, config, generator: torch.Generator, solids: Mapping[int, Solid] | None = None
+) -> GaussianModel:
+    """A model of `config.num_gaussians` Gaussians (config: ModelConfig) placed by `config.init`.
+
+    init "belief" places them on `solids` (the built-in prior's believed solids, by mask id) and
+    starts each instance's features at its own direction of an orthonormal set, so the contrastive
+    loss starts from the answer it would reach; without solids it falls back to the visual hull.
+    """
+    if config.init not in INIT_METHODS:
+        raise KeyError(f"unknown model.init {config.init!r}; choose {', '.join(INIT_METHODS)}")
+    owner = None
+    if config.init == "belief" and solids:
+        points, colours, owner = solid_points(views, workspace, config.num_gaussians, solids, config.belief_band,
+                                              generator)  # fmt: skip
+    else:
+        method = "visual_hull" if config.init == "belief" else config.init
+        points, colours = initial_points(views, workspace, config.num_gaussians, method, generator)
     n = len(points)
-    dist, _ = cKDTree(points.numpy()).query(points.numpy(), k=4)
-    spacing = torch.from_numpy(dist[:, 1:].mean(1)).float().clamp(min=1e-4)
+    dist, _ = cKDTree(points.numpy()).query(points.numpy(), k=min(4, n))
+    spacing = torch.from_numpy(dist.reshape(n, -1)[:, 1:].mean(1)).float().clamp(min=1e-4)
     log_scales = torch.log(spacing * config.init_scale_factor)[:, None].repeat(1, 3)
     quats = torch.zeros(n, 4)
     quats[:, 3] = 1.0
     opacity_logits = torch.full((n,), float(np.log(config.init_opacity / (1 - config.init_opacity))))
     color_logits = torch.logit(colours.clamp(0.02, 0.98))
     features = torch.randn(n, config.feature_dim, generator=generator)
+    if owner is not None:
+        K, D = int(owner.max()) + 1, config.feature_dim
+        basis = torch.randn(max(K, D), D, generator=generator)
+        directions = torch.linalg.qr(basis.T).Q.T if K <= D else F.normalize(basis, dim=-1)  # [>=K, D] unit rows
+        features = directions[owner] + 0.05 * features
     return GaussianModel(points, log_scales, quats, opacity_logits, color_logits, features)

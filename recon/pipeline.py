@@ -17,6 +17,7 @@ from recon.config import ReconConfig, from_dict, load_preset
 from recon.figures import save_views_figure
 from recon.gaussians import GaussianModel, init_model
 from recon.guidance import make_guidance
+from recon.priors.shelf import ShelfPrior, silhouette_beliefs
 from recon.render import render_model
 from recon.stages.coarse import CoarseResult, train_coarse
 from recon.stages.refine import RefineResult, train_refine
@@ -60,6 +61,8 @@ class Reconstruction:
     instance_guidance: str = "none"
     refine: RefineResult | None = None
     priors: dict[str, Any] = field(default_factory=dict)  # what each prior ran with (beliefs, weights folder)
+    # Process CPU seconds per stage (both cores busy: up to twice the wall seconds; far less: the CPU was shared).
+    cpu_timings: dict[str, float] = field(default_factory=dict)
 
     def instance(self, instance_id: int) -> ReconInstance:
         for inst in self.instances:
@@ -77,6 +80,7 @@ class Reconstruction:
             "instance_guidance": self.instance_guidance,
             "priors": self.priors,
             "timings_s": self.timings,
+            "cpu_timings_s": self.cpu_timings,
             "versions": self.versions,
             "workspace": self.workspace.as_dict(),
             "gaussians": len(self.model),
@@ -121,6 +125,24 @@ class Reconstruction:
         return out
 
 
+class StageClock:
+    """Wall and process-CPU seconds per stage: `lap(name)` closes the stage that ran since the last lap."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+        self._start = self._last = (time.perf_counter(), time.process_time())
+
+    def lap(self, name: str) -> None:
+        now = (time.perf_counter(), time.process_time())
+        self.wall[name], self.cpu[name] = now[0] - self._last[0], now[1] - self._last[1]
+        self._last = now
+
+    def finish(self) -> None:
+        self.wall["total"] = time.perf_counter() - self._start[0]
+        self.cpu["total"] = time.process_time() - self._start[1]
+
+
 def _versions() -> dict[str, str]:
     import importlib.metadata as md
 
@@ -163,6 +185,26 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def believed_solids(guidance, views: Views, workspace: Workspace, config: ReconConfig) -> dict:
+    """The built-in prior's believed solids (by mask id) for init "belief": the scene prior's own when it is
+    the built-in one (fitted here once, and used by its losses too), else fitted from the silhouettes."""
+    if isinstance(guidance, ShelfPrior):
+        guidance.prepare(None, 0)
+        return guidance.beliefs
+    floor_z = float(workspace.lower[2]) if config.prior.floor_z is None else float(config.prior.floor_z)
+    return silhouette_beliefs(views.to("cpu"), workspace, floor_z, config.prior)
+
+
+def gaussian_box(gaussians: GaussianModel, ws: Workspace, quantile: float) -> tuple[np.ndarray, np.ndarray]:
+    """The box of the Gaussians' centres (between the quantile and 1 - quantile), grown by 3 median Gaussian
+    radii and clipped to the workspace."""
+    pts = gaussians.means.detach().numpy()
+    margin = 3 * float(gaussians.scales.detach().max(dim=1).values.median())
+    lower = np.maximum(np.quantile(pts, quantile, axis=0) - margin, ws.lower)
+    upper = np.minimum(np.quantile(pts, 1 - quantile, axis=0) + margin, ws.upper)
+    return lower, upper
+
+
 @torch.no_grad()
 def gaussians_to_mesh(
     gaussians: GaussianModel, lower: np.ndarray, upper: np.ndarray, cfg, backend: str, voxel_size: float
@@ -187,8 +229,7 @@ def reconstruct(
     views: dict or Views with rgb [V,H,W,3] (uint8 or float), masks [V,H,W] (0 = background),
     K [V,3,3], cam2world [V,4,4]; labels: mask id -> text; workspace: (lower, upper) box or dict.
     """
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
+    clock = StageClock()
     config = resolve_config(config)
     views_in, labels = make_views(views, labels)
     ws = Workspace.from_any(workspace)
@@ -207,56 +248,53 @@ def reconstruct(
         inst_name = instance_guidance.name if instance_guidance is not None else "-"
         stages = f"coarse {config.coarse.iterations} + refine {config.refine.iterations} iterations"
         print(f"recon {config.name}: scene prior {guidance.name}, instance prior {inst_name}, {stages}", flush=True)
-    model = init_model(fitted.to("cpu"), ws, config.model, generator).to(device)
-    timings["init"] = time.perf_counter() - t0
-    t = time.perf_counter()
+    solids = None
+    if config.model.init == "belief":
+        solids = believed_solids(guidance, fitted, ws, config)
+    model = init_model(fitted.to("cpu"), ws, config.model, generator, solids).to(device)
+    clock.lap("init")
     model, coarse = train_coarse(model, fitted, ws, config, guidance, generator, progress)
-    timings["coarse"] = time.perf_counter() - t
-    t = time.perf_counter()
+    clock.lap("coarse")
     seg = segment(model, fitted, labels, config.segmentation, config.backend)
-    timings["segment"] = time.perf_counter() - t
+    clock.lap("segment")
     refined = None
     assignment = seg.assignment
     if config.refine.iterations > 0:
-        t = time.perf_counter()
         model, assignment, refined = train_refine(model, seg, fitted, config, guidance, instance_guidance, generator,
-                                                  progress, step_offset=config.coarse.iterations)  # fmt: skip
+                                                  progress, step_offset=coarse.iterations)  # fmt: skip
         seg.assignment = assignment
-        timings["refine"] = time.perf_counter() - t
+        clock.lap("refine")
     priors = {}
     for role, prior in (("scene", guidance), ("instance", instance_guidance)):
         summary = None if prior is None else prior.summary()
         if summary is not None:
             priors[role] = summary
-    t = time.perf_counter()
     instances = []
     model_cpu = model.to("cpu")
     for k, inst_id in enumerate(seg.instance_ids):
         members = model_cpu.subset(assignment.cpu() == k)
         mesh = hull = None
         if len(members) > 0:
-            pts = members.means.detach().numpy()
-            margin = 3 * float(members.scales.detach().max(dim=1).values.median())
-            lower = np.maximum(np.quantile(pts, 0.005, axis=0) - margin, ws.lower)
-            upper = np.minimum(np.quantile(pts, 0.995, axis=0) + margin, ws.upper)
+            lower, upper = gaussian_box(members, ws, 0.005)
             mesh = gaussians_to_mesh(members, lower, upper, config.export, config.backend, config.export.voxel_size)
             hull = mesh.convex_hull if len(mesh.faces) else None
         lost = mesh is None or len(mesh.faces) == 0
-        fallback = guidance.fallback_mesh(inst_id, model_cpu, config.coarse.iterations) if lost else None
+        fallback = guidance.fallback_mesh(inst_id, model_cpu, coarse.iterations) if lost else None
         from_prior = fallback is not None
         if from_prior:  # the Gaussians lost it (a mostly hidden object): the prior's solid stands in
             mesh = fallback
             hull = mesh.convex_hull
         instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull, from_prior))
-    timings["export_instances"] = time.perf_counter() - t
-    t = time.perf_counter()
+    clock.lap("export_instances")
     visible = model_cpu.subset(model_cpu.opacities.detach() > config.segmentation.min_opacity)
-    scene = gaussians_to_mesh(visible, ws.lower, ws.upper, config.export, config.backend,
-                              config.export.scene_voxel_size) if len(visible) else None  # fmt: skip
-    timings["export_scene"] = time.perf_counter() - t
-    timings["total"] = time.perf_counter() - t0
+    scene = None
+    if len(visible):  # fused over the box of the visible Gaussians, not the whole (mostly empty) workspace
+        lower, upper = gaussian_box(visible, ws, 0.0)
+        scene = gaussians_to_mesh(visible, lower, upper, config.export, config.backend, config.export.scene_voxel_size)
+    clock.lap("export_scene")
+    clock.finish()
     return Reconstruction(
-        instances, scene, model_cpu, seg, fitted.to("cpu"), ws, config, timings, coarse.backend, str(device),
+        instances, scene, model_cpu, seg, fitted.to("cpu"), ws, config, clock.wall, coarse.backend, str(device),
         guidance.name, coarse, _versions(), "none" if instance_guidance is None else instance_guidance.name, refined,
-        priors,
+        priors, clock.cpu,
     )  # fmt: skip
