@@ -23,7 +23,7 @@ from dreamgrasp_env.sim.bullet import BulletSim
 from dreamgrasp_env.sim.shelf import Shelf, ShelfGeometry
 from dreamgrasp_env.utils.transforms import matrix_to_pose
 
-TIMING = {"planning_s", "mean_plan_s", "execution_s"}
+TIMING = {"planning_s", "mean_plan_s", "execution_s", "decision_s"}  # wall-clock; sim_s is simulated time
 
 
 def _random_pose(rng: np.random.Generator, centre: np.ndarray, spread: float) -> np.ndarray:
