@@ -195,3 +195,43 @@ def test_a_file_broken_after_it_was_checked_is_checked_again(tmp_path, monkeypat
     _cut(path)
     os.utime(path, ns=(1, 1))  # a new stamp even on a coarse clock
     assert collision.visual_obj_file(mesh) == path and path.read_bytes() == good
+
+
+def test_vertex_list_visual_shapes_go_through_a_file_and_render_the_same():
+    """`Client.createVisualShape(vertices=...)` (PyBullet keeps the memory of those calls for good)
+    loads the mesh from a short-lived OBJ: the same pixels with normals, the same depth and ids
+    without, and no file left behind."""
+    import pybullet
+
+    from dreamgrasp_env.sim import bullet
+    from dreamgrasp_env.sim.camera import CameraConfig, render
+
+    mesh = ObjectLibrary().mesh(NAMES[0])
+    cam = CameraConfig("a", 48, 48, eye=(0.3, 0.1, 0.2))
+    for normals in (True, False):
+        kw = {
+            "vertices": mesh.vertices.tolist(),
+            "indices": mesh.faces.reshape(-1).tolist(),
+            "rgbaColor": (0.8, 0.3, 0.2, 1),
+        }
+        if normals:
+            kw["normals"] = mesh.vertex_normals.tolist()
+        images = []
+        for direct in (True, False):
+            sim = bullet.BulletSim()
+            c = sim.client
+            assert isinstance(c, bullet.Client)
+            if direct:  # PyBullet's own vertex-list path
+                vis = pybullet.createVisualShape(pybullet.GEOM_MESH, physicsClientId=c._client, **kw)
+            else:
+                vis = c.createVisualShape(c.GEOM_MESH, **kw)
+            c.createMultiBody(0.0, -1, vis)
+            images.append(render(c, cam))
+            sim.close()
+        a, b = images
+        assert (a.body_ids >= 0).sum() > 50
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.body_ids, b.body_ids)
+        if normals:
+            np.testing.assert_array_equal(a.rgb, b.rgb)
+    assert not os.listdir(bullet._mesh_dir())

@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import ctypes.util
+import hashlib
 import os
+import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
+import numpy as np
 import pybullet
 import pybullet_data
 from pybullet_utils.bullet_client import BulletClient
@@ -132,8 +137,61 @@ def _c_fflush() -> None:
         pass
 
 
+_MESH_DIR: str | None = None
+_MESH_DIR_LOCK = threading.Lock()
+
+
+def _mesh_dir() -> str:
+    """A private folder for the short-lived OBJ files of `Client.createVisualShape` (removed at exit)."""
+    global _MESH_DIR
+    with _MESH_DIR_LOCK:
+        if _MESH_DIR is None or not os.path.isdir(_MESH_DIR):
+            _MESH_DIR = tempfile.mkdtemp(prefix="dreamgrasp-meshes-")
+            atexit.register(shutil.rmtree, _MESH_DIR, True)
+        return _MESH_DIR
+
+
+class Client(BulletClient):
+    """A `BulletClient` whose mesh visual shapes given as vertex lists are loaded from an OBJ file.
+
+    PyBullet keeps the memory of every `createVisualShape(GEOM_MESH, vertices=...)` for the life of
+    the process, even past `resetSimulation` and `disconnect` (about 0.2 MB per call for a
+    640-vertex mesh), so a process that builds worlds or renders meshes over and over grows
+    without bound; the same mesh loaded from a file does not. The file is written just before the
+    call (vertices and normals exactly, by repr) and removed after it: PyBullet reads it at once.
+    Calls with texture coordinates, a file name already, or another shape type pass straight on.
+    """
+
+    def createVisualShape(self, shapeType, *args, **kw):  # noqa: N802 - PyBullet's name
+        if args or shapeType != pybullet.GEOM_MESH or "vertices" not in kw or "fileName" in kw or "uvs" in kw:
+            return pybullet.createVisualShape(shapeType, *args, physicsClientId=self._client, **kw)
+        vertices = np.asarray(kw.pop("vertices"), dtype=np.float64).reshape(-1, 3)
+        indices = np.asarray(kw.pop("indices"), dtype=np.int64).reshape(-1, 3) if "indices" in kw else None
+        normals = kw.pop("normals", None)
+        normals = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        if indices is None:  # PyBullet's reading of vertices alone: consecutive triples
+            indices = np.arange(len(vertices) - len(vertices) % 3).reshape(-1, 3)
+        lines = ["o mesh"]
+        lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in vertices.tolist()]
+        if normals is not None and len(normals) == len(vertices):
+            lines += [f"vn {x!r} {y!r} {z!r}" for x, y, z in normals.tolist()]
+            lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in (indices + 1).tolist()]
+        else:
+            lines += [f"f {a} {b} {c}" for a, b, c in (indices + 1).tolist()]
+        text = "\n".join(lines) + "\n"
+        # Named by content (and writer), so a name never stands for two different meshes.
+        digest = hashlib.sha256(text.encode()).hexdigest()[:24]
+        path = os.path.join(_mesh_dir(), f"{digest}-{os.getpid()}-{threading.get_ident()}.obj")
+        with open(path, "w") as f:
+            f.write(text)
+        try:
+            return pybullet.createVisualShape(shapeType, *args, fileName=path, physicsClientId=self._client, **kw)
+        finally:
+            os.unlink(path)
+
+
 def connect(gui: bool) -> tuple[Any, bool]:
-    """A new `BulletClient` (GUI when asked for and a display is set, else DIRECT) and whether it is a GUI.
+    """A new `Client` (GUI when asked for and a display is set, else DIRECT) and whether it is a GUI.
 
     Raises `GuiUnavailable` instead of letting PyBullet end the process when DISPLAY names no
     reachable X server, and a RuntimeError when PyBullet refuses the connection.
@@ -148,7 +206,7 @@ def connect(gui: bool) -> tuple[Any, bool]:
         )
     mode = pybullet.GUI if use_gui else pybullet.DIRECT
     with quiet_c_stdout():
-        client = BulletClient(connection_mode=mode)
+        client = Client(connection_mode=mode)
     if getattr(client, "_client", -1) < 0:
         what = "a GUI (only one per process)" if use_gui else "a DIRECT"
         raise RuntimeError(f"PyBullet refused {what} connection")
