@@ -118,7 +118,7 @@ class CollisionWorld:
         if body.attached is None and width in self._open:
             return self._open[width]
         if width not in self._hand:
-            self._hand[width] = [_convex(p) for p in gripper_pieces(width)]
+            self._hand[width] = _hand_convexes(width)
         m = _Manager()
         objs = [m.add("gripper", g) for g in self._hand[width]]
         if body.attached is not None:
@@ -172,6 +172,13 @@ class CollisionWorld:
                     if name is not None and name not in self.shelf_parts and name not in ignore:
                         hit.add(name)
         return hit
+
+
+@functools.lru_cache(maxsize=32)
+def _hand_convexes(width: float) -> list[fcl.Convex]:
+    """The hand's fcl convexes at one (rounded) opening, shared by every world: fcl objects only read
+    their geometry, and rebuilding the hulls for each decision's world cost a tenth of the planning time."""
+    return [_convex(p) for p in gripper_pieces(width)]
 
 
 @functools.lru_cache(maxsize=1)

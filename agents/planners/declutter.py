@@ -23,6 +23,7 @@ from agents.planners.common import (
     carry_clear,
     check,
     lost_note,
+    obstacle_name,
     perceive_checked,
     world_of,
 )
@@ -42,17 +43,20 @@ def plan_declutter(
     # IK and the carry past the shelf depend on the shelf only, so they carry over between picks:
     # id(grasp) -> (joint paths, wrist link poses along them), or None where infeasible.
     plans: dict[int, tuple[list, list] | None] = {}
+    # What each grasp's approach and retreat touch, checked once in the full scene: a pick only takes
+    # an obstacle away, so later a grasp is free when everything it touched has been picked.
+    touched: dict[int, set[str]] = {}
     sequence, decisions = [], []
     remaining = scene
+    gone: set[str] = set()
     while remaining.instances:
         t = time.perf_counter()
         world = world_of(remaining, shelf)
-        free = [
-            g
-            for i in remaining.instances
-            for g in cands.get(i, [])
-            if check(world, remaining, g, attach_hull=cfg.check_target_vs_obstacles).cost == 0
-        ]
+        for i in remaining.instances:
+            for g in cands.get(i, []):
+                if id(g) not in touched:
+                    touched[id(g)] = check(world, remaining, g, attach_hull=cfg.check_target_vs_obstacles).hits
+        free = [g for i in remaining.instances for g in cands.get(i, []) if touched[id(g)] <= gone]
         order = rng.permutation(len(free))
         chosen, checked, before = None, 0, motion.ik_checks
         for k in order:
@@ -89,6 +93,7 @@ def plan_declutter(
             left = ", ".join(f"{i} ({remaining.instances[i].label})" for i in sorted(remaining.instances))
             return sequence, decisions, f"no executable grasp for {left}"
         sequence.append(chosen)
+        gone.add(obstacle_name(chosen.instance_id))
         remaining = remaining.without(chosen.instance_id)
     return sequence, decisions, ""
 
