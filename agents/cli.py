@@ -167,7 +167,7 @@ def cmd_demo(args) -> int:
     for env_id in dreamgrasp_env.ENV_IDS:
         out = args.out / env_id.split("/")[1]
         seed = args.retrieval_seed if "Retrieval" in env_id else args.seed
-        row = run_episode(EpisodeSpec(env_id, args.agent, args.objects, seed), out, args.image_size)
+        row = run_episode(EpisodeSpec(env_id, args.agent, args.objects, seed), out, args.image_size, progress=True)
         print(
             f"{env_id}: success={row['success']} steps={row['steps']} reason={row['reason'] or '-'} "
             f"planning {row['planning_s']:.1f} s, execution {row['execution_s']:.1f} s"
@@ -181,7 +181,7 @@ def cmd_rollout(args) -> int:
 
     _check_env(args, args.env)
     _check_agent(args, args.agent)
-    row = run_episode(EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split), args.out)
+    row = run_episode(EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split), args.out, progress=True)
     print(json.dumps(row, indent=2))
     print(f"pictures and episode.json in {args.out.resolve()}", file=sys.stderr)
     return 0 if row["success"] or not row["reason"].startswith("error") else 1

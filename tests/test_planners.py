@@ -222,3 +222,17 @@ def test_a_grasp_that_closes_on_air_is_reported_and_replanned_not_counted_as_rem
     finally:
         agent.close()
         env.close()
+
+
+def test_rollout_says_what_it_is_doing_with_elapsed_time(caplog) -> None:
+    """With progress on, an episode logs perceiving/planning, then each step's execution and outcome."""
+    import logging
+
+    from agents.evaluation.episode import EpisodeSpec, run_episode
+
+    with caplog.at_level(logging.INFO, logger="agents.episode"):
+        row = run_episode(EpisodeSpec("DreamGrasp/ShelfDeclutter-v0", "oracle", 2, 0), None, 32, progress=True)
+    lines = [r.getMessage() for r in caplog.records if r.name == "agents.episode"]
+    assert lines[0].endswith("perceiving (oracle) and planning") and "[0 s]" in lines[0]
+    assert sum("executing the pick of object" in m for m in lines) == row["steps"] >= 1
+    assert any(m.startswith("ShelfDeclutter-v0 seed 0 [") and "removed [" in m for m in lines)

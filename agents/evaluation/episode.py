@@ -49,6 +49,21 @@ class Failure(StrEnum):
     UNKNOWN = "unknown"
 
 
+def _progress_logger(spec: EpisodeSpec, on: bool):
+    """A function that logs a line with the episode's elapsed seconds (INFO when on, else DEBUG)."""
+    import logging
+
+    log = logging.getLogger("agents.episode")
+    level = logging.INFO if on else logging.DEBUG
+    t0 = time.perf_counter()
+    name = f"{spec.env_id.split('/')[-1]} seed {spec.seed}"
+
+    def say(message: str) -> None:
+        log.log(level, "%s [%.0f s] %s", name, time.perf_counter() - t0, message)
+
+    return say
+
+
 class EpisodeTimeout(Exception):
     """Raised inside an episode that ran past its time limit (the backends set the alarm)."""
 
@@ -73,8 +88,10 @@ def failed_row(spec: EpisodeSpec, failure: Failure, reason: str) -> dict:
     return empty_row(spec) | {"failure": failure.value, "reason": reason}
 
 
-def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 256) -> dict:
-    """Run one episode; with `out`, save per-step pictures and a JSON log there."""
+def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 256, progress: bool = False) -> dict:
+    """Run one episode; with `out`, save per-step pictures and a JSON log there. With `progress`, say
+    what it is doing (perceiving and planning, executing step k) with the elapsed seconds, at INFO on
+    the `agents.episode` logger (rollout and demo turn it on; eval has its own bar)."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401
@@ -98,20 +115,29 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
             save_step(out, 0, obs, env.render(), None)
         agent = make_agent(spec.agent, env, spec.seed)
         log["perception"] = agent.perception.name
+        if progress and hasattr(agent.perception, "progress"):
+            agent.perception.progress = True  # the reconstruction's own stage bars
+        say = _progress_logger(spec, progress)
         log["planner_config"] = dataclasses.asdict(agent.config)
         done = False
         t = time.perf_counter()
         try:
+            say(f"perceiving ({agent.perception.name}) and planning")
             agent.reset(obs, info)
             row["planning_s"] += time.perf_counter() - t
             while not done:
                 t = time.perf_counter()
                 action = agent.act(obs, info)  # info: reset's, updated by the last step's (its outcome)
                 row["planning_s"] += time.perf_counter() - t
+                k = row["steps"]  # decisions are numbered by step (declutter plans them all at reset)
+                chosen = agent.decisions[k].instance_id if k < len(agent.decisions) else None
+                say(f"step {k + 1}: executing the pick of object {chosen if chosen is not None else '?'}")
                 t = time.perf_counter()
                 obs, reward, terminated, truncated, step_info = env.step(action)
                 info = {**info, **step_info}
                 row["execution_s"] += time.perf_counter() - t
+                outcome = step_info["detail"] or step_info["reason"] or "ok"
+                say(f"step {row['steps'] + 1}: {outcome}; removed {step_info['removed']}")
                 row["sim_s"] += step_info["sim_time"]
                 row["steps"] += 1
                 row["collisions"] += int(step_info["collision"])
