@@ -90,11 +90,16 @@ def held_hull(scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray
     return Held(grasp.instance_id, frame, local, np.asarray(hull.faces), grasp.width)
 
 
-def carry_clear(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> bool:
-    """True when the gripper holding the object's hull misses the shelf and the other objects along the
-    carry home (retreat's end -> home, where the arm hangs over the bin)."""
+def carry_hits(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> set[str]:
+    """What the gripper holding the object's hull touches along the carry home (retreat's end -> home,
+    where the arm hangs over the bin)."""
     held = held_hull(scene, grasp, motion, paths)
-    return not world.hits(held.body(), motion.carry_poses(paths), ignore={obstacle_name(grasp.instance_id)})
+    return world.hits(held.body(), motion.carry_poses(paths), ignore={obstacle_name(grasp.instance_id)})
+
+
+def carry_clear(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> bool:
+    """True when the carry home misses the shelf and the other objects (`carry_hits`)."""
+    return not carry_hits(world, scene, grasp, motion, paths)
 
 
 @dataclass

@@ -30,6 +30,7 @@ from agents.planners.common import (
     arm_clear,
     candidate_grasps,
     carry_clear,
+    carry_hits,
     check,
     lost_note,
     obstacle_name,
@@ -131,6 +132,7 @@ class RetrievalAgent(Agent):
         )[self.target]
         self.target_set: list[Grasp] = []
         self.target_arm: list[list] = []  # wrist link poses along each target trajectory
+        self.target_paths: list[list] = []  # its joint paths (the carry out starts where they end)
         budget = self.motion.ik_checks + 80
         for g in cands:  # best first; IK depends on the shelf only, so the set holds while the target stays
             if len(self.target_set) >= self.config.target_trajectories or self.motion.ik_checks > budget:
@@ -139,6 +141,7 @@ class RetrievalAgent(Agent):
             if paths is not None:
                 self.target_set.append(g)
                 self.target_arm.append(self.motion.arm_link_poses(paths))
+                self.target_paths.append(paths)
         if not self.target_set:
             raise NoPlan("no IK-feasible grasp trajectory for the target even in an empty shelf")
         others = scene.without(self.target)
@@ -172,7 +175,8 @@ class RetrievalAgent(Agent):
     # ------------------------------------------------------------------ model
     def graspability(self, scene: SceneEstimate) -> tuple[int, Grasp]:
         """max_P -C(P) over the target set, and the trajectory achieving it. C(P) counts what the
-        gripper (carrying the target's hull) and the wrist links touch along P."""
+        gripper (carrying the target's hull on the retreat and the carry out) and the wrist links touch
+        along P."""
         world = world_of(scene, self.shelf)
         attach = self.config.planner.check_target_vs_obstacles
         best = (10**6, 0)
@@ -180,6 +184,8 @@ class RetrievalAgent(Agent):
             hits = check(world, scene, g, attach_hull=attach).hits
             if len(hits) < best[0]:
                 hits = hits | world.arm_hits(self.target_arm[k], ignore={obstacle_name(self.target)})
+            if attach and len(hits) < best[0]:
+                hits = hits | carry_hits(world, scene, g, self.motion, self.target_paths[k])
             cost = len(hits)
             if cost < best[0]:
                 best = (cost, k)
@@ -299,7 +305,9 @@ class RetrievalAgent(Agent):
         return sum(
             1
             for k, g in enumerate(self.target_set)
-            if check(world, scene, g, attach_hull=attach).cost == 0 and not world.arm_hits(self.target_arm[k], ignore)
+            if check(world, scene, g, attach_hull=attach).cost == 0
+            and not world.arm_hits(self.target_arm[k], ignore)
+            and not (attach and carry_hits(world, scene, g, self.motion, self.target_paths[k]))
         )
 
     # ------------------------------------------------------------------ decide
