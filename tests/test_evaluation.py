@@ -204,3 +204,23 @@ def test_episode_spec_rows_name_the_failure_kind() -> None:
 
     row = failed_row(EpisodeSpec(DECLUTTER, "oracle", 2, 5), Failure.ERROR, "error: the worker died 3 times")
     assert set(row) == set(ROW_FIELDS) and row["failure"] == "error" and row["success"] is False
+
+
+def test_process_backend_recycles_workers_without_hanging(monkeypatch) -> None:
+    """Workers are retired every TASKS_PER_WORKER episodes. With ProcessPoolExecutor's own
+    max_tasks_per_child that hangs on Python 3.11-3.13 once the workers retire with work still queued
+    (CPython gh-115634: a declutter-2 protocol run stopped after 2 workers x 8 episodes); one pool per
+    batch does not. One worker retiring after every 2 episodes, five episodes (the CPython reproducer's
+    case, 1 < max_tasks_per_child < episodes / workers): all rows arrive in time."""
+    import threading
+
+    from agents.evaluation import backends
+
+    monkeypatch.setattr(backends, "TASKS_PER_WORKER", 2)
+    specs = [EpisodeSpec(DECLUTTER, "oracle", 1, s) for s in range(5)]
+    rows: list[dict] = []
+    worker = threading.Thread(target=backends.run_specs, args=(specs, "process", 1, 32, rows.append), daemon=True)
+    worker.start()
+    worker.join(timeout=300)
+    assert not worker.is_alive(), f"the process backend hung after {len(rows)} of 5 episodes"
+    assert sorted(r["seed"] for r in rows) == [0, 1, 2, 3, 4]

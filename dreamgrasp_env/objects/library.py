@@ -49,6 +49,7 @@ EXCLUDED: dict[str, str] = {
     "random/004": "7 of 8 placements: no executable grasp at seed 1",
     "random/009": "7 of 8 placements: no executable grasp at seed 1",
     "toy_cube": "7 of 8 placements: no executable grasp at seed 1",
+    "random/005": "5 of 6 placements (benchmark seeds 0-3, test seeds 101-102): no executable grasp at seed 101",
 }
 
 
