@@ -17,6 +17,8 @@ from dreamgrasp_env.sim.shelf import ShelfGeometry
 from dreamgrasp_env.sim.trajectory import JointTrajectory, plan_joint_motion, plan_through_waypoints
 from dreamgrasp_env.utils.transforms import pose_to_matrix
 
+JOINT_STEP = 0.03  # rad: at most this much joint motion between two checked poses of a joint move (~2 cm at the hand)
+
 
 class AgentMotion:
     """IK feasibility and trajectories on the agent's private kinematic model."""
@@ -43,27 +45,30 @@ class AgentMotion:
         """World pose (4x4) of the grasp frame at arm configuration q (FK)."""
         return pose_to_matrix(*self.kin.fk(q))
 
-    def joint_move_poses(self, q0: np.ndarray, q1: np.ndarray, samples: int = 12) -> list[np.ndarray]:
-        """Grasp-frame poses along the joint-space move q0 -> q1 (the env's ruckig moves are synchronised
-        point-to-point moves: straight lines in joint space), excluding q0."""
+    def joint_move_poses(self, q0: np.ndarray, q1: np.ndarray, step: float = JOINT_STEP) -> list[np.ndarray]:
+        """Grasp-frame poses along the joint-space move q0 -> q1 (the env's rest-to-rest ruckig moves are
+        phase-synchronised: straight lines in joint space), no joint moving more than `step` rad between
+        two, excluding q0. Twelve samples per move, as before, let a carried cup swing 10 cm between
+        checks and clip the shelf's base (declutter-6 seed 1000)."""
+        samples = max(int(np.ceil(np.max(np.abs(q1 - q0)) / step)), 1)
         return [self.frame(q0 + (q1 - q0) * i / samples) for i in range(1, samples + 1)]
 
     def path_poses(self, paths: list[np.ndarray]) -> list[np.ndarray]:
         """Grasp-frame poses at every configuration of the given joint paths."""
         return [self.frame(q) for path in paths for q in path]
 
-    def carry_poses(self, paths: list[np.ndarray], samples: int = 12) -> list[np.ndarray]:
+    def carry_poses(self, paths: list[np.ndarray]) -> list[np.ndarray]:
         """Grasp-frame poses (4x4) along the joint move from the retreat's end back home, via FK.
 
         The env carries the object home this way (home hangs it over the bin); checking these poses
         with the object's hull attached catches a tall object swung into the shelf's top.
         """
-        return self.joint_move_poses(paths[-1][-1], HOME_Q, samples)
+        return self.joint_move_poses(paths[-1][-1], HOME_Q)
 
-    def place_carry_poses(self, place_paths: list[np.ndarray], samples: int = 12) -> list[np.ndarray]:
+    def place_carry_poses(self, place_paths: list[np.ndarray]) -> list[np.ndarray]:
         """Grasp-frame poses from home to the place's start, then in and down onto the spot (the env's carry
         after the pick's carry home)."""
-        return self.joint_move_poses(HOME_Q, place_paths[0][0], samples) + self.path_poses(place_paths[:2])
+        return self.joint_move_poses(HOME_Q, place_paths[0][0]) + self.path_poses(place_paths[:2])
 
     def arm_link_poses(self, paths: list[np.ndarray], stride: int = 2) -> list[list[np.ndarray]]:
         """World poses (4x4) of the wrist links (`ARM_LINKS`) at every `stride`-th configuration of the paths."""
