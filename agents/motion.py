@@ -27,19 +27,26 @@ class AgentMotion:
         self.kin = PandaKinematics()
         self.kin.add_box_obstacles(shelf.boxes)
         self.planner = MotionPlanner(self.kin, shelf)
-        self.ik_checks = 0
+        self.ik_checks = 0  # motion plans computed (remembered ones not counted)
+        # The plans depend on the pose and the published shelf only (seeded IK), so each pose is planned
+        # once per episode: the MPC asks again for the same obstacle grasps and places every decision.
+        self._plans: dict[tuple, list[np.ndarray] | None] = {}
+
+    def _plan(self, kind: str, pose: np.ndarray) -> list[np.ndarray] | None:
+        key = (kind, *np.round(np.asarray(pose, dtype=float)[:3], 7).ravel())
+        if key not in self._plans:
+            self.ik_checks += 1
+            plan = (self.planner.plan_grasp if kind == "grasp" else self.planner.plan_place)(pose, clear=True)
+            self._plans[key] = None if plan is None else plan.paths
+        return self._plans[key]
 
     def grasp_paths(self, pose: np.ndarray) -> list[np.ndarray] | None:
         """Joint paths (approach, lift, retreat) for a grasp pose (4x4) with the arm clear of the shelf, or None."""
-        self.ik_checks += 1
-        plan = self.planner.plan_grasp(pose, clear=True)
-        return None if plan is None else plan.paths
+        return self._plan("grasp", pose)
 
     def place_paths(self, pose: np.ndarray) -> list[np.ndarray] | None:
         """Joint paths (in, down, back out) for a place pose (4x4) with the arm clear of the shelf, or None."""
-        self.ik_checks += 1
-        plan = self.planner.plan_place(pose, clear=True)
-        return None if plan is None else plan.paths
+        return self._plan("place", pose)
 
     def frame(self, q: np.ndarray) -> np.ndarray:
         """World pose (4x4) of the grasp frame at arm configuration q (FK)."""
