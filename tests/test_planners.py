@@ -236,3 +236,27 @@ def test_rollout_says_what_it_is_doing_with_elapsed_time(caplog) -> None:
     assert lines[0].endswith("perceiving (oracle) and planning") and "[0 s]" in lines[0]
     assert sum("executing the pick of object" in m for m in lines) == row["steps"] >= 1
     assert any(m.startswith("ShelfDeclutter-v0 seed 0 [") and "removed [" in m for m in lines)
+
+
+def test_observed_masks_contradict_a_prediction_only_where_an_instance_moved() -> None:
+    """The true scene agrees with its own masks in both views; moving one instance's hull 6 cm sideways
+    puts its observed pixels outside the predicted silhouette, and only that instance is named."""
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+    from agents.perception import OraclePerception
+    from agents.perception.consistency import contradicted
+
+    env = gym.make("DreamGrasp/TargetRetrieval-v0", num_objects=4, image_size=64, object_split="test")
+    try:
+        obs, info = env.reset(seed=1000)
+        scene = OraclePerception(env).perceive(obs, info)
+        assert contradicted(scene, obs) == {}
+        assert contradicted(scene, {k: v for k, v in obs.items() if k != "masks"}) == {}  # rgb only: no say
+        shift = np.eye(4)
+        shift[1, 3] = 0.06
+        for i in scene.instances:
+            off = contradicted(scene.moved(i, shift), obs)
+            assert set(off) == {i} and off[i] < 0.5, (i, off)
+    finally:
+        env.close()

@@ -25,6 +25,7 @@ import numpy as np
 from agents.agent import Agent, Decision, NoPlan
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
+from agents.perception.consistency import contradicted
 from agents.planners.common import (
     PlannerConfig,
     arm_clear,
@@ -94,6 +95,7 @@ class RetrievalAgent(Agent):
         super().__init__(perception, seed)
         self.config = config or RetrievalConfig()
         self.perceptions = 0  # how many times the scene was perceived this episode
+        self.contradiction = ""  # why the last decision perceived again ('' when it did not)
 
     # ------------------------------------------------------------------ setup
     def reset(self, obs: dict, info: dict) -> None:
@@ -106,6 +108,7 @@ class RetrievalAgent(Agent):
         self.rng = np.random.default_rng(self.seed)
         self.decisions = []
         self.perceptions = 0
+        self.contradiction = ""
         self.used_slots: set[int] = set()
         self.off_shelf: set[int] = set()  # obstacles put down on the side table: they no longer block
         self.pending: PickPlace | None = None  # the last action, whose outcome the prediction assumes
@@ -152,14 +155,29 @@ class RetrievalAgent(Agent):
 
     def _scene(self, obs: dict, info: dict) -> tuple[SceneEstimate, bool]:
         """The scene to plan on, and whether it was perceived now (else: predicted)."""
-        contradicted = self.pending is not None and (
-            info.get("reason") is not None or info.get("grasped") != self.pending.grasp.instance_id
-        )
         if not self.decisions:  # reset perceived for the first decision
             return self.predicted, True
-        if self.config.replan == "perceive" or contradicted:
+        self.contradiction = self._contradiction(obs, info)
+        if self.config.replan == "perceive" or self.contradiction:
             return self._recognise(obs, info), True
         return self.predicted, False
+
+    def _contradiction(self, obs: dict, info: dict) -> str:
+        """Why the last step's outcome contradicts the prediction ('' when it does not): the step failed,
+        the gripper held another object, or the observed masks put an instance outside its predicted
+        silhouette (it slid or toppled where it was placed)."""
+        if self.pending is None:
+            return ""
+        if info.get("reason") is not None:
+            return f"the step failed ({info['reason']})"
+        if info.get("grasped") != self.pending.grasp.instance_id:
+            return f"the gripper held {info.get('grasped')}, not {self.pending.grasp.instance_id}"
+        off = contradicted(self.predicted, obs)
+        if off:
+            return "observed outside the prediction: " + ", ".join(
+                f"{i} ({v:.0%} inside)" for i, v in sorted(off.items())
+            )
+        return ""
 
     def _predict(self, pp: PickPlace) -> None:
         """Object permanence: the obstacle is where the place put it, its grasps moved with it."""
@@ -381,7 +399,12 @@ class RetrievalAgent(Agent):
                 grasp=grasp.round(5).tolist(),
                 place=None if place is None else place.round(5).tolist(),
                 note=note,
-                extra={"graspability": score, "perceived": perceived, "perceptions": self.perceptions},
+                extra={
+                    "graspability": score,
+                    "perceived": perceived,
+                    "perceptions": self.perceptions,
+                    "contradiction": self.contradiction,
+                },
                 sequences_sampled=sequences,
             )
         )
