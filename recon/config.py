@@ -36,7 +36,7 @@ class ModelConfig:
     # prior's believed solids plus the visual hull within belief_band of them; features one direction per instance)
     init: str = "visual_hull"
     init_opacity: float = 0.1
-    belief_band: float = 0.01  # metres: hull points outside every solid but this close to one also start Gaussians
+    belief_band: float = 0.015  # metres (= prior.outside_margin): hull points this close outside a solid start too
     init_scale_factor: float = 1.0  # initial scale = factor x mean distance to the 3 nearest neighbours
 
 
@@ -94,6 +94,9 @@ class CoarseConfig:
     spatial_neighbours: int = 5
     knn_every: int = 50  # iterations between neighbour-list rebuilds
     background: str = "random"  # "random" per iteration, or "black" / "white"
+    # Coarse to fine: the first low_resolution_until iterations fit the views resized to low_resolution (long side).
+    low_resolution: int = 0  # 0: every iteration at the full resolution
+    low_resolution_until: int = 0
     # Stop before `iterations` once the loss stops falling (recon.training.Plateau): from min_iterations on, when
     # the mean loss of the last plateau_window iterations is under plateau_tolerance below the window before.
     plateau_window: int = 0  # 0: always run all iterations

@@ -150,7 +150,7 @@ class TrainingLoop:
                  plateau: Plateau | None = None) -> None:  # fmt: skip
         self.stage, self.views, self.iterations = stage, views, iterations
         self.background, self.generator = background, generator
-        self.object_mask = (views.masks > 0).float()[..., None]
+        self._object_masks: dict[int, Tensor] = {}
         self.history: list[dict] = []
         self.bar = tqdm(range(iterations), desc=desc, disable=not progress, leave=False)
         self.plateau = plateau if plateau is not None and plateau.window > 0 else None
@@ -166,14 +166,19 @@ class TrainingLoop:
                 self.bar.close()
                 return
 
-    def target(self) -> tuple[Tensor, Tensor]:
-        """This iteration's background colour (random per iteration, black or white) and the input views over it."""
-        device = self.views.rgb.device
+    def target(self, views: Views | None = None) -> tuple[Tensor, Tensor]:
+        """This iteration's background colour (random per iteration, black or white) and the input views (the
+        loop's, or `views`: the same views at another resolution) over it."""
+        views = self.views if views is None else views
+        if id(views) not in self._object_masks:
+            self._object_masks[id(views)] = (views.masks > 0).float()[..., None]
+        object_mask = self._object_masks[id(views)]
+        device = views.rgb.device
         if self.background == "random":
             background = torch.rand(3, generator=self.generator).to(device)
         else:
             background = torch.full((3,), 1.0 if self.background == "white" else 0.0, device=device)
-        return background, self.views.rgb * self.object_mask + background * (1 - self.object_mask)
+        return background, views.rgb * object_mask + background * (1 - object_mask)
 
     @staticmethod
     def add_guidance(terms: dict[str, Tensor], guidance: Guidance, weight: float, model: GaussianModel,
@@ -183,14 +188,17 @@ class TrainingLoop:
             terms["guidance"] = weight * guidance.loss(model, render_model, step)
 
     def step(self, step: int, model: GaussianModel, optimizer: Adam, terms: dict[str, Tensor],
-             out: RenderOutput, target: Tensor, strategy=None) -> None:  # fmt: skip
-        """Check, backward (densification hooks around it when `strategy` is given), Adam step, log."""
+             out: RenderOutput, target: Tensor, strategy=None,
+             size: tuple[int, int] | None = None) -> None:  # fmt: skip
+        """Check, backward (densification hooks around it when `strategy` is given), Adam step, log.
+
+        size: (width, height) of the render `out` when it is not the loop's views' (coarse to fine)."""
         loss = check_finite(terms, self.stage, step)
         if strategy is not None:
             strategy.step_pre_backward(out)
         loss.backward()
         if strategy is not None:
-            strategy.step_post_backward(model, optimizer, out, step, self.views.size)
+            strategy.step_post_backward(model, optimizer, out, step, size or self.views.size)
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
         normalise_quats(model)

@@ -65,7 +65,10 @@ class Belief:
             d, _ = self._tree.query(points)
             inside = np.all((points >= self.lower) & (points <= self.upper), axis=1)
             return np.where(inside, 0.0, np.maximum(d - self.spacing, 0.0))
-        k = np.clip(((points[:, 2] - self.z0) / self.slice_height).astype(int), 0, len(self.radii) - 1)
+        # Heights at or above the top slice (the cap lies exactly on its upper face) take the top slice's radius:
+        # the slice above has radius 0, which put the cap's own samples up to a radius outside the solid.
+        top = int(np.flatnonzero(self.radii > 0).max()) if (self.radii > 0).any() else len(self.radii) - 1
+        k = np.clip(((points[:, 2] - self.z0) / self.slice_height).astype(int), 0, top)
         radial = np.hypot(points[:, 0] - self.axis_xy[0], points[:, 1] - self.axis_xy[1]) - self.radii[k]
         vertical = np.maximum(points[:, 2] - self.upper[2], 0.0) + np.maximum(self.z0 - points[:, 2], 0.0)
         return np.hypot(np.maximum(radial, 0.0), vertical)
@@ -108,6 +111,23 @@ def _fill_points(region: np.ndarray, xs: np.ndarray, ys: np.ndarray, stride: int
     return np.stack([xs[::stride][ii], ys[::stride][jj]], -1)
 
 
+def edge_distance(region: np.ndarray) -> np.ndarray:
+    """Per cell of a 2D bool region, the Euclidean distance (in cells) to the nearest cell outside it, the
+    plane's border counting as outside: `ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]`.
+
+    Computed on the region's box plus a one-cell ring (all outside): the nearest outside cell of any cell
+    in the box is never beyond that ring, so this is the whole-plane transform at a fraction of its cost.
+    """
+    out = np.zeros(region.shape)
+    rows, cols = np.flatnonzero(region.any(1)), np.flatnonzero(region.any(0))
+    if len(rows) == 0:
+        return out
+    padded = np.pad(region, 1)  # padded index = index + 1
+    r0, r1, c0, c1 = rows[0], rows[-1] + 3, cols[0], cols[-1] + 3
+    out[r0 : r1 - 2, c0 : c1 - 2] = ndimage.distance_transform_edt(padded[r0:r1, c0:c1])[1:-1, 1:-1]
+    return out
+
+
 def plane_labels(views: Views, xs: np.ndarray, ys: np.ndarray, z: float) -> np.ndarray:
     """[V, nx, ny] mask id seen at each cell of the plane at height z (-1 where outside a view's frame)."""
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
@@ -147,16 +167,7 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
     regions: dict[int, list[np.ndarray]] = {i: [] for i in ids}
 
     def edt(region: np.ndarray) -> np.ndarray:  # distance to the region's edge (the workspace's edge counts)
-        # Computed on the region's box plus a one-cell ring (all outside): the nearest outside cell of any
-        # cell in the box is never beyond that ring, so this is the whole-plane transform, at a fraction of it.
-        out = np.zeros(region.shape)
-        rows, cols = np.flatnonzero(region.any(1)), np.flatnonzero(region.any(0))
-        if len(rows) == 0:
-            return out
-        padded = np.pad(region, 1)  # padded index = index + 1
-        r0, r1, c0, c1 = rows[0], rows[-1] + 3, cols[0], cols[-1] + 3
-        out[r0 : r1 - 2, c0 : c1 - 2] = ndimage.distance_transform_edt(padded[r0:r1, c0:c1])[1:-1, 1:-1] * cell
-        return out
+        return edge_distance(region) * cell
 
     for z in zs:
         lab = plane_labels(views, xs, ys, float(z))

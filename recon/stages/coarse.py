@@ -69,26 +69,32 @@ def train_coarse(
     optimizer = make_optimizer(model, config)
     strategy = DensifyStrategy(config.strategy, workspace)
     neighbours = _Neighbours(cfg.knn_every)
-    W, H = views.size
-    viewmats, Ks = views.viewmats, views.K
+    # Coarse to fine: the first low_resolution_until iterations fit the views at low_resolution (long side).
+    low = None
+    if 0 < cfg.low_resolution < max(views.size) and cfg.low_resolution_until > 0:
+        low = views.resized(cfg.low_resolution)
+    cameras = {id(v): (v.viewmats, v.K) for v in (views, low) if v is not None}
     result = CoarseResult()
     start = time.perf_counter()
     plateau = Plateau(cfg.plateau_window, cfg.plateau_tolerance, cfg.plateau_min_iterations)
     loop = TrainingLoop("coarse", "coarse", views, cfg.iterations, cfg.background, generator, progress, plateau)
     for step in loop:
-        background, target = loop.target()
+        fit = low if low is not None and step < cfg.low_resolution_until else views
+        viewmats, Ks = cameras[id(fit)]
+        W, H = fit.size
+        background, target = loop.target(fit)
         out = render_model(model, viewmats, Ks, W, H, config.backend, background)
         result.backend = out.backend
         terms = {
             "render": render_weight(cfg, step) * render_loss(out.rgb, target),
-            "mask": cfg.mask_weight * mask_loss(out.alpha, views.masks),
+            "mask": cfg.mask_weight * mask_loss(out.alpha, fit.masks),
         }
         if step >= cfg.feature_losses_start:
             if cfg.contrastive_weight > 0:
                 cc = sum(
-                    contrastive_loss(out.features[v], views.masks[v], cfg.contrastive_pixels, generator,
+                    contrastive_loss(out.features[v], fit.masks[v], cfg.contrastive_pixels, generator,
                                      cfg.include_background)
-                    for v in range(views.count)
+                    for v in range(fit.count)
                 )  # fmt: skip
                 terms["contrastive"] = cfg.contrastive_weight * cc
             if cfg.sifr_weight > 0:
@@ -104,7 +110,7 @@ def train_coarse(
                     model.means, model.features, nb, cfg.spatial_samples, generator
                 )
         loop.add_guidance(terms, guidance, cfg.guidance_weight, model, step)
-        loop.step(step, model, optimizer, terms, out, target, strategy)
+        loop.step(step, model, optimizer, terms, out, target, strategy, size=fit.size)
     result.history = loop.history
     result.densify = strategy.history
     result.iterations = loop.ran
