@@ -183,25 +183,28 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
     stride = max(1, round(cfg.sample_spacing / cell))
     beliefs: dict[int, Belief] = {}
     for i in ids:
-        sd, ld = np.stack(strict_d[i]), np.stack(loose_d[i])  # [Z, nx, ny]
-        strict_ok = sd.reshape(len(zs), -1).max(1) >= cfg.min_radius
-        d = sd if strict_ok.sum() >= cfg.min_unoccluded_slices else ld
-        best = d.reshape(len(zs), -1).max(1)
+        sd, ld = strict_d[i], loose_d[i]  # per slice [nx, ny] (kept as lists: stacking them cost more than the rest)
+        sd_best = np.array([x.max() for x in sd])
+        strict_ok = sd_best >= cfg.min_radius
+        use_strict = strict_ok.sum() >= cfg.min_unoccluded_slices
+        d = sd if use_strict else ld
+        best = sd_best if use_strict else np.array([x.max() for x in ld])
         usable = best >= cfg.min_radius
         if not usable.any():
             continue
-        flat = d.reshape(len(zs), -1).argmax(1)
+        flat = np.array([x.argmax() for x in d])
         cx, cy = xs[flat // len(ys)], ys[flat % len(ys)]
         w = best * usable
         axis = np.array([_weighted_median(cx, w), _weighted_median(cy, w)])
         ai = int(np.clip(np.round((axis[0] - xs[0]) / cell), 0, len(xs) - 1))
         aj = int(np.clip(np.round((axis[1] - ys[0]) / cell), 0, len(ys) - 1))
-        radius = sd[:, ai, aj]
+        radius = np.array([x[ai, aj] for x in sd])
+        loose_radius = np.array([x[ai, aj] for x in ld])
         if strict_ok.any():  # occluded slices: the generous region, no wider than the object is elsewhere
             cap = radius.max()
-            radius = np.where(radius >= cfg.min_radius, radius, np.minimum(ld[:, ai, aj], cap))
+            radius = np.where(radius >= cfg.min_radius, radius, np.minimum(loose_radius, cap))
         else:
-            radius = ld[:, ai, aj]
+            radius = loose_radius
         solid = np.flatnonzero(radius >= cfg.min_radius)
         if len(solid) == 0:
             continue
