@@ -47,15 +47,17 @@ def contrastive_loss(
         classes = classes[classes != 0]
     if len(classes) < 2:
         return f.sum() * 0.0
-    means, temps = [], []
-    for c in classes:
-        fc = f[ids == c]
-        m = F.normalize(fc.mean(0), dim=-1)
-        means.append(m)
-        temps.append(adaptive_temperature(fc, m))
-    means_t, temps_t = torch.stack(means), torch.stack(temps)  # [K, D], [K]
+    # Per-class mean features and CGC temperatures, all classes at once (index_add over the class of each pixel;
+    # the same sums as a loop over the classes' pixels).
     keep = torch.isin(ids, classes)
     pool = torch.nonzero(keep).squeeze(1)
+    cls = torch.searchsorted(classes, ids[pool])  # [P] class index of every pixel in a class
+    fk = f[pool]
+    counts = torch.bincount(cls, minlength=len(classes)).to(f.dtype)  # [K]
+    means_t = F.normalize(f.new_zeros(len(classes), f.shape[1]).index_add(0, cls, fk) / counts[:, None], dim=-1)
+    with torch.no_grad():  # the temperatures are constants of the loss
+        spread = f.new_zeros(len(classes)).index_add(0, cls, (fk - means_t[cls]).norm(dim=-1))
+    temps_t = (10.0 * spread / (counts * torch.log(counts + 100.0))).clamp(0.1, 1.0).detach()  # adaptive_temperature
     if samples and len(pool) > samples:
         pool = pool[torch.randperm(len(pool), generator=generator)[:samples]]
     target = torch.searchsorted(classes, ids[pool])
