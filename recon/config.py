@@ -37,6 +37,7 @@ class ModelConfig:
     init: str = "visual_hull"
     init_opacity: float = 0.1
     belief_band: float = 0.015  # metres (= prior.outside_margin): hull points this close outside a solid start too
+    belief_hull_fraction: float = 0.2  # at least this share of the Gaussians start in the visual hull, off the solids
     init_scale_factor: float = 1.0  # initial scale = factor x mean distance to the 3 nearest neighbours
 
 

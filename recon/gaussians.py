@@ -176,33 +176,60 @@ class Solid(Protocol):
     def distance_outside(self, points: np.ndarray) -> np.ndarray: ...
 
 
+def point_labels(points: Tensor, views: Views) -> Tensor:
+    """[V, P] the mask id each view sees at each point's projection (-1 outside the view's frame)."""
+    pix, _, inside = project_points(points, views)
+    W, H = views.size
+    col = pix[..., 0].long().clamp(0, W - 1)
+    row = pix[..., 1].long().clamp(0, H - 1)
+    labels = torch.stack([views.masks[v, row[v], col[v]] for v in range(views.count)])
+    return torch.where(inside, labels, torch.full_like(labels, -1))
+
+
 def solid_points(
     views: Views, workspace: Workspace, count: int, solids: Mapping[int, Solid], band: float,
-    generator: torch.Generator,
-) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
-    """Points on believed solids, topped up from the visual hull near them: (points, colours, owner [P]).
+    hull_fraction: float, generator: torch.Generator,
+) -> tuple[Tensor, Tensor, Tensor, list[int]]:  # fmt: skip
+    """Points on believed solids, topped up from the visual hull: (points, colours, owner [P], ids).
 
-    The surface samples of every solid come first (a random `count` of them when there are more);
-    the rest are visual-hull points outside every solid but within `band` metres of one (where the
-    solid is too small: a handle, a box's corners), each owned by the nearest solid. No point lands
-    in the hull's ghosts or inside a solid, where the visual-hull init spends most of its Gaussians.
-    owner indexes sorted(solids).
+    The surface samples of every solid come first, at most (1 - hull_fraction) x `count` of them (a
+    random subset when there are more). The rest come from the visual hull outside the solids: first
+    points that every view sees as the same object (that object's own hull, never a ghost) within
+    2 x `band` of its solid, or anywhere in it for an object with no solid, owned by that object (where
+    a solid misfits a mostly hidden object, or is too thin for a stem); then points within `band` of
+    a solid (a handle, a box's corners), owned by the nearest solid. No point starts in the hull's
+    ghosts, far along the viewing rays or inside a solid, where the visual-hull init spends most of
+    its Gaussians. owner indexes `ids`, the mask ids of the views.
     """
-    ids = sorted(solids)
-    surface = torch.cat([torch.as_tensor(solids[i].points, dtype=torch.float32) for i in ids])
-    owner = torch.cat([torch.full((len(solids[i].points),), k) for k, i in enumerate(ids)])
-    if len(surface) > count:
-        pick = torch.randperm(len(surface), generator=generator)[:count]
+    ids = sorted(int(i) for i in torch.unique(views.masks).tolist() if i > 0)
+    with_solid = [i for i in ids if i in solids]
+    surface = torch.cat([torch.as_tensor(solids[i].points, dtype=torch.float32) for i in with_solid])
+    owner = torch.cat([torch.full((len(solids[i].points),), ids.index(i)) for i in with_solid])
+    most = int(round((1.0 - hull_fraction) * count))
+    if len(surface) > most:
+        pick = torch.randperm(len(surface), generator=generator)[:most]
         surface, owner = surface[pick], owner[pick]
     room = count - len(surface)
-    if room > 0 and band > 0:
+    if room > 0:
         hull, _ = initial_points(views, workspace, max(8 * room, 20000), "visual_hull", generator)
-        dist = np.stack([solids[i].distance_outside(hull.numpy().astype(float)) for i in ids])  # [K, P]
-        near, nearest = dist.min(0), dist.argmin(0)
-        band_pts = np.flatnonzero((near > 0) & (near <= band))[:room]
-        surface = torch.cat([surface, hull[band_pts]])
-        owner = torch.cat([owner, torch.as_tensor(nearest[band_pts])])
-    return surface, point_colours(surface, views), owner
+        pts = hull.numpy().astype(float)
+        dist = np.stack([solids[i].distance_outside(pts) for i in with_solid])  # [S, P]
+        near, nearest = dist.min(0), np.asarray(with_solid)[dist.argmin(0)]
+        labels = point_labels(hull, views)
+        seen = labels >= 0
+        first = torch.where(seen, labels, torch.iinfo(labels.dtype).max).min(0).values  # the id some view sees
+        same = (seen.any(0) & ((labels == first) | ~seen).all(0)).numpy()  # every view that sees it: one object
+        first = first.numpy()
+        row = np.searchsorted(with_solid, first).clip(0, len(with_solid) - 1)  # first's solid, where it has one
+        has_solid = np.asarray(with_solid)[row] == first
+        own_dist = np.where(has_solid, dist[row, np.arange(len(first))], np.inf)
+        strict = np.flatnonzero(same & (own_dist > 0) & ((own_dist <= 2 * band) | np.isinf(own_dist)))
+        banded = np.flatnonzero(~same & (near > 0) & (near <= band))
+        chosen = np.concatenate([strict, banded])[:room]
+        chosen_owner = np.concatenate([first[strict], nearest[banded]])[:room]
+        surface = torch.cat([surface, hull[chosen]])
+        owner = torch.cat([owner, torch.as_tensor([ids.index(int(i)) for i in chosen_owner], dtype=owner.dtype)])
+    return surface, point_colours(surface, views), owner, ids
 
 
 def init_model(
@@ -218,8 +245,8 @@ def init_model(
         raise KeyError(f"unknown model.init {config.init!r}; choose {', '.join(INIT_METHODS)}")
     owner = None
     if config.init == "belief" and solids:
-        points, colours, owner = solid_points(views, workspace, config.num_gaussians, solids, config.belief_band,
-                                              generator)  # fmt: skip
+        points, colours, owner, _ = solid_points(views, workspace, config.num_gaussians, solids, config.belief_band,
+                                                 config.belief_hull_fraction, generator)  # fmt: skip
     else:
         method = "visual_hull" if config.init == "belief" else config.init
         points, colours = initial_points(views, workspace, config.num_gaussians, method, generator)

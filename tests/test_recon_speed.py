@@ -150,7 +150,9 @@ def test_belief_init_starts_on_the_solids_with_one_feature_direction_per_instanc
     assert len(model) <= 3000
     pts = model.means.detach().numpy().astype(float)
     distance = np.min([s.distance_outside(pts) for s in solids.values()], axis=0)
-    assert np.all(distance <= config.model.belief_band + 1e-6)
+    # On a solid's surface, within the band of one, or in an object's own hull within twice the band of its solid.
+    assert np.all(distance <= 2 * config.model.belief_band + 1e-6)
+    assert np.mean(distance < 1e-6) > 1 - config.model.belief_hull_fraction - 0.01
     # Right after the init the segmentation already finds the instances at the input views.
     seg = segment(model, views, LABELS, config.segmentation, "auto")
     assert seg.instance_ids == [1, 2, 3]
