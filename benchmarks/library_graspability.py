@@ -19,7 +19,7 @@ import gymnasium as gym
 from tqdm import tqdm
 
 import dreamgrasp_env  # noqa: F401 - registers the envs
-from agents.evaluation.library_check import ACCEPT_RATE, check_object, rate
+from agents.evaluation.library_check import ACCEPT_RATE, Trial, check_object, rate
 from agents.registry import make_agent
 from dreamgrasp_env.objects.library import default_library
 
@@ -76,9 +76,7 @@ def main() -> None:
     print(f"\n{sum(t.ok for t in trials)}/{len(trials)} trials ok; below {ACCEPT_RATE}: {below or 'none'}")
 
 
-def _no_scene(name: str, seed: int, err: Exception):
-    from agents.evaluation.library_check import Trial
-
+def _no_scene(name: str, seed: int, err: Exception) -> Trial:
     return Trial(name, seed, False, None, f"no placement: {err}", 0.0)
 
 

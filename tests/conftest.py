@@ -7,6 +7,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
+import pytest
 
 from dreamgrasp_env.utils.transforms import matrix_to_quat, vector_to_pose
 
@@ -30,3 +31,14 @@ def find_front_grasp(env, mesh) -> np.ndarray | None:
                 if env.executor.planner.plan_grasp(vector_to_pose(g), clear=True) is not None:
                     return g
     return None
+
+
+@pytest.fixture
+def one_thread():
+    """Small tensors on 2 shared cores: one torch thread avoids OpenMP stalls of seconds per step."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -19,13 +19,7 @@ pytest.importorskip("transformers")
 LABELS = {1: "sphere", 2: "box", 3: "cylinder"}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small models on 2 cores stall for seconds per step with default OpenMP settings."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
 
 
 @pytest.fixture(scope="module")

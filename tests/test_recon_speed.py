@@ -23,13 +23,7 @@ from recon.views import Workspace, make_views
 LABELS = {1: "ball", 2: "box", 3: "can"}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors on 2 shared cores: one thread avoids OpenMP stalls (as in test_priors)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
 
 
 @pytest.fixture(scope="module")

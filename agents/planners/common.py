@@ -151,8 +151,8 @@ def place_check(
     hit |= world.hits(held.body(), motion.path_poses(place_paths[1:2]), ignore={own, support})
     if hit:
         return PlaceCheck(False, move, "carried object touches " + ", ".join(sorted(hit)))
-    after = world_of(scene.moved(grasp.instance_id, move), world.shelf)
-    hit = after.hits(GripperBody(MAX_OPENING), motion.path_poses(place_paths[2:3]), ignore={own})
+    # The placed object itself is ignored (the fingers open around it), so the current world serves.
+    hit = world.hits(GripperBody(MAX_OPENING), motion.path_poses(place_paths[2:3]), ignore={own})
     hit |= world.arm_hits(motion.arm_link_poses(place_paths), ignore={own})
     if hit:
         return PlaceCheck(False, move, "hand or wrist touches " + ", ".join(sorted(hit)))

@@ -149,7 +149,8 @@ class RetrievalAgent(Agent):
             raise NoPlan("no IK-feasible grasp trajectory for the target even in an empty shelf")
         others = scene.without(self.target)
         self.obstacle_grasps = candidate_grasps(others, self.rng, self.config.obstacle_grasp)
-        self.plans: dict[int, list | None] = {}  # id(grasp) -> joint paths of its pick (carry home checked), or None
+        # id(grasp) -> (joint paths of its pick, wrist link poses along them), carry home checked; None if not
+        self.plans: dict[int, tuple[list, list] | None] = {}
         self.predicted = scene
         return scene
 
@@ -294,10 +295,11 @@ class RetrievalAgent(Agent):
                     spent += 1
                     paths = self.motion.grasp_paths(g.pose)
                     ok = paths is not None and carry_clear(world, scene, g, self.motion, paths)
-                    self.plans[id(g)] = paths if ok else None
-                paths = self.plans[id(g)]
-                if paths is None or not arm_clear(world, g, self.motion.arm_link_poses(paths)):
+                    self.plans[id(g)] = (paths, self.motion.arm_link_poses(paths)) if ok else None
+                plan = self.plans[id(g)]
+                if plan is None or not arm_clear(world, g, plan[1]):
                     continue
+                paths = plan[0]
                 # Place with the hand as the env will really hold the object (the pick may use the flip of
                 # g.pose about its approach axis): the same hand pose moved keeps the object upright.
                 frame = self.motion.frame(paths[0][-1])
