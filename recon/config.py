@@ -221,24 +221,233 @@ class ReconConfig:
         return dataclasses.asdict(self)
 
 
+class ConfigError(KeyError, TypeError, ValueError):
+    """A bad config key or value: one line naming the key, what was given and what is allowed.
+
+    A KeyError for an unknown key and a TypeError/ValueError for a bad value, as callers caught before."""
+
+    def __str__(self) -> str:  # KeyError would print the message quoted
+        return str(self.args[0]) if self.args else ""
+
+
+# Allowed strings, per dotted key (relative to ReconConfig).
+CHOICES: dict[str, tuple[str, ...]] = {
+    "backend": ("auto", "cpp", "torch", "gsplat"),
+    "device": ("auto", "cpu", "cuda"),
+    "guidance": ("none", "builtin", "zero123"),
+    "instance_guidance": ("none", "builtin", "text"),
+    "model.init": ("visual_hull", "random", "belief"),
+    "coarse.background": ("random", "black", "white"),
+    "refine.background": ("random", "black", "white"),
+    "prior.symmetry": ("rotational", "mirror"),
+    "diffusion.zero123_variant": ("zero123", "stable"),
+    "diffusion.dtype": ("float32", "float16", "bfloat16"),
+}
+# Numbers are finite and >= 0 unless named here: (low, high, low is exclusive); None = unbounded that side.
+RANGES: dict[str, tuple[float | None, float | None, bool]] = {
+    "resolution": (16, 4096, False),
+    "model.num_gaussians": (1, None, False),
+    "model.feature_dim": (1, None, False),
+    "model.init_opacity": (0, 1, True),
+    "model.belief_hull_fraction": (0, 1, False),
+    "model.init_scale_factor": (0, None, True),
+    "strategy.densify_every": (1, None, False),
+    "strategy.max_gaussians": (1, None, False),
+    "strategy.prune_opacity": (0, 1, False),
+    "coarse.contrastive_pixels": (1, None, False),
+    "coarse.sifr_length_unit": (0, None, True),
+    "coarse.sifr_neighbours": (1, None, False),
+    "coarse.sifr_samples": (1, None, False),
+    "coarse.spatial_samples": (1, None, False),
+    "coarse.spatial_neighbours": (1, None, False),
+    "coarse.knn_every": (1, None, False),
+    "prior.views": (1, None, False),
+    "prior.resolution": (8, 4096, False),
+    "prior.fov_deg": (0, 180, True),
+    "prior.camera_margin": (0, None, True),
+    "prior.length_unit": (0, None, True),
+    "prior.grid_cell": (0, None, True),
+    "prior.slice_height": (0, None, True),
+    "prior.sample_spacing": (0, None, True),
+    "prior.floor_z": (None, None, False),
+    "prior.elevation_range_deg": (-90, 90, False),
+    "diffusion.zero123_fov_deg": (0, 180, True),
+    "diffusion.resolution": (8, 4096, False),
+    "diffusion.elevation_range_deg": (-90, 90, False),
+    "diffusion.t_min": (0, 1, False),
+    "diffusion.t_max": (0, 1, False),
+    "diffusion.schedule_steps": (1, None, False),
+    "refine.dbscan_every": (1, None, False),
+    "refine.dbscan_eps": (0, None, True),
+    "refine.dbscan_min_samples": (1, None, False),
+    "segmentation.similarity_threshold": (-1, 1, False),
+    "segmentation.min_opacity": (0, 1, False),
+    "export.views": (1, None, False),
+    "export.resolution": (8, 4096, False),
+    "export.voxel_size": (0, None, True),
+    "export.truncation": (0, None, True),
+    "export.alpha_threshold": (0, 1, False),
+    "export.scene_voxel_size": (0, None, True),
+}
+PAIRS = ("prior.elevation_range_deg", "diffusion.elevation_range_deg")  # [low, high] lists
+# Keys people reach for that the config spells otherwise.
+HINTS = {
+    "prior.kind": "the scene prior is the top-level key guidance: none, builtin (the shelf prior) or zero123",
+    "prior.name": "the scene prior is the top-level key guidance: none, builtin (the shelf prior) or zero123",
+    "coarse.steps": "did you mean 'coarse.iterations'?",
+    "refine.steps": "did you mean 'refine.iterations'?",
+}
+
+
+def _show(value: Any) -> str:
+    return f"{type(value).__name__} {value!r}"
+
+
+def _number(value: Any, kind: type, key: str) -> int | float:
+    """`value` as `kind` (int or float), refusing bools, non-numbers and non-finite floats."""
+    if isinstance(value, str) and kind is float:
+        try:  # PyYAML reads 1e-3 (no dot) as a string
+            value = float(value)
+        except ValueError:
+            pass
+    ok = (int,) if kind is int else (int, float)
+    if isinstance(value, bool) or not isinstance(value, ok):
+        raise ConfigError(f"{key}: expected {'an int' if kind is int else 'a number'}, got {_show(value)}")
+    if kind is float:
+        value = float(value)
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+    bounds = RANGES.get(key.split(".", 1)[1] if key.startswith("recon.") else key, (0, None, False))
+    lo, hi, open_low = bounds
+    if lo is not None and (value <= lo if open_low else value < lo) or hi is not None and value > hi:
+        want = " and ".join(
+            part for part in (None if lo is None else f"{'>' if open_low else '>='} {lo}",
+                              None if hi is None else f"<= {hi}") if part
+        )  # fmt: skip
+        raise ConfigError(f"{key}: {value!r} is out of range (must be {want})")
+    return value
+
+
+def check_value(kind: Any, value: Any, key: str) -> Any:
+    """`value` checked against the field type `kind` and the key's choices and range; ConfigError if not."""
+    short = key.split(".", 1)[1] if key.startswith("recon.") else key
+    args = typing.get_args(kind)
+    if type(None) in args:  # X | None
+        if value is None:
+            return None
+        kind = next(a for a in args if a is not type(None))
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {_show(value)}")
+        return value
+    if kind in (int, float):
+        return _number(value, kind, key)
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {_show(value)}")
+        choices = CHOICES.get(short)
+        if choices and value not in choices:
+            close = difflib.get_close_matches(value, choices, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{key}: {value!r} is not one of {', '.join(choices)}{hint}")
+        return value
+    if typing.get_origin(kind) is list:
+        (item,) = typing.get_args(kind)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: expected a list, got {_show(value)}")
+        out = [check_value(item, v, key) for v in value]
+        if short in PAIRS and (len(out) != 2 or out[0] > out[1]):
+            raise ConfigError(f"{key}: expected [low, high] with low <= high, got {value!r}")
+        return out
+    return value
+
+
 def from_dict(cls: type, data: dict[str, Any], where: str = "config") -> Any:
-    """Build dataclass `cls` from nested dicts, refusing keys it does not have."""
+    """Build dataclass `cls` from nested dicts, refusing unknown keys (with a did-you-mean), wrong types and
+    out-of-range values; every error is a one-line `ConfigError` naming the dotted key."""
     if not isinstance(data, dict):
-        raise TypeError(f"{where} must be a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{where} must be a mapping, got {_show(data)}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, value in data.items():
         if key not in names:
-            close = difflib.get_close_matches(key, names, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise KeyError(f"unknown config key {where}.{key}{hint}")
+            raise ConfigError(f"unknown config key {where}.{key}{_did_you_mean(cls, str(key))}")
         kind = hints[key]
         if dataclasses.is_dataclass(kind):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}.{key} is a section ({kind.__name__}), got {_show(value)}")
             kwargs[key] = from_dict(kind, value, f"{where}.{key}")
         else:
-            kwargs[key] = value
+            kwargs[key] = check_value(kind, value, f"{where}.{key}")
     return cls(**kwargs)
+
+
+def _did_you_mean(cls: type, key: str) -> str:
+    """' (did you mean ...?)': a close field of `cls`, else the same name in another section (or at the top)."""
+    close = difflib.get_close_matches(key, [f.name for f in dataclasses.fields(cls)], n=1)
+    if close:
+        return f" (did you mean {close[0]!r}?)"
+    hints = typing.get_type_hints(ReconConfig)
+    elsewhere = [f"{name}.{key}" for name, kind in hints.items() if dataclasses.is_dataclass(kind) and kind is not cls
+                 and key in {f.name for f in dataclasses.fields(kind)}]  # fmt: skip
+    if cls is not ReconConfig and key in hints and not dataclasses.is_dataclass(hints[key]):
+        elsewhere.insert(0, key)
+    return f" (did you mean {elsewhere[0]!r}?)" if elsewhere else ""
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """`["coarse.iterations=200", "guidance=builtin"]` (the CLI's `--set`) -> nested overrides, checked.
+
+    Values are read as YAML scalars (200 an int, 0.5 a float, true a bool, null None, [0, 60] a list). Each
+    key must name a field (did-you-mean otherwise) and each value fit its type and range: a `ConfigError`
+    whose message starts with the `--set` item."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"--set {item}: expected KEY=VALUE, e.g. coarse.iterations=200")
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as error:
+            raise ConfigError(f"--set {item}: the value is not YAML ({str(error).splitlines()[0]})") from None
+        cls: type = ReconConfig
+        parts = key.split(".")
+        node = out
+        for depth, part in enumerate(parts):
+            fields = {f.name: f for f in dataclasses.fields(cls)}
+            where = ".".join(parts[:depth]) or "the config"
+            if part not in fields:
+                hint = HINTS.get(".".join(parts[: depth + 1]))
+                hint = f" ({hint})" if hint else _did_you_mean(cls, part)
+                raise ConfigError(f"--set {item}: {where} has no key {part!r}{hint}")
+            kind = typing.get_type_hints(cls)[part]
+            last = depth == len(parts) - 1
+            if dataclasses.is_dataclass(kind) and not last:
+                cls, node = kind, node.setdefault(part, {})
+                continue
+            if not last:
+                raise ConfigError(f"--set {item}: {'.'.join(parts[: depth + 1])} is a value, not a section")
+            if dataclasses.is_dataclass(kind):
+                raise ConfigError(f"--set {item}: {key} is a section; set one of its keys, e.g. {key}."
+                                  f"{dataclasses.fields(kind)[0].name}=...")  # fmt: skip
+            try:
+                node[part] = check_value(kind, value, key)
+            except ConfigError as error:
+                raise ConfigError(f"--set {item}: {str(error).removeprefix(key + ': ')}") from None
+    return out
+
+
+def dump_config(config: ReconConfig, path: str | Path) -> Path:
+    """Write the resolved config as a YAML preset (loadable by `load_preset(path)`), atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    head = f"# The resolved recon config of this run (preset {config.name!r} with every override applied).\n"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(head + yaml.safe_dump(config.to_dict(), sort_keys=False))
+    tmp.replace(path)
+    return path
 
 
 def available_presets() -> list[str]:
