@@ -79,6 +79,10 @@ class ShelfEnv(gym.Env):
     A malformed action (not a dict, a missing or unknown key, a wrong shape, NaN or inf, a bad
     mode) raises `ValueError`; a quaternion far from unit norm is a failed step with reason
     `"invalid_action"`, a position out of reach one with `"unreachable"`.
+
+    `render_substeps=N` (with `render_mode="rgb_array"`; 0, the default, is off) renders the third-person
+    camera every N physics steps of a step's motion into `substep_frames` (that step's frames; `render_fps`
+    becomes the physics rate over N), which `dreamgrasp_env.wrappers.RecordVideo` writes into the video.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
@@ -99,6 +103,7 @@ class ShelfEnv(gym.Env):
         shelf: ShelfConfig | None = None,
         cameras: list[CameraConfig] | None = None,
         library: ObjectLibrary | None = None,
+        render_substeps: int = 0,
         **unknown: Any,
     ) -> None:
         # Every argument is checked before anything is built; each error is one line naming the argument.
@@ -130,6 +135,10 @@ class ShelfEnv(gym.Env):
                 raise ValueError(f"{want}, got an element of type {type(bad[0]).__name__}: {bad[0]!r}")
             if len(cameras) != 2:
                 raise ValueError(f"cameras: the observation has two views, got {len(cameras)} cameras")
+        if not _is_int(render_substeps) or render_substeps < 0:
+            raise ValueError(f"render_substeps must be an int >= 0 (0: off), got {render_substeps!r}")
+        if render_substeps and render_mode != "rgb_array":
+            raise ValueError(f"render_substeps needs render_mode='rgb_array', got {render_mode!r}")
         if library is not None and not isinstance(library, ObjectLibrary):
             raise ValueError(f"library must be an ObjectLibrary or None, got {type(library).__name__} {library!r}")
         self.library = library if library is not None else default_library()
@@ -149,6 +158,13 @@ class ShelfEnv(gym.Env):
         self.side_table = ShelfBox("side_table", (0.36, -0.72, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
 
         self.sim = BulletSim(gui=render_mode == "human")
+        # Opt-in video frames inside a step: every `render_substeps` physics steps of the motion, one third-person
+        # frame into `substep_frames` (the last step's; dreamgrasp_env.wrappers.RecordVideo puts them in the video).
+        self.render_substeps = int(render_substeps)
+        self.substep_frames: list[np.ndarray] = []
+        if self.render_substeps:
+            dt = self.sim.client.getPhysicsEngineParameters()["fixedTimeStep"]
+            self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / (dt * self.render_substeps)))}
         self.kin = PandaKinematics()
         self.kin.add_box_obstacles([*self.shelf.boxes, self.side_table])
         self._bin_q = BIN_Q
@@ -217,6 +233,7 @@ class ShelfEnv(gym.Env):
             self.sim.register(f"object {o.instance_id} ({o.label})", o.body, BodyKind.OBJECT)
         self.removed = []
         self.steps = 0
+        self.substep_frames = []
         self._ended = False
         self._scene_draws = draw + 1
         return self._observation(), self._reset_info()
@@ -250,6 +267,11 @@ class ShelfEnv(gym.Env):
         self.sim.register("side_table", c.createMultiBody(0.0, col, vis, basePosition=t.center), BodyKind.FIXTURE)
         self.robot = Panda(self.sim)
         self.executor = PickPlaceExecutor(self.sim, self.robot, self.kin, self.shelf)
+        if self.render_substeps:
+            self.executor.client = _FrameHook(self.executor.client, self.render_substeps, self._substep_frame)
+
+    def _substep_frame(self) -> None:
+        self.substep_frames.append(render(self.sim.client, third_person_camera()).rgb)
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
         if self._requested:
@@ -347,6 +369,7 @@ class ShelfEnv(gym.Env):
         if self._ended:
             raise RuntimeError("step() called on an ended episode; call reset() first")
         grasp, place = self._parse_action(action)
+        self.substep_frames = []
         self.steps += 1
         outcome = (
             self._validate_pose(grasp, "grasp") or (place is not None and self._validate_pose(place, "place")) or None
@@ -425,6 +448,23 @@ class ShelfEnv(gym.Env):
             self.sim.close()
             self.kin.close()
             self.sim = None
+
+
+class _FrameHook:
+    """The executor's physics client, calling `on_frame` after every `every`-th stepSimulation (the rest forwarded)."""
+
+    def __init__(self, client: Any, every: int, on_frame) -> None:
+        self._client, self._every, self._on_frame, self._count = client, every, on_frame, 0
+
+    def stepSimulation(self, *args: Any, **kwargs: Any) -> Any:
+        out = self._client.stepSimulation(*args, **kwargs)
+        self._count += 1
+        if self._count % self._every == 0:
+            self._on_frame()
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._client, name)
 
 
 class ShelfDeclutterEnv(ShelfEnv):
