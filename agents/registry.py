@@ -1,9 +1,23 @@
-"""Agents by command-line name: `oracle`, the paper's baselines and DreamGrasp, or `recon:<preset>`.
+"""Agents by command-line name: `oracle`, the paper's baselines and DreamGrasp, `recon:<preset>`, or a user's
+factory `my_pkg.my_module:make_agent` (or `path/to/file.py:make_agent`).
 
-The Zero123* and DreamGrasp agents use the built-in prior and the CPU-fast presets: no weights needed.
+The Zero123* and DreamGrasp agents use the built-in prior and the CPU-fast presets: no weights needed. A factory
+is called as `factory(env, seed)` and returns an object with `reset(obs, info)` and `act(obs, info) -> action`
+(`act(obs)` works too; `close()` is called when it has one; raise `agents.NoPlan` to end an episode as "no plan").
 """
 
 from __future__ import annotations
+
+import difflib
+import importlib
+import importlib.util
+import inspect
+import os
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 from agents.agent import Agent
 from agents.perception import OraclePerception, Perception, ReconPerception
@@ -14,19 +28,120 @@ AGENTS = ("oracle", *AGENT_PRESETS)
 RECON_PREFIX = "recon:"
 
 
+def is_factory(name: str) -> bool:
+    """`module:function` or `file.py:function`, a user's agent factory (not `recon:<preset>`)."""
+    return ":" in name and not name.startswith(RECON_PREFIX)
+
+
 def check_agent_name(name: str) -> None:
-    """Refuse an unknown agent name (with the list), before any episode starts."""
+    """Refuse an unknown agent name (with the list), or a factory that does not import, before any episode starts."""
     if name in AGENTS:
         return
     if name.startswith(RECON_PREFIX):
         from recon import available_presets
 
-        if name[len(RECON_PREFIX) :] in available_presets():
+        preset = name[len(RECON_PREFIX) :]
+        if preset in available_presets() or (preset.endswith((".yaml", ".yml")) and Path(preset).is_file()):
             return
-        raise ValueError(
-            f"unknown recon preset {name[len(RECON_PREFIX) :]!r}; available: {', '.join(available_presets())}"
-        )
-    raise ValueError(f"unknown agent {name!r}; known: {', '.join(AGENTS)}, {RECON_PREFIX}<preset>")
+        raise ValueError(f"unknown recon preset {preset!r}; available: {', '.join(available_presets())}, "
+                         "or a YAML path")  # fmt: skip
+    if is_factory(name):
+        load_factory(name)
+        return
+    raise ValueError(f"unknown agent {name!r}; known: {', '.join(AGENTS)}, {RECON_PREFIX}<preset>, "
+                     "or a factory my_pkg.my_module:make_agent")  # fmt: skip
+
+
+def load_factory(spec: str) -> Callable[..., Any]:
+    """The callable behind `module:attr` (the current folder importable, as `python -m` has it) or `file.py:attr`.
+
+    Each problem is a one-line ValueError: no module or file, an import that fails, no such attribute (with a
+    did-you-mean), an attribute that is not callable."""
+    module_name, _, attr = spec.rpartition(":")
+    if not module_name or not attr or not attr.isidentifier():
+        raise ValueError(f"{spec!r} is not a factory: write MODULE:FUNCTION, e.g. my_pkg.my_module:make_agent")
+    try:
+        if module_name.endswith(".py"):
+            path = Path(module_name)
+            if not path.is_file():
+                raise ValueError(f"{spec!r}: no file {module_name}")
+            name = f"dreamgrasp_user_agent_{path.stem}"
+            module = sys.modules.get(name)
+            if module is None or getattr(module, "__file__", None) != str(path.resolve()):
+                loader_spec = importlib.util.spec_from_file_location(name, path.resolve())
+                module = importlib.util.module_from_spec(loader_spec)
+                sys.modules[name] = module
+                loader_spec.loader.exec_module(module)
+        else:
+            if os.getcwd() not in sys.path and "" not in sys.path:
+                sys.path.insert(0, os.getcwd())  # a console script does not see the current folder otherwise
+            module = importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        top = module_name.split(".")[0]
+        if error.name and (error.name == module_name or module_name.startswith(error.name + ".") or error.name == top):
+            raise ValueError(f"{spec!r}: no module named {error.name!r} (run from the folder that holds it, or "
+                             "install it)") from None  # fmt: skip
+        raise ValueError(f"{spec!r}: importing {module_name} failed: {error}") from None
+    except ValueError:
+        raise
+    except Exception as error:  # noqa: BLE001 - the user's module: any error while importing it, in one line
+        raise ValueError(f"{spec!r}: importing {module_name} failed: {type(error).__name__}: {error}") from None
+    if not hasattr(module, attr):
+        public = [n for n in dir(module) if not n.startswith("_") and callable(getattr(module, n))]
+        close = difflib.get_close_matches(attr, public, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"{spec!r}: module {module_name} has no attribute {attr!r}{hint}")
+    factory = getattr(module, attr)
+    if not callable(factory):
+        raise ValueError(f"{spec!r}: {attr} is a {type(factory).__name__}, not callable; name a function or class "
+                         "taking (env, seed)")  # fmt: skip
+    return factory
+
+
+@dataclass
+class FactoryConfig:
+    """What an episode log records of a user's agent."""
+
+    factory: str
+
+
+@dataclass
+class _FactoryPerception:
+    name: str
+
+
+class FactoryAgent(Agent):
+    """A user's agent (from `factory(env, seed)`) behind the interface the rollout and evaluation use."""
+
+    name = "factory"
+
+    def __init__(self, spec: str, inner: Any, seed: int) -> None:
+        missing = [m for m in ("reset", "act") if not callable(getattr(inner, m, None))]
+        if missing:
+            raise ValueError(f"{spec}: the factory returned a {type(inner).__name__} without {' and '.join(missing)}()")
+        super().__init__(_FactoryPerception(f"factory {spec}"), seed)
+        self.inner, self.config = inner, FactoryConfig(spec)
+        params = inspect.signature(inner.act).parameters.values()
+        positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD, p.VAR_POSITIONAL)]
+        self._act_takes_info = len(positional) >= 2 or any(p.kind == p.VAR_POSITIONAL for p in positional)
+
+    @property
+    def decisions(self) -> list:  # the user's agent may keep agents.Decision records
+        return list(getattr(self.inner, "decisions", None) or [])
+
+    @decisions.setter
+    def decisions(self, value: list) -> None:
+        pass
+
+    def reset(self, obs: dict, info: dict) -> None:
+        self.inner.reset(obs, info)
+
+    def act(self, obs: dict, info: dict | None = None) -> dict:
+        return self.inner.act(obs, info) if self._act_takes_info else self.inner.act(obs)
+
+    def close(self) -> None:
+        if callable(getattr(self.inner, "close", None)):
+            self.inner.close()
 
 
 def preset_of(name: str) -> str:
@@ -52,12 +167,14 @@ def checks_target_vs_obstacles(name: str) -> bool:
 
 
 def make_agent(name: str, env, seed: int) -> Agent:
-    """An agent by command-line name, for the env's task.
+    """An agent by command-line name (or a user's `module:factory`), for the env's task.
 
     Baselines without a refinement stage plan without target-vs-obstacle checks (the paper's setting:
     their noisy instances collide falsely); the oracle and DreamGrasp check them. The setting is in
     the agent's `config` and in every decision log.
     """
+    if is_factory(name):
+        return FactoryAgent(name, load_factory(name)(env, seed), seed)
     from agents.planners.common import PlannerConfig
     from agents.planners.declutter import DeclutterAgent
     from agents.planners.retrieval import RetrievalAgent, RetrievalConfig
