@@ -13,6 +13,7 @@ import numpy as np
 import torch
 import trimesh
 
+from recon.association import associate_views
 from recon.config import ReconConfig, from_dict, load_preset
 from recon.figures import save_views_figure
 from recon.gaussians import GaussianModel, init_model
@@ -233,6 +234,7 @@ def reconstruct(
     config = resolve_config(config)
     views_in, labels = make_views(views, labels)
     ws = Workspace.from_any(workspace)
+    views_in, labels = associate_views(views_in, labels, ws, config.segmentation.representative_view)  # shared ids
     device = resolve_device(config.device)
     fitted = views_in.resized(config.resolution).to(device)
     generator = torch.Generator().manual_seed(config.seed)
