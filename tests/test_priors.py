@@ -159,6 +159,26 @@ def test_dreamgrasp_preset_runs_end_to_end_on_tiny_weights(weights, views):
     assert summary["priors"]["instance"]["prompts"]["1"] == "an image of a single sphere"
 
 
+def test_sds_timesteps_anneal_over_each_stage_they_run_in(weights, views):
+    """The t schedule runs from t_max to t_min within each stage (issue 16): indexed by the global step over
+    1000 calls, the refinement after a 1000-iteration coarse stage ran at t_min throughout."""
+    scene = {"rgb": views.rgb.numpy(), "masks": views.masks.numpy(), "K": views.K.numpy(),
+             "cam2world": views.cam2world.numpy()}  # fmt: skip
+    config = load_preset("dreamgrasp_fast", {
+        "resolution": 64, "model": {"num_gaussians": 400}, "coarse": {"iterations": 3, "feature_losses_start": 1},
+        "refine": {"iterations": 6, "dbscan_every": 100},
+        "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},
+        "diffusion": {"zero123_path": str(weights["zero123"]), "text_path": str(weights["sd"]), "resolution": 32,
+                      "schedule_steps": 3, "t_min": 0.1, "t_max": 0.9},  # the global schedule ends in the coarse stage
+    })  # fmt: skip
+    priors = reconstruct(scene, LABELS, SHELF_WORKSPACE, config, progress=False).priors
+    t_max, t_min = round(0.9 * 999), round(0.1 * 999)
+    assert priors["scene"]["timesteps"]["coarse"] == [t_max, t_min, 3]
+    assert priors["scene"]["timesteps"]["refine"] == [t_max, t_min, 6]
+    first, last, calls = priors["instance"]["timesteps"]["refine"]  # text SDS: one call per instance and iteration
+    assert (first, last) == (t_max, t_min) and calls % 6 == 0 and calls > 0
+
+
 # -- the intrinsics crop ------------------------------------------------------------------------------
 def test_crop_to_zero123_camera_maps_pixels_to_the_same_rays():
     from recon.priors.zero123 import crop_to_intrinsics, zero123_intrinsics

@@ -14,13 +14,17 @@ overrides only what it supplies:
 - `fallback_mesh(instance_id, model, step)`: a mesh standing in for an instance the Gaussians lost
   (None: the instance stays lost).
 
-`step` counts iterations across both stages, so a prior's schedule spans them.
+- `begin_stage(name, first_step, iterations)`: called by each stage before its first iteration; a prior
+  whose schedule should span the stage it runs in (the SDS timestep) reads `self.stage`.
+
+`step` counts iterations across both stages (the built-in prior's `start` is counted so).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import trimesh
@@ -29,10 +33,24 @@ from torch import Tensor
 from recon.gaussians import GaussianModel
 
 
+@dataclass(frozen=True)
+class Stage:
+    """The stage a prior is called in: its name, its first step (counted across stages) and its iterations."""
+
+    name: str
+    first_step: int
+    iterations: int
+
+
 class Guidance(ABC):
     """A prior on unseen views; see the module docstring for when each method is called."""
 
     name: str = "guidance"
+    stage: Stage | None = None  # set by begin_stage
+
+    def begin_stage(self, name: str, first_step: int, iterations: int) -> None:
+        """Called by a stage before its first iteration (the steps it passes are first_step + its own count)."""
+        self.stage = Stage(name, first_step, iterations)
 
     @abstractmethod
     def loss(self, model: GaussianModel, render: Callable, step: int) -> Tensor:

@@ -16,6 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from recon.priors.base import Stage
+
 
 class MissingWeightsError(FileNotFoundError):
     """A preset needs diffusion weights that are not where it was told to look."""
@@ -65,10 +67,10 @@ def dtype_of(name: str) -> torch.dtype:
 def timestep(call: int, total_calls: int, t_min: float, t_max: float, num_train_timesteps: int) -> int:
     """The deterministic, decreasing t schedule (DreamTime style) in place of uniform sampling.
 
-    t falls from t_max to t_min over `total_calls` calls, fast at first and slowly at the end
+    t falls from t_max (call 0) to t_min (call total_calls - 1) fast at first and slowly at the end
     (t_max - (t_max - t_min) sqrt(progress)): coarse structure early, detail late.
     """
-    progress = min(max(call / max(total_calls, 1), 0.0), 1.0)
+    progress = min(max(call / max(total_calls - 1, 1), 0.0), 1.0)
     t = t_max - (t_max - t_min) * math.sqrt(progress)
     return int(round(t * (num_train_timesteps - 1)))
 
@@ -126,6 +128,7 @@ class LatentDiffusion:
         self.alphas_cumprod = alphas_cumprod.to(device=device, dtype=torch.float32)
         self.scaling = float(getattr(vae.config, "scaling_factor", 0.18215))
         self.device, self.dtype = device, dtype
+        self.timesteps: dict[str, list[int]] = {}  # per stage name, the t of every call
 
     @classmethod
     def load(cls, folder: Path, device: torch.device, dtype: torch.dtype) -> LatentDiffusion:
@@ -134,6 +137,10 @@ class LatentDiffusion:
         vae = diffusers.AutoencoderKL.from_pretrained(folder / "vae", local_files_only=True, torch_dtype=dtype)
         scheduler = diffusers.DDIMScheduler.from_pretrained(folder / "scheduler", local_files_only=True)
         return cls(unet.to(device), vae.to(device), scheduler.alphas_cumprod, device, dtype)
+
+    def timestep_summary(self) -> dict[str, list[int]]:
+        """Per stage: [t of its first call, t of its last call, calls] (what the schedule did)."""
+        return {name: [ts[0], ts[-1], len(ts)] for name, ts in self.timesteps.items()}
 
     @property
     def num_train_timesteps(self) -> int:
@@ -144,13 +151,20 @@ class LatentDiffusion:
         z = self.vae.encode((images * 2 - 1).to(self.dtype)).latent_dist.mean.float()
         return z * self.scaling if scaled else z
 
-    def noised(self, images: Tensor, call: int, cfg, generator: torch.Generator, noise: Tensor | None = None):
+    def noised(self, images: Tensor, call: int, cfg, generator: torch.Generator, noise: Tensor | None = None,
+               stage: Stage | None = None):  # fmt: skip
         """Encode `images`, pick t from the schedule (cfg: DiffusionConfig) and noise the latents.
 
+        With a `stage` (Guidance.begin_stage), t anneals from t_max to t_min over that stage's iterations
+        (`call` is the step counted across stages); without one, over cfg.schedule_steps calls from step 0.
         Returns (latents with the encoder's graph, t, noise, z_t).
         """
         latents = self.encode(images)
-        t = timestep(call, cfg.schedule_steps, cfg.t_min, cfg.t_max, self.num_train_timesteps)
+        if stage is None:
+            t = timestep(call, cfg.schedule_steps, cfg.t_min, cfg.t_max, self.num_train_timesteps)
+        else:
+            t = timestep(call - stage.first_step, stage.iterations, cfg.t_min, cfg.t_max, self.num_train_timesteps)
+        self.timesteps.setdefault("-" if stage is None else stage.name, []).append(t)
         if noise is None:
             noise = torch.randn(latents.shape, generator=generator).to(latents)
         return latents, t, noise, add_noise(latents, noise, self.alphas_cumprod, t)

@@ -80,7 +80,7 @@ class TextGuidance(Guidance):
     def sds_image(self, image: Tensor, label: str, step: int, noise: Tensor | None = None):
         """SDS of an instance render `image` [B,3,S,S] in [0,1] towards the prompt -> (SDSResult, latents)."""
         d = self.diffusion
-        latents, t, noise, z_t = d.noised(image, step, self.cfg, self.noise_generator, noise)
+        latents, t, noise, z_t = d.noised(image, step, self.cfg, self.noise_generator, noise, self.stage)
         B = latents.shape[0]
         cond, uncond = self.embed(self.prompt(label)), self.embed("")
         hidden = torch.cat([cond.expand(B, -1, -1), uncond.expand(B, -1, -1)])
@@ -112,4 +112,5 @@ class TextGuidance(Guidance):
 
     def summary(self) -> dict:
         return {"name": self.name, "guidance_scale": self.cfg.text_guidance_scale,
-                "prompts": {str(k): v for k, v in self.prompts.items()}}  # fmt: skip
+                "prompts": {str(k): v for k, v in self.prompts.items()},
+                "timesteps": self.diffusion.timestep_summary()}  # fmt: skip

@@ -223,7 +223,7 @@ class Zero123Guidance(Guidance):
                   noise: Tensor | None = None):  # fmt: skip
         """SDS of a rendered novel view `image` [1,3,S,S] in [0,1] -> (SDSResult, latents)."""
         d = self.diffusion
-        latents, t, noise, z_t = d.noised(image, step, self.cfg, self.noise_generator, noise)
+        latents, t, noise, z_t = d.noised(image, step, self.cfg, self.noise_generator, noise, self.stage)
         weights = reference_weights(direction, np.stack([r.direction for r in self.references]))
         eps_hat = torch.zeros_like(latents)
         s = self.cfg.zero123_guidance_scale
@@ -255,7 +255,8 @@ class Zero123Guidance(Guidance):
     def summary(self) -> dict:
         cfg = self.cfg
         return {"name": self.name, "variant": cfg.zero123_variant, "guidance_scale": cfg.zero123_guidance_scale,
-                "centre": self.centre.tolist(), "references": [list(r.camera) for r in self.references]}  # fmt: skip
+                "centre": self.centre.tolist(), "references": [list(r.camera) for r in self.references],
+                "timesteps": self.diffusion.timestep_summary()}  # fmt: skip
 
 
 def _object_centre(views: Views, workspace: Workspace) -> np.ndarray:

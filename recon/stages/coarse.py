@@ -76,6 +76,7 @@ def train_coarse(
     cameras = {id(v): (v.viewmats, v.K) for v in (views, low) if v is not None}
     result = CoarseResult()
     start = time.perf_counter()
+    guidance.begin_stage("coarse", 0, cfg.iterations)  # the SDS t schedule spans this stage
     plateau = Plateau(cfg.plateau_window, cfg.plateau_tolerance, cfg.plateau_min_iterations)
     loop = TrainingLoop("coarse", "coarse", views, cfg.iterations, cfg.background, generator, progress, plateau)
     for step in loop:

@@ -127,6 +127,8 @@ def train_refine(
             instance = instance[keep_all.to(instance.device)]
         result.outlier_removal.append(record)
 
+    for prior in {id(p): p for p in (guidance, instance_guidance) if p is not None}.values():
+        prior.begin_stage("refine", step_offset, cfg.iterations)  # the SDS t schedule spans this stage
     plateau = Plateau(cfg.plateau_window, cfg.plateau_tolerance, cfg.plateau_min_iterations)
     loop = TrainingLoop("refinement", "refine", views, cfg.iterations, cfg.background, generator, progress, plateau)
     for step in loop:
