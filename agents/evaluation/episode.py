@@ -88,10 +88,12 @@ def failed_row(spec: EpisodeSpec, failure: Failure, reason: str) -> dict:
     return empty_row(spec) | {"failure": failure.value, "reason": reason}
 
 
-def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 256, progress: bool = False) -> dict:
+def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 256, progress: bool = False,
+                video_substeps: int = 0) -> dict:  # fmt: skip
     """Run one episode; with `out`, save per-step pictures and a JSON log there. With `progress`, say
     what it is doing (perceiving and planning, executing step k) with the elapsed seconds, at INFO on
-    the `agents.episode` logger (rollout and demo turn it on; eval has its own bar)."""
+    the `agents.episode` logger (rollout and demo turn it on; eval has its own bar). With `out` and
+    `video_substeps` N > 0, also `out/rollout-episode-0.mp4`: a third-person frame every N physics steps."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401
@@ -104,7 +106,12 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
         object_split=spec.object_split,
         image_size=image_size,
         render_mode="rgb_array" if out else None,
+        **({"render_substeps": video_substeps} if out and video_substeps else {}),
     )
+    if out and video_substeps:
+        from dreamgrasp_env.wrappers import RecordVideo
+
+        env = RecordVideo(env, str(out), episode_trigger=lambda _: True, name_prefix="rollout")
     agent = None
     row = empty_row(spec)
     log: dict = {"spec": spec.__dict__, "steps": []}
