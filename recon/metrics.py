@@ -69,3 +69,43 @@ def scene_metrics(pred_depth: np.ndarray, gt_depth: np.ndarray, thresholds=THRES
         out[f"rel_{t:.2f}"] = depth_accuracy(pred_depth, gt_depth, t, relative=True)
         out[f"abs_{t:.2f}m"] = depth_accuracy(pred_depth, gt_depth, t, relative=False)
     return out
+
+
+# -- surface metrics (tight: millimetres, not the relative 7.5 cm of delta 0.05 at 1.5 m) -----------------------
+
+SURFACE_THRESHOLDS = (0.01, 0.02)  # F-score radii, metres
+CHAMFER_CAP_M = 0.05  # an unmatched or lost instance, and any worse one, scores this Chamfer-L1
+SURFACE_SAMPLES = 10000
+
+
+def surface_samples(mesh, count: int = SURFACE_SAMPLES, seed: int = 0) -> np.ndarray:
+    """[count, 3] points drawn uniformly by area on a trimesh mesh's faces ([0, 3] for an empty mesh)."""
+    if mesh is None or len(mesh.faces) == 0:
+        return np.zeros((0, 3))
+    import trimesh
+
+    pts, _ = trimesh.sample.sample_surface(mesh, count, seed=seed)
+    return np.asarray(pts, dtype=float)
+
+
+def surface_scores(pred_pts: np.ndarray, gt_pts: np.ndarray, thresholds=SURFACE_THRESHOLDS,
+                   cap: float = CHAMFER_CAP_M) -> dict[str, float]:  # fmt: skip
+    """Chamfer-L1 (mean of the two mean nearest-neighbour distances, metres, capped) and F-score per threshold.
+
+    Precision at t: share of predicted points within t of the true surface; recall: share of true points
+    within t of the prediction; F = 2PR / (P + R). An empty prediction scores F 0 and the cap.
+    """
+    from scipy.spatial import cKDTree
+
+    out = {}
+    if len(pred_pts) == 0 or len(gt_pts) == 0:
+        out["chamfer"] = cap
+        out.update({f"f_{t:.2f}": 0.0 for t in thresholds})
+        return out
+    d_pred = cKDTree(gt_pts).query(pred_pts)[0]  # accuracy: prediction -> truth
+    d_gt = cKDTree(pred_pts).query(gt_pts)[0]  # completeness: truth -> prediction
+    out["chamfer"] = float(min(0.5 * (d_pred.mean() + d_gt.mean()), cap))
+    for t in thresholds:
+        p, r = float((d_pred < t).mean()), float((d_gt < t).mean())
+        out[f"f_{t:.2f}"] = 2 * p * r / (p + r) if p + r > 0 else 0.0
+    return out

@@ -51,9 +51,54 @@ def test_oracle_row_scores_one_and_shifted_row_scores_low():
     s = BenchSettings(image_size=48, azimuths=6, input_size=64)
     oracle = run_scene("oracle", 2, 0, s)[0]
     shifted = run_scene("oracle_shifted", 2, 0, s)[0]
-    for key in ("scene_rel_0.05", "inst_rel_0.05", "iou"):
+    for key in ("scene_rel_0.05", "inst_rel_0.05", "iou", "scene_abs_0.01m", "inst_abs_0.01m", "f_0.01", "f_0.02"):
         assert oracle[key] > 0.99, (key, oracle[key])
         assert shifted[key] < 0.4, (key, shifted[key])
+    assert 0 < oracle["chamfer_mm"] < 2.0  # sampling noise only: the prediction is sampled with other seeds
+    assert shifted["chamfer_mm"] > 30.0
+
+
+def test_cylinder_and_visual_hull_rulers_sit_between_the_oracle_and_the_shifted_row():
+    """The cylinders fill the true boxes (close on solids of revolution, not exact); the two-view hull keeps
+    its ghosts along the viewing rays and scores far lower on the tight metrics."""
+    from agents.evaluation.recon_bench import BenchSettings, run_scene
+
+    s = BenchSettings(image_size=48, azimuths=6)
+    cyl = run_scene("oracle_bbox_cylinders", 2, 0, s)[0]
+    hull = run_scene("visual_hull", 2, 0, s)[0]
+    assert cyl["error"] == "" and hull["error"] == "" and hull["instances"] == 2
+    assert 0.5 < cyl["f_0.01"] < 0.999 and 1.0 < cyl["chamfer_mm"] < 10.0
+    assert hull["f_0.01"] < cyl["f_0.01"] and hull["chamfer_mm"] > cyl["chamfer_mm"]
+    assert hull["scene_abs_0.02m"] < cyl["scene_abs_0.02m"]
+
+
+def test_surface_scores_on_known_point_sets():
+    from recon.metrics import CHAMFER_CAP_M, surface_scores
+
+    rng = np.random.default_rng(0)
+    gt = np.c_[rng.uniform(0, 0.1, (4000, 2)), np.zeros(4000)]  # a 10 cm square
+    same = surface_scores(gt, gt)
+    assert same["chamfer"] == 0.0 and same["f_0.01"] == 1.0
+    far = surface_scores(gt + [0.0, 0.0, 0.015], gt)  # lifted 1.5 cm: within 2 cm, not within 1 cm
+    assert far["f_0.01"] == 0.0 and far["f_0.02"] > 0.95 and far["chamfer"] == pytest.approx(0.015, abs=1e-3)
+    half = surface_scores(gt[gt[:, 0] < 0.05], gt)  # half the square: precision 1, recall 0.6 (x < 6 cm)
+    assert half["f_0.01"] == pytest.approx(2 * 0.6 / 1.6, abs=0.03)
+    empty = surface_scores(np.zeros((0, 3)), gt)
+    assert empty == {"chamfer": CHAMFER_CAP_M, "f_0.01": 0.0, "f_0.02": 0.0}
+    assert surface_scores(gt + [1.0, 0, 0], gt)["chamfer"] == CHAMFER_CAP_M  # capped
+
+
+def test_a_failed_scene_counts_as_zero_in_the_means():
+    from agents.evaluation.recon_bench import CHAMFER_CAP_M, METRIC_KEYS, summarize
+
+    good = {"preset": "p", "source": "mesh", "objects": 2, "seed": 0, "scene_s": 1.0, "chamfer_mm": 4.0,
+            "f_0.01": 0.8, "f_0.02": 0.9} | dict.fromkeys(METRIC_KEYS, 0.8)  # fmt: skip
+    failed = {"preset": "p", "source": "-", "objects": 2, "seed": 1, "error": "RuntimeError: boom"}
+    _, table = summarize([good, failed])
+    row = table["p/mesh"]
+    assert row["scenes"] == 2 and row["failed"] == 1
+    assert row["inst_rel_0.05"] == pytest.approx(0.4) and row["f_0.01"] == pytest.approx(0.4)
+    assert row["chamfer_mm"] == pytest.approx((4.0 + 1e3 * CHAMFER_CAP_M) / 2)
 
 
 def test_recon_perception_finds_both_objects_of_a_scene():

@@ -8,8 +8,17 @@ instance alone), instance mask IoU (bipartite matching on IoU). Predictions are 
 from the Gaussians (`source=gaussians`) and from the TSDF meshes (`source=mesh`, through the
 same renderer as the ground truth).
 
-Pseudo-presets test the ruler: `oracle` (ground-truth meshes through the mesh path: 1.0 up to
-rendering noise) and `oracle_shifted` (the same meshes moved 10 cm: must score low).
+Tight metrics beside the paper's (whose relative delta 0.05 at 1.5 m lets a pixel be 7.5 cm off, more
+than an object's radius): absolute depth accuracy at 1, 2 and 5 cm, and per ground-truth instance the
+Chamfer-L1 (mm) and F-score at 1 and 2 cm between surface samples of the predicted and the true mesh
+(`source=mesh` only; an unmatched or lost instance scores F 0 and the capped Chamfer distance,
+recon.metrics.CHAMFER_CAP_M). A scene that failed counts as 0 (and the capped distance) in every mean.
+
+Ruler rows, computed like any preset (pseudo-presets): `oracle` (ground-truth meshes through the mesh
+path: 1.0 up to rendering and sampling noise), `oracle_shifted` (the same meshes moved 10 cm: must
+score low), `oracle_bbox_cylinders` (an upright elliptic cylinder filling each true bounding box: the
+score a method must clearly beat) and `visual_hull` (the two-view carving of each instance from the
+input masks alone, occlusion allowed, no learning: agents.perception.views.carved_points at 4 mm).
 """
 
 from __future__ import annotations
@@ -24,19 +33,32 @@ from pathlib import Path
 
 import numpy as np
 
-from recon.metrics import THRESHOLDS, depth_accuracy, instance_ious, match_instances
+from recon.metrics import (
+    CHAMFER_CAP_M,
+    SURFACE_THRESHOLDS,
+    THRESHOLDS,
+    depth_accuracy,
+    instance_ious,
+    match_instances,
+    surface_samples,
+    surface_scores,
+)
 
-PSEUDO_PRESETS = ("oracle", "oracle_shifted")
+PSEUDO_PRESETS = ("oracle", "oracle_shifted", "oracle_bbox_cylinders", "visual_hull")
 SHIFT_M = np.array([0.10, 0.0, 0.0])
+HULL_STEP_M = 0.004  # the visual_hull row's carving grid
+PRED_SEED = 1000  # predicted surfaces are sampled with other seeds than the true ones (an oracle is not exact)
 PAPER_ROWS = {  # Table 1 of the paper: scene d0.05/0.10/0.20, instance d0.05/0.10/0.20, mask IoU
     "CGC (paper)": (0.527, 0.575, 0.586, 0.467, 0.493, 0.495, 0.482),
     "Zero123* (paper)": (0.747, 0.789, 0.793, 0.666, 0.694, 0.695, 0.705),
     "DreamGrasp (paper)": (0.780, 0.827, 0.831, 0.749, 0.780, 0.781, 0.759),
 }
 METRIC_KEYS = [f"scene_rel_{t:.2f}" for t in THRESHOLDS] + [f"inst_rel_{t:.2f}" for t in THRESHOLDS] + ["iou"]
-ABS_KEYS = [f"scene_abs_{t:.2f}m" for t in THRESHOLDS] + [f"inst_abs_{t:.2f}m" for t in THRESHOLDS]
-ROW_FIELDS = ["preset", "source", "objects", "seed", *METRIC_KEYS, *ABS_KEYS, "instances", "lost", "recon_s",
-              "scene_s", "error"]  # fmt: skip
+ABS_THRESHOLDS = (0.01, 0.02, 0.05, 0.10, 0.20)  # metres
+ABS_KEYS = [f"scene_abs_{t:.2f}m" for t in ABS_THRESHOLDS] + [f"inst_abs_{t:.2f}m" for t in ABS_THRESHOLDS]
+SURFACE_KEYS = ["chamfer_mm"] + [f"f_{t:.2f}" for t in SURFACE_THRESHOLDS]  # per instance, means over instances
+ROW_FIELDS = ["preset", "source", "objects", "seed", *METRIC_KEYS, *ABS_KEYS, *SURFACE_KEYS, "instances", "lost",
+              "recon_s", "scene_s", "error"]  # fmt: skip
 
 
 @dataclass
@@ -98,24 +120,76 @@ def mesh_predictions(meshes: dict, cams) -> tuple[np.ndarray, dict[int, np.ndarr
     return together.depth, per, together.masks
 
 
-def score(pred_scene, pred_inst, pred_ids, gt_scene, gt_inst, gt_ids) -> dict[str, float]:
-    """All metrics of one scene: predicted instances matched to ground truth by IoU."""
+def score(pred_scene, pred_inst, pred_ids, gt_scene, gt_inst, gt_ids, pred_meshes: dict | None = None,
+          gt_samples: dict[int, np.ndarray] | None = None) -> dict[str, float]:  # fmt: skip
+    """All metrics of one scene: predicted instances matched to ground truth by IoU.
+
+    With `pred_meshes` (id -> mesh, the ids of `pred_ids`) and `gt_samples` (true id -> surface points) the
+    surface metrics too: per true instance, Chamfer-L1 in mm and F-scores against its matched prediction.
+    """
     mapping = match_instances(pred_ids, gt_ids)
     row: dict[str, float] = {}
     empty = np.zeros_like(gt_scene)
-    for t in THRESHOLDS:
-        row[f"scene_rel_{t:.2f}"] = depth_accuracy(pred_scene, gt_scene, t, relative=True)
-        row[f"scene_abs_{t:.2f}m"] = depth_accuracy(pred_scene, gt_scene, t, relative=False)
+    for t in sorted(set(THRESHOLDS) | set(ABS_THRESHOLDS)):
         rel, ab = [], []
         for g, gt_d in gt_inst.items():
             p = pred_inst.get(mapping.get(g), empty)
-            rel.append(depth_accuracy(p, gt_d, t, relative=True))
+            if t in THRESHOLDS:
+                rel.append(depth_accuracy(p, gt_d, t, relative=True))
             ab.append(depth_accuracy(p, gt_d, t, relative=False))
-        row[f"inst_rel_{t:.2f}"] = float(np.nanmean(rel)) if rel else float("nan")
+        if t in THRESHOLDS:
+            row[f"scene_rel_{t:.2f}"] = depth_accuracy(pred_scene, gt_scene, t, relative=True)
+            row[f"inst_rel_{t:.2f}"] = float(np.nanmean(rel)) if rel else float("nan")
+        row[f"scene_abs_{t:.2f}m"] = depth_accuracy(pred_scene, gt_scene, t, relative=False)
         row[f"inst_abs_{t:.2f}m"] = float(np.nanmean(ab)) if ab else float("nan")
     ious = instance_ious(pred_ids, gt_ids, mapping)
     row["iou"] = float(np.nanmean(list(ious.values()))) if ious else float("nan")
+    if pred_meshes is not None and gt_samples:
+        per = []
+        for g, gt_pts in gt_samples.items():
+            p = mapping.get(g)
+            mesh = pred_meshes.get(p) if p is not None else None
+            per.append(surface_scores(surface_samples(mesh, seed=PRED_SEED + g), gt_pts))
+        row["chamfer_mm"] = 1e3 * float(np.mean([s["chamfer"] for s in per]))
+        for t in SURFACE_THRESHOLDS:
+            row[f"f_{t:.2f}"] = float(np.mean([s[f"f_{t:.2f}"] for s in per]))
     return row
+
+
+def bbox_cylinders(meshes: dict) -> dict:
+    """An upright elliptic cylinder filling each mesh's axis-aligned bounding box (the cylinder ruler)."""
+    import trimesh
+
+    out = {}
+    for i, m in meshes.items():
+        lo, hi = m.bounds
+        cyl = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=64)
+        cyl.apply_scale([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, hi[2] - lo[2]])
+        cyl.apply_translation(0.5 * (lo + hi))
+        out[i] = cyl
+    return out
+
+
+def visual_hull_meshes(given, step: float = HULL_STEP_M) -> dict:
+    """Per instance of the input masks, the two-view carved hull (occlusion allowed) as a marching-cubes mesh."""
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    from agents.perception.views import carved_points
+
+    lo = np.asarray(given.workspace[0], dtype=float)
+    out = {}
+    for i in given.labels:
+        pts = carved_points(given, i, step)
+        if len(pts) == 0:
+            continue
+        idx = np.round((pts - lo - step / 2) / step).astype(int)
+        base = idx.min(0) - 1
+        grid = np.zeros(idx.max(0) - base + 2, dtype=np.float32)  # a one-cell empty ring around the hull
+        grid[tuple((idx - base).T)] = 1.0
+        verts, faces, _, _ = marching_cubes(grid, 0.5)
+        out[i] = trimesh.Trimesh((verts + base) * step + lo + step / 2, faces, process=True)
+    return out
 
 
 def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: Path | None = None) -> list[dict]:
@@ -137,18 +211,28 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
     cams = bench_cameras(0.5 * (lower + upper), s)
     gt_all = gt.render(cams)
     gt_inst = {i: gt.render(cams, [i]).depth for i in gt.instances}
+    gt_samples = {i: surface_samples(m, seed=i) for i, m in gt.meshes().items()}
     rows = []
     try:
+        from agents.perception import recon_input
+
         recon_s = 0.0
+        meshes_of: dict[str, dict | None] = {}
         if preset in PSEUDO_PRESETS:
+            t = time.perf_counter()
             meshes = gt.meshes()
             if preset == "oracle_shifted":
                 for m in meshes.values():
                     m.apply_translation(SHIFT_M)
+            elif preset == "oracle_bbox_cylinders":
+                meshes = bbox_cylinders(meshes)
+            elif preset == "visual_hull":
+                meshes = visual_hull_meshes(recon_input(obs, info))
+            recon_s = time.perf_counter() - t
             sources = {"mesh": mesh_predictions(meshes, cams)}
+            meshes_of["mesh"] = meshes
             n_inst, lost = len(meshes), 0
         else:
-            from agents.perception import recon_input
             from recon import reconstruct
 
             given = recon_input(obs, info)
@@ -157,9 +241,12 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
             recon_s = time.perf_counter() - t
             kept = {i.id: i.mesh for i in result.instances if not i.lost}
             sources = {"gaussians": gaussian_predictions(result, cams), "mesh": mesh_predictions(kept, cams)}
+            meshes_of["mesh"] = kept
             n_inst, lost = len(kept), sum(i.lost for i in result.instances)
         for source, (p_scene, p_inst, p_ids) in sources.items():
-            row = {**base, "source": source, **score(p_scene, p_inst, p_ids, gt_all.depth, gt_inst, gt_all.masks)}
+            scored = score(p_scene, p_inst, p_ids, gt_all.depth, gt_inst, gt_all.masks, meshes_of.get(source),
+                           gt_samples)  # fmt: skip
+            row = {**base, "source": source, **scored}
             row.update(instances=n_inst, lost=lost, recon_s=round(recon_s, 2), error="" if n_inst else "no instance")
             rows.append(row)
         if pictures is not None:
@@ -210,43 +297,90 @@ def save_scene_pictures(folder: Path, preset: str, objects: int, seed: int, cams
     plt.close(fig)
 
 
-def summarize(rows: list[dict]) -> tuple[str, dict]:
-    """Table 1 layout (means over scenes) and the per-object-count table, as Markdown and a dict."""
-    ok = [r for r in rows if r.get("source") not in ("-", None)]
-    groups: dict[tuple, list[dict]] = {}
+def scored_rows(rows: list[dict]) -> list[dict]:
+    """The rows the means are taken over: each failed scene stands in as a row per source that scores 0 (F, depth
+    accuracy, IoU) and the capped Chamfer distance, so a failure lowers the means instead of leaving them."""
+    ok = [r for r in rows if r.get("source") not in ("-", None, "")]
+    sources: dict[str, set[str]] = {}
+    have: set[tuple] = set()
     for r in ok:
+        sources.setdefault(r["preset"], set()).add(r["source"])
+        have.add((r["preset"], r["source"], int(r["objects"]), int(r["seed"])))
+    zeros = dict.fromkeys(METRIC_KEYS + ABS_KEYS + SURFACE_KEYS[1:], 0.0) | {"chamfer_mm": 1e3 * CHAMFER_CAP_M}
+    out = list(ok)
+    for r in rows:
+        if r.get("source") not in ("-", None, ""):
+            continue
+        for src in sorted(sources.get(r["preset"], {"mesh"})):
+            if (r["preset"], src, int(r["objects"]), int(r["seed"])) not in have:
+                out.append({**r, **zeros, "source": src, "failed": True})
+    return out
+
+
+def _mean(rs: list[dict], key: str) -> float:
+    vals = [float(r[key]) for r in rs if r.get(key) not in (None, "")]
+    return float(np.nanmean(vals)) if vals else float("nan")
+
+
+def summarize(rows: list[dict]) -> tuple[str, dict]:
+    """Table 1 layout (means over scenes), the tight metrics and the per-object-count tables, as Markdown and a dict.
+
+    A failed scene counts as 0 in every mean (see scored_rows); `failed` says how many there were.
+    """
+    groups: dict[tuple, list[dict]] = {}
+    for r in scored_rows(rows):
         groups.setdefault((r["preset"], r["source"]), []).append(r)
-    head = "| method | source | scenes | scene d0.05 | d0.10 | d0.20 | inst d0.05 | d0.10 | d0.20 | mask IoU |"
-    lines = ["Depth accuracy (relative threshold |d - d_gt| / d_gt < delta), mask IoU; means over scenes.", "",
-             head, "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    head = "| method | source | scenes | failed | scene d0.05 | d0.10 | d0.20 | inst d0.05 | d0.10 | d0.20 | mask IoU |"
+    lines = ["Depth accuracy (relative threshold |d - d_gt| / d_gt < delta), mask IoU; means over scenes "
+             "(a failed scene counts as 0).", "",
+             head, "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     table = {}
     for (preset, source), rs in sorted(groups.items()):
-        means = [float(np.nanmean([float(r[k]) for r in rs])) for k in METRIC_KEYS]
-        table[f"{preset}/{source}"] = dict(zip(METRIC_KEYS, means, strict=True)) | {"scenes": len(rs)}
-        lines.append(f"| {preset} | {source} | {len(rs)} | " + " | ".join(f"{m:.3f}" for m in means) + " |")
+        means = [_mean(rs, k) for k in METRIC_KEYS]
+        failed = sum(bool(r.get("failed")) for r in rs)
+        table[f"{preset}/{source}"] = dict(zip(METRIC_KEYS, means, strict=True)) | {"scenes": len(rs), "failed": failed}
+        lines.append(f"| {preset} | {source} | {len(rs)} | {failed} | " + " | ".join(f"{m:.3f}" for m in means) + " |")
     for name, vals in PAPER_ROWS.items():
-        lines.append(f"| {name} | - | 80 | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
-    lines += ["", "Absolute thresholds (|d - d_gt| < delta metres):", "",
-              "| method | source | scene 5 cm | 10 cm | 20 cm | inst 5 cm | 10 cm | 20 cm |",
-              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        lines.append(f"| {name} | - | 80 | - | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
+    cap_mm = 1e3 * CHAMFER_CAP_M
+    lines += ["", "Tight metrics: per true instance Chamfer-L1 (mm) and F-score at 1 / 2 cm between surface samples of "
+              f"the predicted and true meshes (unmatched or lost: F 0, {cap_mm:.0f} mm), and absolute depth accuracy "
+              "(|d - d_gt| < delta metres):", "",
+              "| method | source | scenes | inst Chamfer-L1 mm | inst F@1cm | inst F@2cm | scene 1 cm | 2 cm | 5 cm "
+              "| inst 1 cm | 2 cm | 5 cm |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    tight_abs = [f"{w}_abs_{t:.2f}m" for w in ("scene", "inst") for t in (0.01, 0.02, 0.05)]
     for (preset, source), rs in sorted(groups.items()):
-        means = [float(np.nanmean([float(r[k]) for r in rs])) for k in ABS_KEYS]
-        table[f"{preset}/{source}"].update(dict(zip(ABS_KEYS, means, strict=True)))
-        lines.append(f"| {preset} | {source} | " + " | ".join(f"{m:.3f}" for m in means) + " |")
-    lines += ["", "Per object count (Appendix E layout):", "",
+        surf = [_mean(rs, k) for k in SURFACE_KEYS]
+        ab = [_mean(rs, k) for k in tight_abs]
+        table[f"{preset}/{source}"].update(dict(zip(SURFACE_KEYS, surf, strict=True)))
+        cells = [f"{surf[0]:.1f}", f"{surf[1]:.3f}", f"{surf[2]:.3f}"] if source == "mesh" else ["-"] * 3
+        lines.append(f"| {preset} | {source} | {len(rs)} | " + " | ".join(cells + [f"{m:.3f}" for m in ab]) + " |")
+    lines += ["", "Absolute thresholds, wide (|d - d_gt| < delta metres):", "",
+              "| method | source | scene 10 cm | 20 cm | inst 10 cm | 20 cm |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    wide_abs = [f"{w}_abs_{t:.2f}m" for w in ("scene", "inst") for t in (0.10, 0.20)]
+    for (preset, source), rs in sorted(groups.items()):
+        table[f"{preset}/{source}"].update({k: _mean(rs, k) for k in ABS_KEYS})
+        lines.append(f"| {preset} | {source} | " + " | ".join(f"{_mean(rs, k):.3f}" for k in wide_abs) + " |")
+    lines += ["", "Per object count (Appendix E layout, with the tight instance metrics):", "",
               "| method | source | objects | scene d0.05 | d0.10 | d0.20 | inst d0.05 | d0.10 | d0.20 | mask IoU "
-              "| s/scene |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| Chamfer mm | F@1cm | F@2cm | s/scene |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for (preset, source), rs in sorted(groups.items()):
         for n in sorted({int(r["objects"]) for r in rs}):
             sub = [r for r in rs if int(r["objects"]) == n]
-            means = [float(np.nanmean([float(r[k]) for r in sub])) for k in METRIC_KEYS]
-            secs = float(np.mean([float(r["scene_s"]) for r in sub]))
-            lines.append(f"| {preset} | {source} | {n} | " + " | ".join(f"{m:.3f}" for m in means) + f" | {secs:.1f} |")
-    failed = [r for r in rows if r.get("source") == "-"]
+            means = [_mean(sub, k) for k in METRIC_KEYS]
+            surf = [f"{_mean(sub, k):.3f}" for k in SURFACE_KEYS] if source == "mesh" else ["-"] * 3
+            if source == "mesh":
+                surf[0] = f"{_mean(sub, 'chamfer_mm'):.1f}"
+            secs = _mean(sub, "scene_s")
+            lines.append(f"| {preset} | {source} | {n} | " + " | ".join(f"{m:.3f}" for m in means) + " | "
+                         + " | ".join(surf) + f" | {secs:.1f} |")  # fmt: skip
+    failed = [r for r in rows if r.get("source") in ("-", None, "")]
     if failed:
-        lines += ["", f"{len(failed)} scene(s) failed: " + "; ".join(f"{r['objects']}/{r['seed']}: {r['error']}"
-                                                                  for r in failed[:5])]  # fmt: skip
+        lines += ["", f"{len(failed)} scene(s) failed (counted as 0): " + "; ".join(
+            f"{r['objects']}/{r['seed']}: {r['error']}" for r in failed[:5])]  # fmt: skip
     return "\n".join(lines), table
 
 
@@ -289,6 +423,11 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
             raise ValueError(f"{out} holds results of another run ({cfg_path}); use another folder or --overwrite")
     if overwrite and (out / "scenes.csv").exists():
         (out / "scenes.csv").unlink()
+    if (out / "scenes.csv").exists():
+        with (out / "scenes.csv").open() as f:
+            if f.readline().strip().split(",") != ROW_FIELDS:
+                raise ValueError(f"{out / 'scenes.csv'} has other columns (an older recon-bench); use another "
+                                 "folder or --overwrite")  # fmt: skip
     cfg_path.write_text(json.dumps(config, indent=1))
     rows = read_rows(out / "scenes.csv")
     done = {(r["preset"], int(r["objects"]), int(r["seed"])) for r in rows}
@@ -316,8 +455,8 @@ def compare_runs(folders: list[Path], common: bool = True) -> tuple[str, dict]:
         raise ValueError("name at least one recon-bench folder")
     runs = []
     for folder in folders:
-        rows = [r for r in read_rows(Path(folder) / "scenes.csv") if r.get("source") not in ("-", None)]
-        if not rows:
+        rows = read_rows(Path(folder) / "scenes.csv")  # failed scenes too: they count as 0
+        if not any(r.get("source") not in ("-", None, "") for r in rows):
             raise ValueError(f"{folder} has no scored scenes (no scenes.csv rows); is it a recon-bench folder?")
         runs.append(rows)
     keys = [{(int(r["objects"]), int(r["seed"])) for r in rows} for rows in runs]
