@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 
 ENV_DEFAULT = "DreamGrasp/ShelfDeclutter-v0"
+SET_HELP = ("recon config override (repeatable), e.g. --set coarse.iterations=200 --set guidance=builtin; keys and "
+            "values are checked against the config's fields, types and ranges")  # fmt: skip
 
 
 def _check_env(args, env_id: str) -> None:
@@ -35,6 +37,76 @@ def _check_agent(args, name: str) -> None:
         args.subparser.error(f"--agent: {error}")
 
 
+def _overrides(args) -> dict:
+    """The `--set KEY=VALUE` items as nested config overrides; a bad key, type or range is one argparse line."""
+    from recon.config import ConfigError, parse_overrides
+
+    try:
+        return parse_overrides(getattr(args, "set", None))
+    except ConfigError as error:
+        args.subparser.error(str(error))
+
+
+def _resolved_preset(args, preset: str, overrides: dict):
+    """load_preset(preset, overrides), every config error one argparse line naming the option."""
+    from recon import load_preset
+    from recon.config import ConfigError
+
+    try:
+        return load_preset(preset, overrides or None)
+    except ConfigError as error:
+        args.subparser.error(f"--set: {error}" if overrides else f"--preset: {error}")
+    except (FileNotFoundError, ValueError) as error:
+        args.subparser.error(f"--preset: {error}")
+
+
+RUN_CONFIG = "recon_config.yaml"  # the resolved recon config that eval / recon-bench ran with, in the run folder
+
+
+def _pin_config(args, config, out: Path) -> str:
+    """A run with --set: the resolved config as preset `<preset>+set` in out/presets/ (on $DREAMGRASP_PRESET_PATH
+    for this process and the workers it starts), so the episodes' agents and the scenes load it by name. A folder
+    that holds a run with another resolved config is refused unless --overwrite. Returns the preset name."""
+    import os
+
+    import yaml
+
+    from recon.config import PRESET_PATH_ENV, dump_config
+
+    name = f"{Path(config.name).stem}+set"
+    config.name = name
+    folder = (out / "presets").resolve()
+    path = folder / f"{name}.yaml"
+    if path.is_file() and not args.overwrite:
+        old = yaml.safe_load(path.read_text()) or {}
+        new = config.to_dict()
+        differ = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        if differ:
+            args.subparser.error(f"--set: {out} holds a run with another recon config (differs in "
+                                 f"{', '.join(differ)}); use --overwrite or another --out")  # fmt: skip
+    dump_config(config, path)
+    os.environ[PRESET_PATH_ENV] = os.pathsep.join(p for p in (str(folder), os.environ.get(PRESET_PATH_ENV)) if p)
+    return name
+
+
+def _write_report(kind: str, out: Path) -> None:
+    """index.html for a run folder; a report that fails is a warning, never a lost run."""
+    import logging
+
+    try:
+        if kind == "recon":
+            from recon.report import write_recon_report as write
+        elif kind == "eval":
+            from agents.report import write_eval_report as write
+        else:
+            from agents.report import write_bench_report as write
+        page = write(out)
+    except Exception as error:  # noqa: BLE001 - the results are on disk already
+        logging.getLogger("agents.cli").warning("no report for %s: %s: %s", out, type(error).__name__, error)
+        return
+    print(f"report: {page.resolve()} (open it in a browser)", file=sys.stderr)
+
+
 # `eval`'s scene options: a protocol fixes them all, so they are unset (argparse.SUPPRESS) unless given.
 EVAL_SCENE_DEFAULTS = {"env": None, "objects": [2, 4], "episodes": 20, "seed0": 0, "split": "test"}
 
@@ -43,6 +115,7 @@ def cmd_eval(args) -> int:
     from agents.evaluation.evaluate import EvalSettings, RunFolderError, run_eval, summary_table
     from agents.evaluation.protocols import ProtocolError
     from agents.evaluation.results import RunFolderBusy
+    from agents.registry import RECON_PREFIX, is_factory, preset_of
 
     given = [k for k in EVAL_SCENE_DEFAULTS if hasattr(args, k)]
     if args.protocol is not None and given:
@@ -53,6 +126,14 @@ def cmd_eval(args) -> int:
     if args.protocol is None and not hasattr(args, "env"):
         args.subparser.error("the following arguments are required: --env (or --protocol)")
     _check_agent(args, args.agent)
+    overrides = _overrides(args)
+    recon_config = None
+    if args.agent == "oracle" or is_factory(args.agent):
+        if overrides:
+            args.subparser.error(f"--set: agent {args.agent!r} has no recon config; --set is for recon agents "
+                                 "(cgc, zero123star, dreamgrasp, recon:<preset>)")  # fmt: skip
+    else:
+        recon_config = _resolved_preset(args, preset_of(args.agent), overrides)
     common = dict(image_size=args.image_size, backend=args.backend, workers=args.workers, overwrite=args.overwrite,
                   time_limit_s=args.time_limit, progress=not args.quiet)  # fmt: skip
     try:
@@ -66,23 +147,32 @@ def cmd_eval(args) -> int:
     except ValueError as error:
         named = str(error).startswith("--") or args.protocol is None  # get_protocol's error names no option
         args.subparser.error(str(error) if named else f"--protocol: {error}")
+    if overrides:  # the episodes' agents load the resolved config from the run folder
+        settings.agent = f"{RECON_PREFIX}{_pin_config(args, recon_config, args.out)}"
+        settings.check()
     try:
         summary = run_eval(settings)
     except (RunFolderError, RunFolderBusy, ProtocolError) as error:
         raise SystemExit(f"dreamgrasp eval: {error}") from None
+    if recon_config is not None:
+        from recon.config import dump_config
+
+        dump_config(recon_config, args.out / RUN_CONFIG)
     print(summary_table(summary))
+    _write_report("eval", args.out)
     print(f"results in {args.out.resolve()}")
     return 0
 
 
 def cmd_reconstruct(args) -> int:
-    from recon import ReconDiverged, ReconInputError, load_preset, reconstruct
+    from recon import ReconDiverged, ReconInputError, reconstruct
+    from recon.config import dump_config
     from recon.io import read_views_folder
 
-    try:
-        config = load_preset(args.preset, {"seed": args.seed} if args.seed is not None else None)
-    except (ReconInputError, FileNotFoundError, KeyError, TypeError) as error:
-        raise SystemExit(f"dreamgrasp reconstruct: {error}") from None
+    overrides = _overrides(args)
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    config = _resolved_preset(args, args.preset, overrides)
     try:
         views, labels, workspace = read_views_folder(args.input)
     except ReconInputError as error:  # a bad views folder is bad input: one line, exit 2, nothing written
@@ -98,13 +188,16 @@ def cmd_reconstruct(args) -> int:
         (args.out / "error.json").write_text(json.dumps({"error": str(error), "config": config.to_dict()}, indent=1))
         raise SystemExit(f"dreamgrasp reconstruct: {error}; nothing in {args.out} was replaced") from None
     result.save(args.out, overwrite=args.overwrite)
+    dump_config(config, args.out / "config.yaml")
     for inst in result.instances:
         state = "LOST" if inst.lost else f"{len(inst.mesh.vertices)} mesh vertices"
         print(f"instance {inst.id} ({inst.label}): {len(inst.gaussians)} Gaussians, {state}")
     t = result.timings
     print(f"backend {result.backend} on {result.device}, guidance {result.guidance}; "
           f"coarse {t['coarse']:.1f} s, total {t['total']:.1f} s")  # fmt: skip
-    print(f"wrote {args.out.resolve()} (gaussians.ply, instances/, scene.obj, summary.json, views.png)")
+    print(f"wrote {args.out.resolve()} (gaussians.ply, instances/, scene.obj, summary.json, config.yaml, views.png, "
+          "index.html, scene.glb)")  # fmt: skip
+    _write_report("recon", args.out)
     return 0
 
 
@@ -130,14 +223,27 @@ def cmd_capture(args) -> int:
 
 
 def cmd_recon_bench(args) -> int:
-    from agents.evaluation.recon_bench import BenchSettings, run_bench
+    from agents.evaluation.recon_bench import PSEUDO_PRESETS, BenchSettings, run_bench
+    from recon.config import dump_config
 
+    overrides = _overrides(args)
+    preset, config = args.preset, None
+    if preset in PSEUDO_PRESETS:
+        if overrides:
+            args.subparser.error(f"--set: {preset} is a ruler row (ground-truth meshes), it has no recon config")
+    else:
+        config = _resolved_preset(args, preset, overrides)
+        if overrides:  # every scene reconstructs with the resolved config, a preset kept in the run folder
+            preset = _pin_config(args, config, args.out)
     try:
         settings = BenchSettings(image_size=args.image_size)
-        table = run_bench(args.preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
+        table = run_bench(preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
     except ValueError as error:
         raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
+    if config is not None:
+        dump_config(config, args.out / RUN_CONFIG)
     print(table)
+    _write_report("bench", args.out)
     print(f"rows in {args.out / 'scenes.csv'}, summary.md/json and pictures/ in {args.out.resolve()}")
     return 0
 
@@ -181,9 +287,21 @@ def cmd_rollout(args) -> int:
 
     _check_env(args, args.env)
     _check_agent(args, args.agent)
-    row = run_episode(EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split), args.out, progress=True)
+    substeps = 0
+    if args.video:
+        if args.video_substeps < 1:
+            args.subparser.error(f"--video-substeps: must be at least 1, got {args.video_substeps}")
+        try:
+            import moviepy  # noqa: F401 - what Gymnasium's RecordVideo writes with
+        except ImportError:
+            args.subparser.error("--video needs moviepy: pip install 'dreamgrasp[video]'")
+        substeps = args.video_substeps
+    spec = EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split)
+    row = run_episode(spec, args.out, progress=True, video_substeps=substeps)
     print(json.dumps(row, indent=2))
     print(f"pictures and episode.json in {args.out.resolve()}", file=sys.stderr)
+    if substeps:
+        print(f"video: {(args.out / 'rollout-episode-0.mp4').resolve()}", file=sys.stderr)
     return 0 if row["success"] or not row["reason"].startswith("error") else 1
 
 
@@ -207,7 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(subparser=p)
         return p
 
-    agent_help = "oracle, cgc, zero123star, dreamgrasp or recon:<preset>"
+    agent_help = "oracle, cgc, zero123star, dreamgrasp, recon:<preset>, or a factory my_pkg.my_module:make_agent"
 
     demo = add_parser(
         "demo",
@@ -230,8 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
         [
             "dreamgrasp rollout --env DreamGrasp/ShelfDeclutter-v0 --objects 2 --seed 0 --out runs/rollout",
             "dreamgrasp rollout --env DreamGrasp/TargetRetrieval-v0 --agent recon:cgc_fast --out runs/rollout-cgc",
+            "dreamgrasp rollout --env DreamGrasp/ShelfDeclutter-v0 --objects 2 --video --out runs/rollout-video",
         ],
-        help="one episode: a PNG per step and a JSON log",
+        help="one episode: a PNG per step, a JSON log and (--video) an MP4",
     )
     ro.add_argument("--env", required=True, help="env id")
     ro.add_argument("--agent", default="oracle", help=agent_help)
@@ -239,6 +358,9 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--objects", type=int, default=4, help="objects per scene")
     ro.add_argument("--split", default="test", help="object split: train, test or all")
     ro.add_argument("--out", type=Path, required=True, help="output folder")
+    ro.add_argument("--video", action="store_true", help="also write rollout-episode-0.mp4 (third-person, the arm "
+                    "moving; needs the video extra)")  # fmt: skip
+    ro.add_argument("--video-substeps", type=int, default=24, help="physics steps per video frame (240 Hz physics)")
     ro.set_defaults(func=cmd_rollout)
 
     ev = add_parser(
@@ -269,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--time-limit", type=float, default=None, help="seconds per episode (none by default)")
     ev.add_argument("--overwrite", action="store_true", help="replace another run's results in --out")
     ev.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")
+    ev.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     ev.set_defaults(func=cmd_eval)
 
     rc = add_parser(
@@ -276,6 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
         [
             "dreamgrasp capture --objects 3 --seed 0 --out runs/views/seed0",
             "dreamgrasp reconstruct --input runs/views/seed0 --preset cgc_fast --out runs/recon/seed0",
+            "dreamgrasp reconstruct --input runs/views/seed0 --preset dreamgrasp_builtin_fast "
+            "--set coarse.iterations=200 --set prior.views=1 --out runs/recon/seed0-200it",
         ],
         help="recon from a views folder: Gaussians (PLY), instance meshes, summary, picture",
     )
@@ -284,6 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--seed", type=int, default=None, help="override the preset's seed")
     rc.add_argument("--out", type=Path, required=True, help="output folder")
     rc.add_argument("--overwrite", action="store_true", help="replace a reconstruction in --out")
+    rc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     rc.set_defaults(func=cmd_reconstruct)
 
     cap = add_parser(
@@ -307,6 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
         [
             "dreamgrasp recon-bench --preset oracle --objects 2 --scenes 3 --out runs/bench/oracle",
             "dreamgrasp recon-bench --preset cgc_fast --scenes 5 --out runs/bench/cgc_fast",
+            "dreamgrasp recon-bench --preset cgc_fast --set coarse.iterations=100 --scenes 2 "
+            "--out runs/bench/cgc_100it",
         ],
         help="the paper's recognition benchmark: depth accuracy and mask IoU",
     )
@@ -317,6 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--pictures", type=int, default=1, help="scenes per object count with pictures")
     rb.add_argument("--overwrite", action="store_true", help="replace another run's results in --out")
     rb.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")
+    rb.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     rb.set_defaults(func=cmd_recon_bench)
 
     cmp_ = add_parser(

@@ -1,0 +1,176 @@
+"""`index.html` for an `eval` run folder and a `recon-bench` run folder, opened from the file system.
+
+The pages use `recon.report`'s parts (embedded pictures, tables, the Canvas-2D mesh viewer): an eval page has
+the success table, the plot, the failure tables, every episode's row and the ground-truth scene of the first
+failed episode in 3D; a recon-bench page has the Table 1 layout, the failed scenes, every scene's row, the
+depth pictures and, per picture scene, the predicted instance meshes beside the true ones in 3D
+(`pictures/<preset>_<n>obj_seed<s>.glb`, written by `save_bench_meshes`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from recon.report import (
+    ViewerMesh,
+    esc,
+    image_html,
+    instance_colour,
+    load_meshes_glb,
+    page_html,
+    table_html,
+    viewer_html,
+    write_glb,
+    write_text_atomic,
+)
+
+GT_COLOUR = (150, 156, 168)
+
+
+def _rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _short(text: str, n: int = 110) -> str:
+    return text if len(text) <= n else text[: n - 1] + "…"
+
+
+def scene_meshes(env_id: str, objects: int, seed: int, split: str) -> list[ViewerMesh]:
+    """The ground-truth meshes of an episode's first scene (one env reset), coloured by instance id."""
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+
+    env = gym.make(env_id, num_objects=objects, image_size=32, object_split=split)
+    try:
+        env.reset(seed=seed)
+        gt = env.unwrapped.ground_truth()
+    finally:
+        env.close()
+    return [ViewerMesh(f"{i} {t.label}", t.mesh, instance_colour(i), "ground truth") for i, t in gt.instances.items()]
+
+
+def write_eval_report(out: str | Path, scene: bool = True) -> Path:
+    """`out/index.html` for an eval run folder (config.json, episodes.csv, summary.json, success_rate.png).
+
+    With `scene`, the 3D view shows the ground-truth scene of the first failed episode (else the first one)."""
+    out = Path(out)
+    config, summary, rows = _json(out / "config.json"), _json(out / "summary.json"), _rows(out / "episodes.csv")
+    groups = summary.get("rows", [])
+    head = ["env", "objects", "episodes", "success rate", "95% CI", "mean steps", "plan s / decision median", "p90"]
+    table = [[g["env"].split("/")[-1], g["objects"], g["episodes"], g["success_rate"],
+              f"[{g['ci95_low']:.2f}, {g['ci95_high']:.2f}]", g["mean_steps"], g.get("plan_s_per_decision_median"),
+              g.get("plan_s_per_decision_p90")] for g in groups]  # fmt: skip
+    sections = ["<h2>Success</h2>", table_html(head, table), image_html(out / "success_rate.png", "success rate "
+                "with Wilson 95% intervals")]  # fmt: skip
+    sections.append("<h2>Failures</h2>")
+    for g in groups:
+        failed = g["episodes"] - g["successes"]
+        sections.append(f"<p>{esc(g['env'].split('/')[-1])}, {g['objects']} objects: {failed} of {g['episodes']} "
+                        "episodes failed.</p>")  # fmt: skip
+        if g.get("failure_table"):
+            sections.append(table_html(["failure", "detail", "phase", "episodes", "share"],
+                                       [[f["failure"], f["detail"], f["phase"], f["episodes"], f["fraction"]]
+                                        for f in g["failure_table"]], 3))  # fmt: skip
+    if scene and rows:
+        pick = next((r for r in rows if r["success"] != "True"), rows[0])
+        try:
+            meshes = scene_meshes(pick["env"], int(pick["objects"]), int(pick["seed"]), config.get("object_split",
+                                                                                                  "test"))
+        except Exception as error:  # noqa: BLE001 - the page still shows the rest
+            meshes, why = [], f"the scene could not be rebuilt ({type(error).__name__}: {error})"
+        else:
+            why = f"{pick['env'].split('/')[-1]}, {pick['objects']} objects, seed {pick['seed']}"
+        state = "succeeded" if pick["success"] == "True" else f"failed: {pick['failure']}"
+        sections += ["<h2>A scene in 3D</h2>",
+                     viewer_html("eval3d", meshes, caption=f"ground truth at reset, {why} ({state})")]  # fmt: skip
+    keys = ["objects", "seed", "success", "steps", "collisions", "failure", "reason", "planning_s", "execution_s"]
+    sections += ["<h2>Episodes</h2>",
+                 table_html(keys, [[_short(r.get(k, "")) if k == "reason" else r.get(k, "") for k in keys]
+                                   for r in rows], 0, [r.get("success") != "True" for r in rows])]  # fmt: skip
+    sections += ["<h2>Run</h2>", table_html(["setting", "value"], [[k, json.dumps(v) if isinstance(v, dict | list)
+                                                                     else v] for k, v in config.items()])]  # fmt: skip
+    title = f"eval {config.get('env', '?')}, agent {config.get('agent', '?')}"
+    meta = (f"{len(rows)} episodes in {esc(out.resolve())}; files: <a href=\"episodes.csv\">episodes.csv</a>, "
+            '<a href="summary.md">summary.md</a>, <a href="summary.json">summary.json</a>')  # fmt: skip
+    return write_text_atomic(out / "index.html", page_html(title, meta, sections))
+
+
+def bench_stem(preset: str, objects: int, seed: int) -> str:
+    """The picture name of a recon-bench scene (as recon_bench.save_scene_pictures names it)."""
+    return f"{preset}_{objects}obj_seed{seed}"
+
+
+def save_bench_meshes(folder: Path, preset: str, objects: int, seed: int, gt, predicted: dict) -> Path | None:
+    """`folder/<stem>.glb`: the scene's true meshes (grey) and the predicted instance meshes (by id)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    meshes = [ViewerMesh(f"{i} {t.label}", t.mesh, GT_COLOUR, "ground truth", False) for i, t in gt.instances.items()]
+    meshes += [ViewerMesh(f"{i}", m, instance_colour(i), "predicted") for i, m in predicted.items() if len(m.faces)]
+    return write_glb(folder / f"{bench_stem(preset, objects, seed)}.glb", meshes)
+
+
+def write_bench_report(out: str | Path) -> Path:
+    """`out/index.html` for a recon-bench run folder (config.json, scenes.csv, summary.json, pictures/)."""
+    out = Path(out)
+    config, data, rows = _json(out / "config.json"), _json(out / "summary.json"), _rows(out / "scenes.csv")
+    keys = [k for k in ("scene_rel_0.05", "scene_rel_0.10", "scene_rel_0.20", "inst_rel_0.05", "inst_rel_0.10",
+                        "inst_rel_0.20", "iou")]  # fmt: skip
+    extra = sorted({k for v in data.values() if isinstance(v, dict) for k in v if k.startswith(("chamfer", "f_"))})
+    head = ["method / source", "scenes", "scene δ0.05", "δ0.10", "δ0.20", "inst δ0.05", "δ0.10", "δ0.20", "mask IoU",
+            *extra]  # fmt: skip
+    table = [[name, v.get("scenes"), *[v.get(k, float("nan")) for k in keys], *[v.get(k, float("nan")) for k in extra]]
+             for name, v in data.items() if isinstance(v, dict) and "scenes" in v]  # fmt: skip
+    try:
+        from agents.evaluation.recon_bench import PAPER_ROWS
+    except ImportError:
+        PAPER_ROWS = {}
+    table += [[name, 80, *vals, *["-"] * len(extra)] for name, vals in PAPER_ROWS.items()]
+    sections = ["<h2>Recognition metrics (means over scenes)</h2>", table_html(head, table),
+                '<p class="note">Depth accuracy: share of pixels (where the truth or the prediction has an object) '
+                "with |d - d_gt| / d_gt < δ, over 80 cameras on a 1.5 m sphere; the paper's rows for reference.</p>"]
+    failed = [r for r in rows if r.get("error") or r.get("source") == "-" or r.get("lost") not in ("", "0", None)]
+    sections.append("<h2>Failures</h2>")
+    if failed:
+        sections.append(table_html(["objects", "seed", "source", "instances", "lost", "error"],
+                                   [[r["objects"], r["seed"], r.get("source"), r.get("instances"), r.get("lost"),
+                                     _short(r.get("error") or "")] for r in failed], 3))  # fmt: skip
+    else:
+        sections.append('<p class="note">None: every scene scored, no instance lost.</p>')
+    pictures = out / "pictures"
+    for glb in sorted(pictures.glob("*.glb")) if pictures.is_dir() else []:
+        meshes = load_meshes_glb(glb)
+        sections += [f"<h2>{esc(glb.stem)}</h2>",
+                     viewer_html(f"v{abs(hash(glb.stem)) % 10**8}", meshes, caption="predicted instance meshes "
+                                 "(colour by predicted id); tick ground truth to see the true meshes"),  # fmt: skip
+                     image_html(glb.with_suffix(".png"), "ground-truth vs predicted depth, error and instance masks "
+                                "from four of the 80 cameras")]  # fmt: skip
+    shown = {g.stem for g in pictures.glob("*.glb")} if pictures.is_dir() else set()
+    for png in sorted(pictures.glob("*.png")) if pictures.is_dir() else []:
+        if png.stem not in shown:
+            sections += [f"<h2>{esc(png.stem)}</h2>", image_html(png)]
+    cols = ["objects", "seed", "source", *keys, "instances", "lost", "recon_s"]
+    sections += ["<h2>Scenes</h2>", table_html(cols, [[_num(r.get(k, "")) for k in cols] for r in rows], 3)]
+    title = f"recon-bench {config.get('preset', '?')}"
+    meta = (f"{len({(r['objects'], r['seed']) for r in rows})} scenes in {esc(out.resolve())}; files: "
+            '<a href="scenes.csv">scenes.csv</a>, <a href="summary.md">summary.md</a>, '
+            '<a href="summary.json">summary.json</a>')  # fmt: skip
+    return write_text_atomic(out / "index.html", page_html(title, meta, sections))
+
+
+def _num(x: str):
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return x
+    return v if np.isfinite(v) and not float(v).is_integer() else x
