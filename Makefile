@@ -20,7 +20,7 @@ demo: $(STAMP)
 	$(VENV)/bin/dreamgrasp demo --out runs/demo
 
 test: $(STAMP)
-	$(VENV)/bin/ruff check dreamgrasp_env agents recon tests benchmarks
+	$(VENV)/bin/ruff check dreamgrasp_env agents recon tests benchmarks examples
 	OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -q
 
 bench: $(STAMP)
