@@ -9,24 +9,33 @@ from agents.perception.views import carved_points, recon_input
 
 class ReconPerception:
     """The DreamGrasp interface: the observation's masks and the env's labels are recon's input (as the
-    paper does in simulation); the shelf's inner space is the workspace. Instances recon could not
+    paper does in simulation), or, on `obs_mode="rgb"`, the masks and labels `segmenter` (default
+    `ShelfSegmenter`) finds in the two images; the shelf's inner space is the workspace. Instances recon could not
     separate or lost, or whose mesh cannot be planned with, are listed in `SceneEstimate.lost_instances`
     with the reason and the box their masks allow (the planners keep out of it), never silently dropped. The last
     reconstruction is kept in `last` (timings, backend, Gaussians) for logs and pictures.
     """
 
-    def __init__(self, preset: str = "cgc", overrides: dict | None = None, progress: bool = False) -> None:
+    def __init__(self, preset: str = "cgc", overrides: dict | None = None, progress: bool = False,
+                 segmenter=None) -> None:  # fmt: skip
         from recon import load_preset
 
         self.config = load_preset(preset, overrides)  # fails now, with the list of presets, if unknown
         self.name = f"recon:{self.config.name}"
         self.progress = progress
+        self.segmenter = segmenter  # used only when the observation has no masks (obs_mode="rgb")
         self.last = None
+        self.last_input = None
 
     def perceive(self, obs: dict, info: dict) -> SceneEstimate:
         from recon import reconstruct
 
-        given = recon_input(obs, info)
+        if "masks" not in obs and self.segmenter is None:
+            from agents.perception.segmentation import ShelfSegmenter
+
+            self.segmenter = ShelfSegmenter()  # kept: its empty-shelf render serves every decision
+        given = recon_input(obs, info, self.segmenter)
+        self.last_input = given
         result = reconstruct(given.views, given.labels, given.workspace, self.config, progress=self.progress)
         self.last = result
         instances, lost = {}, {}

@@ -22,11 +22,23 @@ class ReconInput:
     hidden: list[int]  # labelled ids that no view shows
 
 
-def recon_input(obs: dict, info: dict) -> ReconInput:
-    """Views, labels and workspace of an observation taken with `obs_mode="rgb+masks"`."""
-    if "masks" not in obs:
-        raise ValueError("reconstruction needs instance masks in the observation (obs_mode='rgb+masks')")
+def recon_input(obs: dict, info: dict, segmenter=None) -> ReconInput:
+    """Views, labels and workspace of an observation.
+
+    With `obs_mode="rgb+masks"` the simulator's masks and `info["labels"]` are used (the paper's simulation
+    setting). With `obs_mode="rgb"` (no masks in the observation) `segmenter` (default `ShelfSegmenter`)
+    segments the two images, `recon.association` gives the views' instances shared ids, and the labels are
+    perception's own guesses: nothing of the simulator's ids or labels is read.
+    """
     lower, upper = np.asarray(info["shelf"]["interior_bounds"], dtype=float)
+    if "masks" not in obs:
+        from agents.perception.segmentation import perceive_views
+
+        seen = perceive_views(obs, info, segmenter)
+        if not seen.labels:
+            raise ValueError(f"segmenter {seen.segmenter!r} found no object in either view")
+        views = {"rgb": obs["rgb"], "masks": seen.masks, "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
+        return ReconInput(views, seen.labels, (lower, upper), [])
     views = {"rgb": obs["rgb"], "masks": obs["masks"], "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
     present = sorted(set(np.unique(obs["masks"]).tolist()) - {0})
     known = {int(i): str(v) for i, v in info.get("labels", {}).items()}

@@ -1,0 +1,96 @@
+"""RGB-only perception (issue 15): the default segmenter, labels without ground truth, the rgb path into recon,
+and the SAM loader on tiny random weights."""
+
+from __future__ import annotations
+
+import colorsys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import dreamgrasp_env  # noqa: F401
+from agents.perception import ReconPerception, recon_input
+from agents.perception.segmentation import (
+    NEUTRAL_LABEL,
+    ForegroundComponents,
+    ShelfSegmenter,
+    match_instances,
+    perceive_views,
+)
+
+SIZE = 128
+
+
+@pytest.fixture(scope="module")
+def touching():
+    """A cup and, touching it right behind, a bottle of a similar red (hues 0.02 and 0.05): one blob of foreground
+    in both views. (obs with the simulator's masks, info)"""
+    env = gym.make("DreamGrasp/ShelfDeclutter-v0", image_size=SIZE, obs_mode="rgb+masks")
+    _, info = env.reset(seed=0, options={"objects": ["cup/02", "bottle/03"]})
+    u = env.unwrapped
+    c = u.sim.client
+    bodies = [u.objects[i].body for i in sorted(u.objects)]
+    radius = [0.5 * float(np.max(np.subtract(*c.getAABB(b)[::-1])[:2])) for b in bodies]
+    for b, x, hue in ((bodies[0], 0.62, 0.02), (bodies[1], 0.62 + sum(radius), 0.05)):
+        pos, quat = c.getBasePositionAndOrientation(b)
+        c.resetBasePositionAndOrientation(b, (x, 0.0, pos[2]), quat)
+        c.changeVisualShape(b, -1, rgbaColor=(*colorsys.hsv_to_rgb(hue, 0.8, 0.8), 1.0))
+    lo = [np.array(c.getAABB(b)[0]) for b in bodies]
+    hi = [np.array(c.getAABB(b)[1]) for b in bodies]
+    assert abs(hi[0][0] - lo[1][0]) < 2e-3  # their boxes touch
+    obs = u._observation()
+    env.close()
+    return obs, info
+
+
+def test_two_touching_objects_of_similar_colour_are_two_instances(touching):
+    obs, info = touching
+    truth = obs["masks"]
+    assert all(len(np.unique(m)) == 3 for m in truth)  # both objects show in both views
+    for segmenter, split in ((ShelfSegmenter(), True), (ForegroundComponents(), False)):
+        masks = segmenter.segment(obs["rgb"], obs["intrinsic_cv"], obs["cam2world"], info["shelf"])
+        for v in range(2):
+            _, ious = match_instances(masks[v], truth[v])
+            assert (min(ious.values()) > 0.9) == split, (segmenter.name, v, ious)  # the baseline merges them
+
+
+def test_perception_reads_neither_the_simulators_masks_nor_its_labels(touching):
+    obs, info = touching
+    rgb_only = {k: v for k, v in obs.items() if k != "masks"}
+    seen = perceive_views(rgb_only, {"shelf": info["shelf"]})
+    assert len(seen.labels) == 2 and all(isinstance(x, str) and x for x in seen.labels.values())
+    for v in range(2):  # ids shared across the views, each true object one id in both
+        matched, ious = match_instances(seen.masks[v], obs["masks"][v])
+        assert min(ious.values()) > 0.9
+        if v == 0:
+            first = matched
+    assert matched == first
+    given = recon_input(rgb_only, {"shelf": info["shelf"], "labels": {1: "planted", 2: "planted"}})
+    assert "planted" not in given.labels.values() and given.hidden == []
+    assert np.array_equal(given.views["masks"], seen.masks)
+
+
+def test_empty_shelf_is_background_and_bad_input_is_one_line(touching):
+    obs, info = touching
+    seg = ShelfSegmenter()
+    fg = seg.foreground(obs["rgb"], obs["intrinsic_cv"], obs["cam2world"], info["shelf"])
+    truth = obs["masks"] > 0
+    assert (fg & ~truth).sum() <= 0.002 * truth.size and (truth & ~fg).sum() <= 0.02 * truth.sum()
+    with pytest.raises(ValueError, match=r"rgb must be \[V,H,W,3\]"):
+        seg.segment(obs["rgb"][..., 0], obs["intrinsic_cv"], obs["cam2world"], info["shelf"])
+    with pytest.raises(ValueError, match="K must be"):
+        seg.segment(obs["rgb"], obs["intrinsic_cv"][:1], obs["cam2world"], info["shelf"])
+    with pytest.raises(ValueError, match="info\\['shelf'\\]"):
+        perceive_views({k: v for k, v in obs.items() if k != "masks"}, {})
+
+
+def test_recon_perception_runs_on_rgb_alone(touching):
+    obs, info = touching
+    overrides = {"coarse": {"iterations": 4}, "resolution": 64, "model": {"num_gaussians": 1500},
+                 "export": {"views": 6, "resolution": 32}}  # fmt: skip
+    perception = ReconPerception("cgc_fast", overrides)
+    scene = perception.perceive({k: v for k, v in obs.items() if k != "masks"}, {"shelf": info["shelf"]})
+    assert len(scene.instances) + len(scene.lost_instances) == 2
+    assert perception.last_input.labels.keys() == {1, 2}
+    assert set(perception.last_input.labels.values()) <= {"cup", "mug", "bottle", "wine glass", NEUTRAL_LABEL}
