@@ -114,6 +114,22 @@ def test_a_place_that_would_push_the_object_into_the_board_is_rejected(retrieval
     assert any("shelf/board" in v.why or "surface" in v.why for v in verdicts), [v.why for v in verdicts]
 
 
+def test_a_tall_object_held_off_its_centre_is_checked_turned_in_the_fingers() -> None:
+    """A hull held at its centre is checked as it is; held 8 cm from its centre it is checked swung about
+    the closing axis (y), so the swept hull reaches further along x than the hull itself."""
+    from agents.planners.common import SWING_MAX, Held, swing_angle
+
+    box = trimesh.creation.box([0.05, 0.05, 0.2])
+    centred = Held(0, np.eye(4), np.asarray(box.vertices), np.asarray(box.faces), 0.05)
+    assert swing_angle(centred.local) == 0.0 and centred.body().attached_faces is not None
+    high = box.copy()
+    high.apply_translation([0.0, 0.0, 0.08])  # its centre 8 cm along the approach from the grasp point
+    held = Held(0, np.eye(4), np.asarray(high.vertices), np.asarray(high.faces), 0.05)
+    assert swing_angle(held.local) == pytest.approx(SWING_MAX)
+    body = held.body()
+    assert np.ptp(body.attached[:, 0]) > np.ptp(high.vertices[:, 0]) + 0.03
+
+
 @pytest.mark.parametrize("height,plannable", [(0.20, True), (0.355, False)])
 def test_a_pick_whose_lift_would_clip_the_top_board_is_not_planned(height: float, plannable: bool) -> None:
     """An object nearly as tall as the compartment cannot be lifted out without touching the top board: the
@@ -170,8 +186,16 @@ def test_retrieval_perceives_again_only_when_a_step_contradicts_its_prediction()
                 assert np.allclose(predicted.instances[2].hull.bounds, expect.bounds, atol=1e-6)
                 assert not np.allclose(predicted.instances[2].hull.bounds, blocker.hull.bounds, atol=1e-3)
                 failed_step = {**_info(shelf), "reason": "dropped", "grasped": 2}
+                target_set, moved_grasps = agent.target_set, agent.obstacle_grasps[2]
                 _, perceived = agent._scene({}, failed_step)
                 assert perceived and len(calls) == 2
+                # The target did not move: its trajectory set carries over. The blocker is seen where the
+                # prediction did not put it: its grasps are sampled again on what was seen.
+                assert agent.target_set is target_set
+                assert agent.obstacle_grasps[2] is not moved_grasps
+                lo, hi = blocker.hull.bounds
+                centre = np.mean([g.pose[:3, 3] for g in agent.obstacle_grasps[2]], axis=0)
+                assert np.all(centre[:2] > lo[:2] - 0.03) and np.all(centre[:2] < hi[:2] + 0.03)
             else:
                 assert perceived and len(calls) == 2
         finally:

@@ -80,7 +80,31 @@ class Held:
     width: float
 
     def body(self) -> GripperBody:
-        return GripperBody(self.width + 0.004, self.local, self.faces)
+        """The hand closed on the hull, the hull widened by the turn it may take in the fingers (`swing_angle`)."""
+        angle = swing_angle(self.local)
+        if angle == 0.0:
+            return GripperBody(self.width + 0.004, self.local, self.faces)
+        turned = [self.local @ _ry(a).T for a in (-angle, 0.0, angle)]
+        return GripperBody(self.width + 0.004, np.concatenate(turned))
+
+
+# A tall object held off its centre of mass turns in the fingers on the carry's accelerations (a cup held
+# by its top swung 10 cm into the shelf's base, declutter-6): its hull is checked turned about the closing
+# axis (the grasp frame's y) by up to SWING_MAX, in proportion to how far its centre lies from the grasp.
+SWING_MAX = np.deg2rad(10.0)
+SWING_FULL_AT = 0.06  # m from the grasp point (in the plane the turn moves it) for the full angle
+
+
+def swing_angle(local: np.ndarray) -> float:
+    """How far (rad) a held hull (grasp-frame vertices) may turn about the closing axis."""
+    c = local.mean(0)
+    lever = float(np.hypot(c[0], c[2]))
+    return float(SWING_MAX * min(lever / SWING_FULL_AT, 1.0)) if lever > 0.01 else 0.0
+
+
+def _ry(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def held_hull(scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> Held:

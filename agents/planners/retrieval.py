@@ -128,6 +128,18 @@ class RetrievalAgent(Agent):
         self.perceptions += 1
         if self.target not in scene.instances:
             raise NoPlan(f"perception lost the target (instance {self.target})" + lost_note(scene))
+        unmoved = self._unmoved(scene)
+        others = scene.without(self.target)
+        kept = {j: self.obstacle_grasps[j] for j in others.instances if j in unmoved}
+        fresh = SceneEstimate({j: v for j, v in others.instances.items() if j not in kept}, scene.source)
+        self.obstacle_grasps = kept | candidate_grasps(fresh, self.rng, self.config.obstacle_grasp)
+        # id(grasp) -> (joint paths of its pick, wrist link poses along them), carry home checked; None if not.
+        # The kept grasps' plans hold: they depend on the grasp pose and the shelf only.
+        live = {id(g) for gs in kept.values() for g in gs}
+        self.plans = {k: v for k, v in getattr(self, "plans", {}).items() if k in live}
+        self.predicted = scene
+        if self.target in unmoved:  # IK depends on the shelf only: the trajectory set holds
+            return scene
         cands = candidate_grasps(
             SceneEstimate({self.target: scene.instances[self.target]}, scene.source),
             self.rng,
@@ -147,12 +159,20 @@ class RetrievalAgent(Agent):
                 self.target_paths.append(paths)
         if not self.target_set:
             raise NoPlan("no IK-feasible grasp trajectory for the target even in an empty shelf")
-        others = scene.without(self.target)
-        self.obstacle_grasps = candidate_grasps(others, self.rng, self.config.obstacle_grasp)
-        # id(grasp) -> (joint paths of its pick, wrist link poses along them), carry home checked; None if not
-        self.plans: dict[int, tuple[list, list] | None] = {}
-        self.predicted = scene
         return scene
+
+    def _unmoved(self, scene: SceneEstimate, tol: float = 0.004) -> set[int]:
+        """Instances of a new perception whose hull bounds match the prediction within `tol` (m): their
+        grasps, plans and (for the target) trajectory set carry over instead of being sampled and planned
+        again. Empty on the first recognition."""
+        if self.predicted is None or not self.decisions:
+            return set()
+        old = self.predicted.instances
+        return {
+            i
+            for i, inst in scene.instances.items()
+            if i in old and np.max(np.abs(np.asarray(inst.hull.bounds) - np.asarray(old[i].hull.bounds))) < tol
+        }
 
     def _scene(self, obs: dict, info: dict) -> tuple[SceneEstimate, bool]:
         """The scene to plan on, and whether it was perceived now (else: predicted)."""
