@@ -4,7 +4,7 @@ The pages use `recon.report`'s parts (embedded pictures, tables, the Canvas-2D m
 the success table, the plot, the failure tables, every episode's row and the ground-truth scene of the first
 failed episode in 3D; a recon-bench page has the Table 1 layout, the failed scenes, every scene's row, the
 depth pictures and, per picture scene, the predicted instance meshes beside the true ones in 3D
-(`pictures/<preset>_<n>obj_seed<s>.glb`, written by `save_bench_meshes`).
+(`pictures/<preset>_<n>obj_seed<s>.glb`, which recon-bench writes with `recon.report.write_comparison_glb`).
 """
 
 from __future__ import annotations
@@ -24,11 +24,8 @@ from recon.report import (
     page_html,
     table_html,
     viewer_html,
-    write_glb,
     write_text_atomic,
 )
-
-GT_COLOUR = (150, 156, 168)
 
 
 def _rows(path: Path) -> list[dict]:
@@ -105,19 +102,6 @@ def write_eval_report(out: str | Path, scene: bool = True) -> Path:
     meta = (f"{len(rows)} episodes in {esc(out.resolve())}; files: <a href=\"episodes.csv\">episodes.csv</a>, "
             '<a href="summary.md">summary.md</a>, <a href="summary.json">summary.json</a>')  # fmt: skip
     return write_text_atomic(out / "index.html", page_html(title, meta, sections))
-
-
-def bench_stem(preset: str, objects: int, seed: int) -> str:
-    """The picture name of a recon-bench scene (as recon_bench.save_scene_pictures names it)."""
-    return f"{preset}_{objects}obj_seed{seed}"
-
-
-def save_bench_meshes(folder: Path, preset: str, objects: int, seed: int, gt, predicted: dict) -> Path | None:
-    """`folder/<stem>.glb`: the scene's true meshes (grey) and the predicted instance meshes (by id)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    meshes = [ViewerMesh(f"{i} {t.label}", t.mesh, GT_COLOUR, "ground truth", False) for i, t in gt.instances.items()]
-    meshes += [ViewerMesh(f"{i}", m, instance_colour(i), "predicted") for i, m in predicted.items() if len(m.faces)]
-    return write_glb(folder / f"{bench_stem(preset, objects, seed)}.glb", meshes)
 
 
 def write_bench_report(out: str | Path) -> Path:

@@ -255,6 +255,19 @@ def write_glb(path: Path, meshes: list[ViewerMesh]) -> Path | None:
     return path
 
 
+TRUTH_COLOUR = (150, 156, 168)
+
+
+def write_comparison_glb(path: Path, truth: dict[int, tuple[str, trimesh.Trimesh]],
+                         predicted: dict[int, trimesh.Trimesh]) -> Path | None:  # fmt: skip
+    """One scene's true meshes (grey, hidden at first in the viewer; id -> (label, mesh)) and predicted instance
+    meshes (coloured by id) in one GLB, for a report's 3D view."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meshes = [ViewerMesh(f"{i} {label}", m, TRUTH_COLOUR, "ground truth", False) for i, (label, m) in truth.items()]
+    meshes += [ViewerMesh(f"{i}", m, instance_colour(i), "predicted") for i, m in predicted.items() if len(m.faces)]
+    return write_glb(path, meshes)
+
+
 def load_meshes_glb(path: Path) -> list[ViewerMesh]:
     """Read back what `write_glb` wrote (the geometry names hold "group|name|visible|r,g,b")."""
     scene = trimesh.load(path, force="scene")

@@ -251,9 +251,10 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
             rows.append(row)
         if pictures is not None:
             save_scene_pictures(pictures, preset, objects, seed, cams, gt_all, sources)
-            from agents.report import save_bench_meshes  # the report's 3D view: true and predicted meshes
+            from recon.report import write_comparison_glb  # the report's 3D view: true and predicted meshes
 
-            save_bench_meshes(pictures, preset, objects, seed, gt, meshes_of.get("mesh") or {})
+            write_comparison_glb(pictures / f"{preset}_{objects}obj_seed{seed}.glb",
+                                 {i: (t.label, t.mesh) for i, t in gt.instances.items()}, meshes_of.get("mesh") or {})
     except Exception as err:  # recorded, and the benchmark goes on
         rows.append({**base, "source": "-", "error": f"{type(err).__name__}: {err}",
                      "traceback": traceback.format_exc(limit=3)})  # fmt: skip
