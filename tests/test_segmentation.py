@@ -93,4 +93,4 @@ def test_recon_perception_runs_on_rgb_alone(touching):
     scene = perception.perceive({k: v for k, v in obs.items() if k != "masks"}, {"shelf": info["shelf"]})
     assert len(scene.instances) + len(scene.lost_instances) == 2
     assert perception.last_input.labels.keys() == {1, 2}
-    assert set(perception.last_input.labels.values()) <= {"cup", "mug", "bottle", "wine glass", NEUTRAL_LABEL}
+    assert set(perception.last_input.labels.values()) <= {"cup", "mug", "bottle", "wine glass", "toy", NEUTRAL_LABEL}

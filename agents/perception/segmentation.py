@@ -337,13 +337,30 @@ def match_instances(pred: np.ndarray, truth: np.ndarray) -> tuple[dict[int, int]
 
 
 # ---------------------------------------------------------------------------- labels without ground truth
+def silhouette_features(mask: np.ndarray) -> dict[str, float]:
+    """Shape of one silhouette [H,W] bool: height over width, solidity (area over its convex hull's), and the
+    widths of its top quarter and of its narrowest row between 45 and 85 % of its height, over its width."""
+    from skimage.morphology import convex_hull_image
+
+    rows = np.flatnonzero(mask.any(1))
+    widths = np.array([np.ptp(np.flatnonzero(mask[r])) + 1 for r in rows], dtype=float)
+    h, w = len(rows), widths.max()
+    waist = widths[int(0.45 * h) : int(0.85 * h)]
+    return {
+        "aspect": h / w,
+        "solidity": float(mask.sum() / max(convex_hull_image(mask).sum(), 1)),
+        "top": float(widths[: max(1, h // 4)].mean() / w),
+        "waist": float((waist.min() if len(waist) else w) / w),
+    }
+
+
 def guess_label(masks: np.ndarray, instance_id: int) -> str:
     """A class guess from an instance's silhouette, or NEUTRAL_LABEL where the silhouette cannot tell.
 
     Uses the view where the instance shows most, and only when its mask touches no other instance (an
-    occluder would cut its outline). Tall with a narrow waist under a wide top: "wine glass"; tall, wide
-    below and narrow on top: "bottle"; about as tall as wide: "cup", or "mug" when one side sticks out
-    (a handle); anything else: the neutral prompt.
+    occluder would cut its outline). A thin waist and a hollow outline: "wine glass"; squat and ragged:
+    "toy"; tall with a narrow top: "bottle"; tall, straight and solid: "cup"; squat and solid: "mug";
+    anything else the neutral prompt.
     """
     areas = [(m == instance_id).sum() for m in masks]
     v = int(np.argmax(areas))
@@ -353,24 +370,17 @@ def guess_label(masks: np.ndarray, instance_id: int) -> str:
     ring = ndimage.binary_dilation(sel, iterations=2) & ~sel
     if (masks[v][ring] > 0).any():
         return NEUTRAL_LABEL
-    rows = np.flatnonzero(sel.any(1))
-    widths = np.array([np.ptp(np.flatnonzero(sel[r])) + 1 for r in rows], dtype=float)
-    fill = sel[rows].sum(1) / widths
-    h, w = len(rows), widths.max()
-    aspect = h / w
-    top, low = widths[: max(1, h // 4)], widths[h // 4 :]
-    if aspect >= 1.6:
-        waist = widths[int(0.45 * h) : int(0.85 * h)]
-        if len(waist) and waist.min() < 0.3 * w and widths[: h // 2].max() >= 0.9 * w:
-            return "wine glass"
-        if top.mean() < 0.6 * low.max() and widths[int(0.5 * h) :].mean() > 0.8 * w:
-            return "bottle"
-        return NEUTRAL_LABEL
-    if 0.6 <= aspect < 1.6 and fill.mean() > 0.9:
-        cols = np.flatnonzero(sel.any(0))
-        centre = 0.5 * (cols[0] + cols[-1])
-        body = np.median([np.mean(np.flatnonzero(sel[r])) for r in rows])
-        return "mug" if abs(body - centre) > 0.06 * w else "cup"
+    f = silhouette_features(sel)
+    if f["solidity"] < 0.66 and f["waist"] < 0.25:
+        return "wine glass"
+    if f["solidity"] < 0.8 and f["aspect"] < 1.6:
+        return "toy"
+    if f["top"] < 0.7 and f["aspect"] >= 2.0 and f["solidity"] >= 0.8:
+        return "bottle"
+    if f["aspect"] >= 2.9 and f["top"] >= 0.85 and f["solidity"] >= 0.92:
+        return "cup"
+    if f["aspect"] < 2.1 and f["solidity"] >= 0.85:
+        return "mug"
     return NEUTRAL_LABEL
 
 
