@@ -211,7 +211,9 @@ def table_html(header: list[str], rows: list[list[Any]], left: int = 1, bad: lis
 
 def _cell(x: Any) -> str:
     if isinstance(x, float):
-        return "-" if x != x else f"{x:.3f}"
+        if x != x:
+            return "-"
+        return f"{x:.2e}" if x and abs(x) < 0.01 else f"{x:.3f}"
     return "-" if x is None or x == "" else str(x)
 
 

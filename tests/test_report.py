@@ -76,6 +76,17 @@ def test_reconstruct_writes_a_self_contained_report_and_the_resolved_config(reco
     assert len(glb.geometry) >= 1
 
 
+def test_gaussians_ply_has_the_standard_3dgs_attribute_names(recon_run: Path) -> None:
+    """What 3DGS viewers read by name (SH degree 0: no f_rest_*), then the instance features."""
+    raw = (recon_run / "gaussians.ply").read_bytes()
+    header = raw[: raw.index(b"end_header")].decode().splitlines()
+    assert header[:2] == ["ply", "format binary_little_endian 1.0"]
+    names = [line.split()[-1] for line in header if line.startswith("property float ")]
+    standard = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1",
+                "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]  # fmt: skip
+    assert names[: len(standard)] == standard and all(n.startswith("feat_") for n in names[len(standard) :])
+
+
 @needs_chromium
 def test_reconstruction_report_shows_the_meshes_in_chromium(recon_run: Path, tmp_path: Path) -> None:
     stats = assert_meshes_drawn(screenshot(recon_run / "index.html", tmp_path / "recon.png", tmp_path), "recon")
