@@ -1,10 +1,10 @@
 """`index.html` for an `eval` run folder and a `recon-bench` run folder, opened from the file system.
 
-The pages use `recon.report`'s parts (embedded pictures, tables, the Canvas-2D mesh viewer): an eval page has
-the success table, the plot, the failure tables, every episode's row and the ground-truth scene of the first
-failed episode in 3D; a recon-bench page has the Table 1 layout, the failed scenes, every scene's row, the
-depth pictures and, per picture scene, the predicted instance meshes beside the true ones in 3D
-(`pictures/<preset>_<n>obj_seed<s>.glb`, which recon-bench writes with `recon.report.write_comparison_glb`).
+The pages use `recon.report`'s parts (embedded pictures, tables, the Canvas-2D mesh viewer). An eval page has
+the success table, the plot, the failure tables, every episode's row and the first failed episode's scene (its
+input views and masks, and its ground-truth meshes in 3D). A recon-bench page has the Table 1 layout, the failed
+scenes, every scene's row, the depth pictures and, per picture scene, the predicted instance meshes beside the
+true ones in 3D (`pictures/<preset>_<n>obj_seed<s>.glb`, written by `recon.report.write_comparison_glb`).
 """
 
 from __future__ import annotations
@@ -17,10 +17,12 @@ import numpy as np
 
 from recon.report import (
     ViewerMesh,
+    array_image_html,
     esc,
     image_html,
     instance_colour,
     load_meshes_glb,
+    masks_rgb,
     page_html,
     table_html,
     viewer_html,
@@ -43,19 +45,24 @@ def _short(text: str, n: int = 110) -> str:
     return text if len(text) <= n else text[: n - 1] + "…"
 
 
-def scene_meshes(env_id: str, objects: int, seed: int, split: str) -> list[ViewerMesh]:
-    """The ground-truth meshes of an episode's first scene (one env reset), coloured by instance id."""
+def scene_at_reset(env_id: str, objects: int, seed: int, split: str) -> tuple[list[ViewerMesh], np.ndarray]:
+    """An episode's first scene (one env reset): the ground-truth meshes coloured by instance id, and one picture of
+    the two input views above their instance masks."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401
 
-    env = gym.make(env_id, num_objects=objects, image_size=32, object_split=split)
+    env = gym.make(env_id, num_objects=objects, image_size=128, object_split=split)
     try:
-        env.reset(seed=seed)
+        obs, _ = env.reset(seed=seed)
         gt = env.unwrapped.ground_truth()
     finally:
         env.close()
-    return [ViewerMesh(f"{i} {t.label}", t.mesh, instance_colour(i), "ground truth") for i, t in gt.instances.items()]
+    meshes = [ViewerMesh(f"{i} {t.label}", t.mesh, instance_colour(i), "ground truth") for i, t in gt.instances.items()]
+    views = np.concatenate(list(obs["rgb"]), axis=1)
+    if "masks" in obs:
+        views = np.concatenate([views, np.concatenate([masks_rgb(m) for m in obs["masks"]], axis=1)], axis=0)
+    return meshes, views
 
 
 def write_eval_report(out: str | Path, scene: bool = True) -> Path:
@@ -82,9 +89,10 @@ def write_eval_report(out: str | Path, scene: bool = True) -> Path:
                                         for f in g["failure_table"]], 3))  # fmt: skip
     if scene and rows:
         pick = next((r for r in rows if r["success"] != "True"), rows[0])
+        views = None
         try:
-            meshes = scene_meshes(pick["env"], int(pick["objects"]), int(pick["seed"]), config.get("object_split",
-                                                                                                  "test"))
+            meshes, views = scene_at_reset(pick["env"], int(pick["objects"]), int(pick["seed"]),
+                                           config.get("object_split", "test"))  # fmt: skip
         except Exception as error:  # noqa: BLE001 - the page still shows the rest
             meshes, why = [], f"the scene could not be rebuilt ({type(error).__name__}: {error})"
         else:
@@ -92,12 +100,14 @@ def write_eval_report(out: str | Path, scene: bool = True) -> Path:
         state = "succeeded" if pick["success"] == "True" else f"failed: {pick['failure']}"
         sections += ["<h2>A scene in 3D</h2>",
                      viewer_html("eval3d", meshes, caption=f"ground truth at reset, {why} ({state})")]  # fmt: skip
+        if views is not None:
+            sections.append(array_image_html(views, "its two input views (128 px) and their instance masks"))
     keys = ["objects", "seed", "success", "steps", "collisions", "failure", "reason", "planning_s", "execution_s"]
     sections += ["<h2>Episodes</h2>",
-                 table_html(keys, [[_short(r.get(k, "")) if k == "reason" else r.get(k, "") for k in keys]
+                 table_html(keys, [[_short(r.get(k, "")) if k == "reason" else _num(r.get(k, "")) for k in keys]
                                    for r in rows], 0, [r.get("success") != "True" for r in rows])]  # fmt: skip
-    sections += ["<h2>Run</h2>", table_html(["setting", "value"], [[k, json.dumps(v) if isinstance(v, dict | list)
-                                                                     else v] for k, v in config.items()])]  # fmt: skip
+    settings = [[k, json.dumps(v) if isinstance(v, dict | list) else v] for k, v in config.items()]
+    sections += ["<h2>Run</h2>", table_html(["setting", "value"], settings, 2)]
     title = f"eval {config.get('env', '?')}, agent {config.get('agent', '?')}"
     meta = (f"{len(rows)} episodes in {esc(out.resolve())}; files: <a href=\"episodes.csv\">episodes.csv</a>, "
             '<a href="summary.md">summary.md</a>, <a href="summary.json">summary.json</a>')  # fmt: skip

@@ -227,6 +227,28 @@ def image_html(path: str | Path, caption: str = "") -> str:
             f"<figcaption>{esc(caption or path.name)}</figcaption></figure>")  # fmt: skip
 
 
+def array_image_html(image: np.ndarray, caption: str = "") -> str:
+    """An RGB uint8 array [H,W,3] embedded in the page as a PNG, with a caption."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(buf, format="PNG")
+    data = base64.b64encode(buf.getvalue()).decode()
+    return (f'<figure><img alt="{esc(caption)}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{esc(caption)}</figcaption></figure>")  # fmt: skip
+
+
+def masks_rgb(ids: np.ndarray) -> np.ndarray:
+    """An instance-id image [H,W] in the instance colours (0 black), as recon.figures.colourise."""
+    out = np.zeros((*ids.shape, 3), dtype=np.uint8)
+    for i in np.unique(ids):
+        if i > 0:
+            out[ids == i] = instance_colour(int(i))
+    return out
+
+
 def page_html(title: str, meta: str, sections: list[str]) -> str:
     """A whole page: title, a line of metadata, the sections, the viewer script."""
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
