@@ -36,6 +36,11 @@ class AssociationConfig:
     min_score: float = 0.1  # pairs scoring less stay apart
     min_share: float = 0.5  # the better side's hull share must reach this (a view that sees all of the instance)
     min_share_hidden: float = 0.0  # and the other side's must exceed this (a view may see only a sliver of it)
+    # An unmatched instance touching (within fragment_gap pixels) the instance matched to a, with a's colour
+    # (factor >= fragment_colour) and fragment_share of its rays on a, is a fragment of a's object.
+    fragment_gap: int = 2
+    fragment_share: float = 0.9
+    fragment_colour: float = 0.8
 
 
 @dataclass
@@ -112,14 +117,15 @@ def mean_chromaticity(rgb: np.ndarray, mask: np.ndarray, ids: list[int]) -> np.n
 
 
 def pair_scores(masks, rgb, K, cam2world, workspace, ref: int, other: int, cfg: AssociationConfig):
-    """(reference ids, other ids, score [A,B], hull shares from the reference [A,B], from the other [A,B])."""
+    """(reference ids, other ids, score [A,B], hull shares from the reference [A,B], from the other [A,B],
+    colour factor [A,B])."""
     ws = Workspace.from_any(workspace)
     lower, upper = ws.lower, ws.upper
     a_ids = [int(i) for i in np.unique(masks[ref]) if i > 0]
     b_ids = [int(i) for i in np.unique(masks[other]) if i > 0]
     if not a_ids or not b_ids:
         z = np.zeros((len(a_ids), len(b_ids)))
-        return a_ids, b_ids, z, z, z
+        return a_ids, b_ids, z, z, z, z
     ids, hit = _ray_hits(masks[ref], masks[other], K[ref], cam2world[ref], K[other], cam2world[other], lower, upper,
                          cfg)  # fmt: skip
     share_ab = _shares(ids, hit, a_ids, b_ids)
@@ -129,7 +135,7 @@ def pair_scores(masks, rgb, K, cam2world, workspace, ref: int, other: int, cfg: 
     ca, cb = mean_chromaticity(rgb[ref], masks[ref], a_ids), mean_chromaticity(rgb[other], masks[other], b_ids)
     dist = np.linalg.norm(ca[:, None] - cb[None, :], axis=-1)
     colour = np.exp(-0.5 * (dist / cfg.colour_scale) ** 2)
-    return a_ids, b_ids, 0.5 * (share_ab + share_ba) * colour, share_ab, share_ba
+    return a_ids, b_ids, 0.5 * (share_ab + share_ba) * colour, share_ab, share_ba, colour
 
 
 def associate(masks, rgb, K, cam2world, workspace, reference: int = 0, config: AssociationConfig | None = None,
@@ -159,10 +165,11 @@ def associate(masks, rgb, K, cam2world, workspace, reference: int = 0, config: A
     scores: list[dict[tuple[int, int], float]] = [{} for _ in masks]
     next_id = max(ref_ids, default=0) + 1
     used: set[int] = set()
+    ref_merge: dict[int, int] = {}  # reference-view fragments -> the reference instance they are part of
     for v in range(len(masks)):
         if v == reference:
             continue
-        a_ids, b_ids, score, sab, sba = pair_scores(masks, rgb, K, cam2world, workspace, reference, v, cfg)
+        a_ids, b_ids, score, sab, sba, colour = pair_scores(masks, rgb, K, cam2world, workspace, reference, v, cfg)
         if a_ids and b_ids:
             rows, cols = linear_sum_assignment(-score)
             for r, c in zip(rows, cols, strict=True):
@@ -170,6 +177,12 @@ def associate(masks, rgb, K, cam2world, workspace, reference: int = 0, config: A
                     sab[r, c], sba[r, c]) > cfg.min_share_hidden:  # fmt: skip
                     mapping[v][b_ids[c]] = a_ids[r]
                     scores[v][(a_ids[r], b_ids[c])] = float(score[r, c])
+            matched = dict(mapping[v])  # this view's id -> reference id, before fragments join
+            _join_fragments(masks[v], a_ids, b_ids, sba, colour, mapping[v], cfg)
+            ref_fragments: dict[int, int] = {}  # reference fragment -> this view's instance it belongs to
+            _join_fragments(masks[reference], b_ids, a_ids, sab.T, colour.T, ref_fragments, cfg, matched)
+            for a, b in ref_fragments.items():
+                ref_merge.setdefault(a, matched[b])
         # Instances the reference view does not show keep their input id where no other instance has it (so
         # consistent input ids pass through unchanged), else take a new one (in the order of their first pixel).
         rest = [i for i in b_ids if i not in mapping[v]]
@@ -188,7 +201,35 @@ def associate(masks, rgb, K, cam2world, workspace, reference: int = 0, config: A
         for i, j in mapping[v].items():
             lut[i] = j
         out[v] = lut[masks[v]]
+    for a, a2 in ref_merge.items():
+        mapping[reference][a] = a2
+        out[reference][masks[reference] == a] = a2
     return Association(out, mapping, scores)
+
+
+def _join_fragments(mask: np.ndarray, a_ids: list[int], b_ids: list[int], share_b: np.ndarray, colour: np.ndarray,
+                    mapping: dict[int, int], cfg: AssociationConfig, partner: dict[int, int] | None = None) -> None:
+    """An unmatched instance b of `mask` that touches the instance matched to some a, has a's colour, and whose
+    rays nearly all land on a is a fragment of it (an over-segmented object): mapping[b] = a.
+
+    share_b [A,B]: share of b's rays landing on a; `partner` (a -> its matched id in `mask`) defaults to the
+    inverse of `mapping` (b -> a, which this fills)."""
+    from scipy import ndimage
+
+    partner = partner if partner is not None else {a: b for b, a in mapping.items()}
+    taken = set(partner.values())
+    for c, b in enumerate(b_ids):
+        if b in mapping or b in taken:
+            continue
+        grown = ndimage.binary_dilation(mask == b, iterations=cfg.fragment_gap)
+        best = None
+        for r, a in enumerate(a_ids):
+            if a not in partner or share_b[r, c] < cfg.fragment_share or colour[r, c] < cfg.fragment_colour:
+                continue
+            if (grown & (mask == partner[a])).any() and (best is None or share_b[r, c] > share_b[best[0], c]):
+                best = (r, a)
+        if best is not None:
+            mapping[b] = best[1]
 
 
 def associate_views(views, labels: dict[int, str], workspace, reference: int = 0,

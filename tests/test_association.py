@@ -79,3 +79,16 @@ def test_builtin_prior_and_pipeline_are_the_same_when_one_views_ids_are_permuted
     assert torch.equal(a.views.masks, b.views.masks)
     assert torch.allclose(a.model.means, b.model.means)
     assert a.priors == b.priors
+
+
+def test_an_over_segmented_object_is_joined_in_either_view(scene):
+    masks = scene["masks"].copy()
+    rows = np.flatnonzero((masks[1] == 2).any(1))
+    lower_half = (masks[1] == 2) & (np.arange(masks.shape[1])[:, None] > rows.mean())
+    masks[1][lower_half] = 9  # the box split in two in view 1
+    out = associate(masks, scene["rgb"], scene["K"], scene["cam2world"], SHELF_WORKSPACE)
+    assert np.array_equal(out.masks, scene["masks"]) and out.mapping[1][9] == 2
+    masks = scene["masks"].copy()
+    masks[0][(scene["masks"][0] == 2) & (np.arange(masks.shape[1])[:, None] > rows.mean())] = 9
+    out = associate(masks, scene["rgb"], scene["K"], scene["cam2world"], SHELF_WORKSPACE)
+    assert np.array_equal(out.masks[0], scene["masks"][0]) and out.mapping[0][9] == 2  # also in the reference view
