@@ -24,15 +24,15 @@ SIZE = 128
 
 @pytest.fixture(scope="module")
 def touching():
-    """A cup and, touching it right behind, a bottle of a similar red (hues 0.02 and 0.05): one blob of foreground
-    in both views. (obs with the simulator's masks, info)"""
+    """A cup and, touching it right behind, a bottle of a similar red (HSV hues 0.02 and 0.03, saturation and
+    value 0.8): one blob of foreground in both views. (obs with the simulator's masks, info)"""
     env = gym.make("DreamGrasp/ShelfDeclutter-v0", image_size=SIZE, obs_mode="rgb+masks")
     _, info = env.reset(seed=0, options={"objects": ["cup/02", "bottle/03"]})
     u = env.unwrapped
     c = u.sim.client
     bodies = [u.objects[i].body for i in sorted(u.objects)]
     radius = [0.5 * float(np.max(np.subtract(*c.getAABB(b)[::-1])[:2])) for b in bodies]
-    for b, x, hue in ((bodies[0], 0.62, 0.02), (bodies[1], 0.62 + sum(radius), 0.05)):
+    for b, x, hue in ((bodies[0], 0.62, 0.02), (bodies[1], 0.62 + sum(radius), 0.03)):
         pos, quat = c.getBasePositionAndOrientation(b)
         c.resetBasePositionAndOrientation(b, (x, 0.0, pos[2]), quat)
         c.changeVisualShape(b, -1, rgbaColor=(*colorsys.hsv_to_rgb(hue, 0.8, 0.8), 1.0))
