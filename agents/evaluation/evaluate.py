@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import platform
+import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -250,7 +251,8 @@ def plot_success(summary: list[dict], path: Path, title: str) -> None:
            [max(0.0, r["ci95_high"] - r["success_rate"]) for r in summary]]  # fmt: skip
     fig, ax = plt.subplots(figsize=(4.5, 3.2))
     ax.errorbar(x, y, yerr=err, marker="o", capsize=4)
-    ax.set(xlabel="objects", ylabel="success rate", ylim=(0, 1.05), title=title, xticks=x)
+    ax.set(xlabel="objects", ylabel="success rate", ylim=(0, 1.05), xticks=x)
+    ax.set_title("\n".join(textwrap.wrap(title, 60)), fontsize=7)  # protocol titles run past the figure's width
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path.with_name(path.stem + ".tmp.png"), dpi=120)
