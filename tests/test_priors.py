@@ -261,6 +261,19 @@ def test_belief_of_a_cylinder_matches_its_radius_and_rests_on_the_board():
 
 
 # -- DBSCAN and refinement ---------------------------------------------------------------------------
+def test_belief_axis_stays_inside_the_frames_that_see_the_whole_object():
+    """Past a view's frame edge the frame-tolerant region runs on along the other view's rays; its largest
+    circle sat there, 4 cm from this cylinder's axis, before the in-frame region was preferred."""
+    from recon.config import PriorConfig
+    from recon.priors.shelf import silhouette_beliefs
+
+    prims = [Primitive("cylinder", (0.62, 0.22, 0.21), (0.03, 0.05), (0.8, 0.2, 0.2))]
+    scene = front_views(prims, size=96, fov_deg=46.0)
+    v, _ = make_views({k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}, {1: "can"})
+    (belief,) = silhouette_beliefs(v, Workspace.from_any(SHELF_WORKSPACE), 0.16, PriorConfig()).values()
+    assert np.allclose(belief.axis_xy, [0.62, 0.22], atol=0.005), belief.axis_xy
+
+
 def test_dbscan_keeps_the_object_and_drops_a_detached_cluster():
     from recon.stages.refine import largest_cluster
 
@@ -330,7 +343,7 @@ def test_a_lost_instance_falls_back_to_the_priors_belief(monkeypatch):
     inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
     cfg = load_preset("zero123star_builtin_fast", {"resolution": 64, "model": {"num_gaussians": 500},
                                                    "coarse": {"iterations": 3},
-                                                   "segmentation": {"similarity_threshold": 2.0}})  # fmt: skip
+                                                   "segmentation": {"min_opacity": 1.0}})  # fmt: skip
     result = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, cfg, progress=False)
     (inst,) = result.instances
     assert len(inst.gaussians) == 0 and inst.from_prior and not inst.lost
@@ -338,5 +351,5 @@ def test_a_lost_instance_falls_back_to_the_priors_belief(monkeypatch):
     assert result.summary()["instances"][0]["from_prior"] is True
     plain = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("cgc_fast", {
         "resolution": 64, "model": {"num_gaussians": 500}, "coarse": {"iterations": 3},
-        "segmentation": {"similarity_threshold": 2.0}}), progress=False)  # fmt: skip
+        "segmentation": {"min_opacity": 1.0}}), progress=False)  # fmt: skip
     assert plain.instances[0].lost and not plain.instances[0].from_prior

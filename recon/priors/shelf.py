@@ -35,6 +35,7 @@ from recon.rasterize import RenderOutput, rasterize
 from recon.views import Views, Workspace
 
 SYMMETRIES = ("rotational", "mirror")
+FRAMED_KEEP = 0.7  # median ratio of the in-frame to the frame-tolerant largest circle for the in-frame region
 
 
 @dataclass
@@ -163,8 +164,10 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
     zs = np.arange(floor_z + cfg.slice_height / 2, workspace.upper[2], cfg.slice_height)
     ids = sorted(int(i) for i in torch.unique(views.masks).tolist() if i > 0)
     strict_d: dict[int, list[np.ndarray]] = {i: [] for i in ids}
+    framed_d: dict[int, list[np.ndarray]] = {i: [] for i in ids}
     loose_d: dict[int, list[np.ndarray]] = {i: [] for i in ids}
     regions: dict[int, list[np.ndarray]] = {i: [] for i in ids}
+    framed_regions: dict[int, list[np.ndarray]] = {i: [] for i in ids}
 
     def edt(region: np.ndarray) -> np.ndarray:  # distance to the region's edge (the workspace's edge counts)
         return edge_distance(region) * cell
@@ -173,10 +176,13 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         lab = plane_labels(views, xs, ys, float(z))
         objects = (lab != 0).all(0)
         for i in ids:
-            strict = ((lab == i) | (lab < 0)).all(0) & (lab == i).any(0)
+            framed = (lab == i).all(0)  # every view sees i (inside every frame)
+            strict = ((lab == i) | (lab < 0)).all(0) & (lab == i).any(0)  # outside a view's frame counts as i
             loose = objects & (lab == i).any(0)
             regions[i].append(strict if strict.any() else loose)
+            framed_regions[i].append(framed if framed.any() else loose)
             strict_d[i].append(edt(strict))
+            framed_d[i].append(edt(framed))
             loose_d[i].append(edt(loose))
     eyes = views.cam2world[:, :3, 3].detach().cpu().numpy()
     camera_xy = eyes[:, :2].mean(0)
@@ -184,6 +190,16 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
     beliefs: dict[int, Belief] = {}
     for i in ids:
         sd, ld = strict_d[i], loose_d[i]  # per slice [nx, ny] (kept as lists: stacking them cost more than the rest)
+        # The region inside every frame alone, unless a frame cuts the object's cross-sections (their largest
+        # circles shrink there). Past a view's frame edge the strict region runs on along the other view's rays,
+        # and its largest circle can sit out there (4 objects seed 5: a wine glass inside both frames got its
+        # axis 12 cm off, beyond view 1's edge).
+        framed_best = np.array([x.max() for x in framed_d[i]])
+        strict_best = np.array([x.max() for x in sd])
+        ok = strict_best >= cfg.min_radius
+        kept = float(np.quantile(framed_best[ok] / strict_best[ok], 0.75)) if ok.any() else 0.0
+        if kept >= FRAMED_KEEP and (framed_best >= cfg.min_radius).sum() >= cfg.min_unoccluded_slices:
+            sd, regions[i] = framed_d[i], framed_regions[i]
         sd_best = np.array([x.max() for x in sd])
         strict_ok = sd_best >= cfg.min_radius
         use_strict = strict_ok.sum() >= cfg.min_unoccluded_slices
