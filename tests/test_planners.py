@@ -94,6 +94,22 @@ def test_a_place_whose_carried_object_would_hit_something_on_the_way_is_rejected
     )
 
 
+def test_side_table_places_plan_with_the_hand_turned_to_the_configured_yaws(retrieval_setup) -> None:
+    """An obstacle carried to a side-table slot is placed with the hand's approach at one of the configured
+    world yaws; pointing it away from the base (the old choice) sits near a wrist singularity there."""
+    agent, scene = retrieval_setup
+    world, g, paths = _executable_obstacle_grasp(agent, scene)
+    frame = agent.motion.frame(paths[0][-1])
+    planned = []
+    for yaw in agent.config.table_yaws_deg:
+        pp = agent._place_for(scene, g, 0, frame, np.deg2rad(yaw))
+        z = pp.place[:3, 2]
+        assert np.degrees(np.arctan2(z[1], z[0])) == pytest.approx(yaw, abs=1e-6)
+        assert pp.move[2, 2] == pytest.approx(1.0)  # turned about the vertical only: the object stays upright
+        planned.append(agent.motion.place_paths(pp.place) is not None)
+    assert any(planned)
+
+
 def test_a_place_that_would_push_the_object_into_the_board_is_rejected(retrieval_setup) -> None:
     """A place pose 3 cm below where the object would stand: the carried object would clip the board on
     its way in (or end inside it, with nothing to stand on), so the place is not chosen."""

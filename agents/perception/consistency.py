@@ -41,7 +41,7 @@ def silhouette(vertices: np.ndarray, K: np.ndarray, world_to_cam: np.ndarray, sh
     return out
 
 
-def contradicted(scene: SceneEstimate, obs: dict, min_inside: float = 0.7, grow_px: int = 2) -> dict[int, float]:
+def contradicted(scene: SceneEstimate, obs: dict, min_inside: float = 0.9, grow_px: int = 1) -> dict[int, float]:
     """Instances whose observed mask pixels lie mostly (over 1 - `min_inside`) outside their predicted
     silhouette in some view, with that view's inside fraction. Needs `obs["masks"]`; {} without them."""
     masks = obs.get("masks")

@@ -61,6 +61,10 @@ class RetrievalConfig:
     shelf_spots_tried: int = 4  # per obstacle grasp, the spots nearest the obstacle first
     shelf_wall_margin: float = 0.06  # footprint to side wall: the hand is 0.21 m wide (as the scene sampler keeps)
     replan: str = "predict"  # "predict": one recognition, then the predicted scene; "perceive": every step
+    # World yaws of the hand's approach at a side-table place, tried in order. The hand pointing away from the
+    # base (the old choice, about -63 degrees) planned at 1 of 40 (spot, height) pairs on the table; in a scan
+    # of 15 yaws at 4 spots and 2 heights, 0 and -30 degrees planned at all 8 and -105 at 6.
+    table_yaws_deg: tuple[float, ...] = (0.0, -30.0, -100.0)
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.samples < 1:
@@ -232,14 +236,17 @@ class RetrievalAgent(Agent):
                 break
         return -best[0], self.target_set[best[1]]
 
-    def _place_for(self, scene: SceneEstimate, grasp: Grasp, slot: int, frame: np.ndarray | None = None) -> PickPlace:
-        """Move the object onto a side-table slot, turned about its axis so the gripper points away from the base."""
+    def _place_for(
+        self, scene: SceneEstimate, grasp: Grasp, slot: int, frame: np.ndarray | None = None, yaw: float = 0.0
+    ) -> PickPlace:
+        """Move the object onto a side-table slot, turned about its vertical axis so that the hand's approach
+        points along world yaw `yaw` (rad) there; the hand's tilt and the object's uprightness are kept."""
         mesh = scene.instances[grasp.instance_id].mesh
         lo, hi = mesh.bounds
         base = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
         spot = self.slots[slot]
-        z = grasp.pose[:3, 2]
-        dyaw = np.arctan2(spot[1], spot[0]) - np.arctan2(z[1], z[0])
+        z = (grasp.pose if frame is None else frame)[:3, 2]
+        dyaw = yaw - np.arctan2(z[1], z[0])
         to_origin, to_spot = np.eye(4), np.eye(4)
         to_origin[:3, 3] = -base
         to_spot[:3, 3] = spot + np.array([0.0, 0.0, PLACE_DROP])
@@ -324,7 +331,11 @@ class RetrievalAgent(Agent):
                 # g.pose about its approach axis): the same hand pose moved keeps the object upright.
                 frame = self.motion.frame(paths[0][-1])
                 tries = [self._place_in_shelf(scene, g, p, frame) for p in spots[: self.config.shelf_spots_tried]]
-                tries += [self._place_for(scene, g, s, frame) for s in free_slots[:2]]
+                tries += [
+                    self._place_for(scene, g, s, frame, np.deg2rad(yaw))
+                    for s in free_slots[:2]
+                    for yaw in self.config.table_yaws_deg
+                ]
                 for pp in tries:
                     place_paths = self.motion.place_paths(pp.place)
                     if place_paths is None:

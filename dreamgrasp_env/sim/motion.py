@@ -25,6 +25,7 @@ LIFT = 0.04
 PRE_GRASP_MIN = 0.10
 FRONT_CLEARANCE = 0.06
 STAGE_BACKOFFS = (0.12, 0.06, 0.0)  # joint moves end this far behind a pre-pose (first reachable)
+PLACE_FLIP_MAX_TILT_DEG = 10.0  # a place may use the flipped hand only when it points this close to straight down
 
 
 def approach_distance(position: np.ndarray, approach: np.ndarray, front_x: float) -> float:
@@ -133,7 +134,10 @@ class MotionPlanner:
     def _plan_place(self, pos: np.ndarray, quat: np.ndarray, clear: bool) -> MotionPlan | None:
         lift = np.array([0.0, 0.0, LIFT])
         inside = bool(np.all(pos >= self.shelf.interior_bounds[0]) and np.all(pos <= self.shelf.interior_bounds[1]))
-        for q in (quat, flip_about_approach(quat)):
+        # The flip turns the held object 180 degrees about the approach axis: upside down unless the hand
+        # points down. A place that only the flip reaches would put the object down on its top.
+        vertical = abs(quat_to_matrix(quat)[2, 2]) > np.cos(np.deg2rad(PLACE_FLIP_MAX_TILT_DEG))
+        for q in (quat, flip_about_approach(quat)) if vertical else (quat,):
             z = quat_to_matrix(q)[:, 2]
             for backoff in STAGE_BACKOFFS:
                 if inside:  # into the shelf: straight in along the gripper's approach axis
