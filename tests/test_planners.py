@@ -300,3 +300,29 @@ def test_observed_masks_contradict_a_prediction_only_where_an_instance_moved() -
             assert set(off) == {i} and off[i] < 0.5, (i, off)
     finally:
         env.close()
+
+
+def test_a_seeded_retrieval_episode_succeeds_from_a_single_recognition() -> None:
+    """TargetRetrieval-v0, 3 objects, seed 0: the oracle agent moves the obstacles in the target's way on its
+    own prediction and carries the target out, perceiving once (at reset), as the paper's MPC does."""
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+    from agents.registry import make_agent
+
+    env = gym.make("DreamGrasp/TargetRetrieval-v0", num_objects=3, object_split="test", image_size=64)
+    agent = make_agent("oracle", env, 0)
+    try:
+        obs, info = env.reset(seed=0)
+        agent.reset(obs, info)
+        steps, done = 0, False
+        while not done:
+            obs, _, terminated, truncated, step_info = env.step(agent.act(obs, {**info, **step_info} if steps else info))
+            steps, done = steps + 1, terminated or truncated
+        assert step_info["is_success"], step_info.get("detail")
+        assert steps >= 2  # at least one obstacle was moved before the target came out
+        assert agent.perceptions == 1
+        assert not any(d.extra["perceived"] for d in agent.decisions[1:])
+    finally:
+        agent.close()
+        env.close()
