@@ -315,9 +315,9 @@ def test_a_seeded_retrieval_episode_succeeds_from_a_single_recognition() -> None
     try:
         obs, info = env.reset(seed=0)
         agent.reset(obs, info)
-        steps, done = 0, False
-        while not done:
-            obs, _, terminated, truncated, step_info = env.step(agent.act(obs, {**info, **step_info} if steps else info))
+        steps, done, step_info = 0, False, {}
+        while not done:  # the agent gets reset's info updated by the last step's, as run_episode gives it
+            obs, _, terminated, truncated, step_info = env.step(agent.act(obs, {**info, **step_info}))
             steps, done = steps + 1, terminated or truncated
         assert step_info["is_success"], step_info.get("detail")
         assert steps >= 2  # at least one obstacle was moved before the target came out
