@@ -1,6 +1,7 @@
 """Time per reconstruction stage on a 4-object two-view shelf scene from the env.
 
-    python benchmarks/recon_time.py [--preset cgc_fast dreamgrasp_builtin_fast] [--seed 2] [--objects 4]
+    python benchmarks/recon_time.py [--preset cgc_fast dreamgrasp_builtin_fast dreamgrasp_builtin_300] [--seed 2]
+                                    [--objects 4]
 
 Prints a table (wall and process-CPU seconds per stage, ms per iteration, Gaussians, instance IoU at
 the input views) and writes runs/bench/recon_time_<preset>.{md,json} plus the reconstruction under
@@ -10,6 +11,10 @@ How loaded the machine was goes with every number: the load average before and a
 the CPU seconds the process got (on 2 cores a stage that had both is near 2x its wall seconds). OpenMP
 waits passively unless OMP_WAIT_POLICY says otherwise: its default spin-wait made the same run 4x
 slower in wall time (568 s against 140 s) while another process kept the two cores busy.
+
+The C++ rasterizer is built (or loaded from its cache) before the first preset is timed, and the seconds
+that took are printed apart: a first build is about 30 s of compiling, which otherwise lands in the first
+preset's first coarse iteration.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
 import sys  # noqa: E402
+import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
@@ -32,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import dreamgrasp_env  # noqa: E402,F401
 from recon.metrics import iou as mask_iou  # noqa: E402
 from recon.pipeline import reconstruct  # noqa: E402
+from recon.rasterize import _cpp  # noqa: E402
 from recon.render import render_instance_masks  # noqa: E402
 
 STAGES = [
@@ -52,6 +59,9 @@ def main() -> None:
     env.close()
     lower, upper = np.asarray(info["shelf"]["interior_bounds"])
     views = {"rgb": obs["rgb"], "masks": obs["masks"], "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
+    t = time.perf_counter()
+    built = _cpp.load() is not None
+    print(f"C++ rasterizer {'loaded' if built else 'unavailable'} in {time.perf_counter() - t:.1f} s (not timed below)")
     for preset in args.preset:
         time_preset(preset, views, info["labels"], lower, upper, args.seed)
 

@@ -134,7 +134,7 @@ def test_edge_distance_on_the_region_box_equals_the_whole_plane_transform():
 
 
 def test_belief_init_starts_on_the_solids_with_one_feature_direction_per_instance(views):
-    config = load_preset("dreamgrasp_builtin_fast", {"model": {"num_gaussians": 3000, "init": "belief"}})
+    config = load_preset("dreamgrasp_builtin_300", {"model": {"num_gaussians": 3000, "init": "belief"}})
     ws = Workspace.from_any(SHELF_WORKSPACE)
     generator = torch.Generator().manual_seed(0)
     prior = ShelfPrior(config.prior, views, ws, "auto", generator)

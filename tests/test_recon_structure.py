@@ -179,10 +179,14 @@ def test_every_packaged_preset_loads_by_name():
         config = load_preset(name)
         assert config.name == name
         assert config.strategy.densify_start < config.strategy.densify_stop
-    # base: inheritance among packaged presets (dreamgrasp_builtin_fast -> dreamgrasp_fast -> ... -> cgc_fast)
-    builtin = load_preset("dreamgrasp_builtin_fast")
+    # base: inheritance among packaged presets (dreamgrasp_builtin_300 -> dreamgrasp_fast -> ... -> cgc_fast)
+    builtin = load_preset("dreamgrasp_builtin_300")
     assert (builtin.guidance, builtin.instance_guidance, builtin.prior.start) == ("builtin", "builtin", 30)
     assert builtin.refine.iterations == 300 and builtin.strategy.densify_every == 50
+    fast = load_preset("dreamgrasp_builtin_fast")  # the agent's: the same chain, a short schedule from the beliefs
+    assert (fast.guidance, fast.instance_guidance, fast.model.init) == ("builtin", "builtin", "belief")
+    assert (fast.coarse.iterations, fast.refine.iterations) == (80, 45)
+    assert fast.coarse.sifr_weight == builtin.coarse.sifr_weight
 
 
 def test_a_yaml_path_inherits_a_packaged_preset_and_a_relative_file(tmp_path):
