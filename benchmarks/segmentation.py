@@ -12,7 +12,8 @@ and info["shelf"]. Rows:
 
 Metrics, over true instances with at least --min-pixels visible pixels in a view:
 - IoU: per view, predicted instances matched to the true ones by the Hungarian method on IoU; the mean IoU
-  of the true instances (0 for one left unmatched), and the share of them with IoU >= 0.5;
+  of the true instances (0 for one left unmatched), the share of them with IoU >= 0.5, and the predicted
+  instances left unmatched (extra: fragments, ghosts);
 - association: per true object shown (>= --min-pixels) in some view, right when, shown in both views, its
   matched predicted instances in the two views share an id, or, shown in one, its predicted instance's id
   is no instance of the other view (or is the one matched to its sliver there); an object the segmenter
@@ -69,6 +70,18 @@ def view_ious(pred: np.ndarray, truth: np.ndarray, min_pixels: int) -> list[floa
     return out
 
 
+def extra_instances(pred: np.ndarray, truth: np.ndarray) -> int:
+    """Predicted instances (over both views) that the Hungarian matching gave no true instance: over-segmentation
+    fragments and ghosts, which would become instances of their own downstream."""
+    from agents.perception.segmentation import match_instances
+
+    out = 0
+    for v in range(len(truth)):
+        matched = set(match_instances(pred[v], truth[v])[0].values())
+        out += len(set(np.unique(pred[v]).tolist()) - {0} - matched)
+    return out
+
+
 def label_counts(labels: dict[int, str], pred: np.ndarray, truth: np.ndarray, true_labels: dict
                  ) -> tuple[int, int, int]:  # fmt: skip
     """(right, guessed, neutral) over the predicted instances matched to a true one in the view they show most."""
@@ -112,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--scenes must be >= 1 and --objects within 1..8")
 
     segmenters = [ShelfSegmenter(), ForegroundComponents()]
-    rows = {s.name: {"ious": [], "assoc": [0, 0], "labels": [0, 0, 0], "seconds": []} for s in segmenters}
+    rows = {s.name: {"ious": [], "assoc": [0, 0], "labels": [0, 0, 0], "seconds": [], "extra": 0} for s in segmenters}
     sim_row = {"assoc": [0, 0]}
     rng = np.random.default_rng(0)
     failures: list[str] = []
@@ -134,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                 row = rows[seg.name]
                 row["seconds"].append(time.perf_counter() - t)
                 row["ious"] += view_ious(per_view, truth, args.min_pixels)
+                row["extra"] += extra_instances(per_view, truth)
                 r, c = association_correct(shared, truth, args.min_pixels)
                 row["assoc"][0] += r
                 row["assoc"][1] += c
@@ -157,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         right, guessed, neutral = row["labels"]
         table.append({
             "row": name, "mean_iou": float(ious.mean()), "iou>=0.5": float((ious >= 0.5).mean()),
-            "instances": len(ious), "association": row["assoc"][0] / max(row["assoc"][1], 1),
+            "instances": len(ious), "extra": row["extra"], "association": row["assoc"][0] / max(row["assoc"][1], 1),
             "objects": row["assoc"][1], "label_right": right / max(guessed, 1), "labels_guessed": guessed,
             "labels_neutral": neutral, "s_per_scene": float(np.mean(row["seconds"])),
         })  # fmt: skip
@@ -165,15 +179,15 @@ def main(argv: list[str] | None = None) -> int:
                   "association": sim_row["assoc"][0] / max(sim_row["assoc"][1], 1), "objects": sim_row["assoc"][1]})
     print(f"{scenes} scenes: objects {args.objects} x {args.scenes} seeds from {args.seed0}, split {args.split}, "
           f"{args.image_size}px, true instances with >= {args.min_pixels} visible pixels")  # fmt: skip
-    print(f"{'row':56s} {'mean IoU':>9s} {'IoU>=.5':>8s} {'inst':>5s} {'assoc':>7s} {'objs':>5s} "
+    print(f"{'row':56s} {'mean IoU':>9s} {'IoU>=.5':>8s} {'inst':>5s} {'extra':>5s} {'assoc':>7s} {'objs':>5s} "
           f"{'labels ok':>9s} {'guessed':>7s} {'neutral':>7s} {'s/scene':>7s}")  # fmt: skip
     for r in table:
         if "mean_iou" in r:
-            print(f"{r['row']:56s} {r['mean_iou']:9.4f} {r['iou>=0.5']:8.3f} {r['instances']:5d} "
+            print(f"{r['row']:56s} {r['mean_iou']:9.4f} {r['iou>=0.5']:8.3f} {r['instances']:5d} {r['extra']:5d} "
                   f"{r['association']:7.4f} {r['objects']:5d} {r['label_right']:9.3f} {r['labels_guessed']:7d} "
                   f"{r['labels_neutral']:7d} {r['s_per_scene']:7.2f}")  # fmt: skip
         else:
-            print(f"{r['row']:56s} {'':9s} {'':8s} {'':5s} {r['association']:7.4f} {r['objects']:5d}")
+            print(f"{r['row']:56s} {'':9s} {'':8s} {'':5s} {'':5s} {r['association']:7.4f} {r['objects']:5d}")
     for f in failures:
         print("  association miss:", f)
     main_row = table[0]

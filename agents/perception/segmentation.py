@@ -225,8 +225,9 @@ def _absorb_small(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cf
 
 
 def _join_fragments(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
-    """Join regions of one colour when the straight line between their nearest pixels runs over foreground
-    (an occluder cut one object in two); two separate objects of one colour have background between them."""
+    """Join regions of one colour when the straight line between their nearest pixels runs over foreground, or
+    when both border the same other region (an occluder cut one object in two); two separate objects of one
+    colour have background between them."""
     from scipy.spatial import cKDTree
 
     labels = labels.copy()
@@ -242,9 +243,14 @@ def _join_fragments(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, 
     pix = {i: np.argwhere(labels == i) for i in ids}
     trees = {i: cKDTree(p) for i, p in pix.items()}
     fg = ndimage.binary_dilation(labels > 0)  # a line may graze the occluder's outline: one pixel of slack
+    neighbours = {i: set(np.unique(labels[ndimage.binary_dilation(labels == i, iterations=2)]).tolist()) - {0, i}
+                  for i in ids}  # fmt: skip
     for a_k, a in enumerate(ids):
         for b in ids[a_k + 1 :]:
             if root(a) == root(b) or np.linalg.norm(means[a] - means[b]) >= cfg.merge_chroma:
+                continue
+            if neighbours[a] & neighbours[b]:  # both border one occluder (a stem hidden behind a bottle)
+                parent[root(b)] = root(a)
                 continue
             d, j = trees[b].query(pix[a])
             k = int(np.argmin(d))
