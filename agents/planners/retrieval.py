@@ -126,13 +126,14 @@ class RetrievalAgent(Agent):
         self._recognise(obs, info)
         self.setup_time = time.perf_counter() - t
 
-    def _recognise(self, obs: dict, info: dict) -> SceneEstimate:
-        """Perceive, and (re)build the target's trajectory set and the obstacles' candidate grasps."""
+    def _recognise(self, obs: dict, info: dict, stale: frozenset[int] = frozenset()) -> SceneEstimate:
+        """Perceive, and (re)build the target's trajectory set and the obstacles' candidate grasps (kept for
+        instances seen where the prediction put them, except `stale` ones: the last step failed on them)."""
         scene = perceive_checked(self.perception, obs, info)
         self.perceptions += 1
         if self.target not in scene.instances:
             raise NoPlan(f"perception lost the target (instance {self.target})" + lost_note(scene))
-        unmoved = self._unmoved(scene)
+        unmoved = self._unmoved(scene) - stale
         others = scene.without(self.target)
         kept = {j: self.obstacle_grasps[j] for j in others.instances if j in unmoved}
         fresh = SceneEstimate({j: v for j, v in others.instances.items() if j not in kept}, scene.source)
@@ -184,7 +185,11 @@ class RetrievalAgent(Agent):
             return self.predicted, True
         self.contradiction = self._contradiction(obs, info)
         if self.config.replan == "perceive" or self.contradiction:
-            return self._recognise(obs, info), True
+            # A step that failed on an instance (closed on air, dropped it, hit something) would be chosen
+            # again from the same grasps: those are sampled anew even where the instance did not move.
+            failed = self.pending is not None and info.get("reason") is not None
+            stale = frozenset({self.pending.grasp.instance_id}) if failed else frozenset()
+            return self._recognise(obs, info, stale), True
         return self.predicted, False
 
     def _contradiction(self, obs: dict, info: dict) -> str:
