@@ -321,7 +321,7 @@ class RetrievalAgent(Agent):
             acts, spent = [], 0
             spots = self.shelf_spots(scene, j) if region != "side_table" else []
             for g in free:
-                if spent >= per_obstacle or len(acts) >= 2 or not (free_slots or spots):
+                if spent >= per_obstacle or len(acts) >= 4 or not (free_slots or spots):
                     break
                 if id(g) not in self.plans:
                     spent += 1
@@ -335,20 +335,25 @@ class RetrievalAgent(Agent):
                 # Place with the hand as the env will really hold the object (the pick may use the flip of
                 # g.pose about its approach axis): the same hand pose moved keeps the object upright.
                 frame = self.motion.frame(paths[0][-1])
-                tries = [self._place_in_shelf(scene, g, p, frame) for p in spots[: self.config.shelf_spots_tried]]
-                tries += [
+                # One place inside the shelf and one on the side table, where each can be had: the MPC weighs a
+                # short move against taking the obstacle out of the shelf. With the first feasible place alone
+                # (nearest shelf spots first) it shuffled two obstacles a few centimetres back and forth until
+                # the step limit (retrieval-4 seed 1002: nine in-shelf moves, the side table never used).
+                in_shelf = [self._place_in_shelf(scene, g, p, frame) for p in spots[: self.config.shelf_spots_tried]]
+                on_table = [
                     self._place_for(scene, g, s, frame, np.deg2rad(yaw))
                     for s in free_slots[:2]
                     for yaw in self.config.table_yaws_deg
                 ]
-                for pp in tries:
-                    place_paths = self.motion.place_paths(pp.place)
-                    if place_paths is None:
-                        continue
-                    checked = place_check(world, scene, g, self.motion, paths, place_paths)
-                    if checked.ok:  # the prediction is where FK says the object ends up
-                        acts.append(replace(pp, move=checked.move))
-                        break
+                for tries in (in_shelf, on_table):
+                    for pp in tries:
+                        place_paths = self.motion.place_paths(pp.place)
+                        if place_paths is None:
+                            continue
+                        checked = place_check(world, scene, g, self.motion, paths, place_paths)
+                        if checked.ok:  # the prediction is where FK says the object ends up
+                            acts.append(replace(pp, move=checked.move))
+                            break
             if acts:
                 out[j] = acts
         return out
