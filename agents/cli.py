@@ -135,7 +135,7 @@ def cmd_eval(args) -> int:
     else:
         recon_config = _resolved_preset(args, preset_of(args.agent), overrides)
     common = dict(image_size=args.image_size, backend=args.backend, workers=args.workers, overwrite=args.overwrite,
-                  time_limit_s=args.time_limit, progress=not args.quiet)  # fmt: skip
+                  time_limit_s=args.time_limit, progress=not args.quiet, obs_mode=args.obs_mode)  # fmt: skip
     try:
         if args.protocol is not None:
             settings = EvalSettings.for_protocol(args.protocol, args.agent, args.out, args.limit, **common)
@@ -382,6 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, default=argparse.SUPPRESS,
                     help=f"episodes (seeds) per object count (default: {d['episodes']})")  # fmt: skip
     ev.add_argument("--seed0", type=int, default=argparse.SUPPRESS, help=f"first seed (default: {d['seed0']})")
+    ev.add_argument("--obs-mode", default="rgb+masks", choices=("rgb+masks", "rgb"),
+                    help="rgb: no simulator masks in the observation; recon agents segment the images")  # fmt: skip
     ev.add_argument("--split", default=argparse.SUPPRESS,
                     help=f"object split: train, test or all (default: {d['split']})")  # fmt: skip
     ev.add_argument("--agent", default="oracle", help=agent_help)

@@ -124,6 +124,35 @@ def test_a_rerun_into_another_runs_folder_says_which_setting_differs(tmp_path) -
         run_eval(EvalSettings(DECLUTTER, "oracle", tmp_path, objects=[2], episodes=1, progress=False))
 
 
+def test_obs_mode_reaches_the_env_and_is_part_of_a_run_folders_identity(tmp_path) -> None:
+    """--obs-mode rgb makes the episodes' envs without the simulator's masks; a folder written before the key
+    existed counts as rgb+masks, so a rgb run into it is refused naming obs_mode, and a bad mode is one line."""
+    from agents.evaluation.episode import EpisodeSpec, run_episode
+
+    with pytest.raises(ValueError, match="--obs-mode: 'depth' is not one of rgb\\+masks, rgb"):
+        EvalSettings(DECLUTTER, "oracle", tmp_path, objects=[2], episodes=1, obs_mode="depth").check()
+    (tmp_path / "config.json").write_text(json.dumps({"env": DECLUTTER, "agent": "oracle", "object_split": "test",
+                                                      "image_size": 64, "protocol": None}))  # fmt: skip
+    with pytest.raises(ValueError, match="obs_mode 'rgb\\+masks' here, 'rgb' now"):
+        run_eval(EvalSettings(DECLUTTER, "oracle", tmp_path, objects=[2], episodes=1, obs_mode="rgb", progress=False))
+    agent = tmp_path / "looks.py"  # a user's agent that records which observation keys it was given
+    agent.write_text(
+        "import json, pathlib\n"
+        "from agents import NoPlan\n"
+        "class Looks:\n"
+        "    def reset(self, obs, info):\n"
+        f"        pathlib.Path({str(tmp_path / 'keys.json')!r}).write_text(json.dumps(sorted(obs)))\n"
+        "    def act(self, obs, info):\n"
+        "        raise NoPlan('only looking')\n"
+        "def make_agent(env, seed):\n"
+        "    return Looks()\n"
+    )
+    for mode, has_masks in (("rgb", False), ("rgb+masks", True)):
+        run_episode(EpisodeSpec(DECLUTTER, f"{agent}:make_agent", 1, 0, obs_mode=mode), None, image_size=32)
+        keys = json.loads((tmp_path / "keys.json").read_text())
+        assert "rgb" in keys and ("masks" in keys) == has_masks
+
+
 def test_cli_version_and_rollout_with_a_bad_agent() -> None:
     r = _cli("--version")
     assert r.returncode == 0 and r.stdout.startswith("dreamgrasp ")

@@ -75,6 +75,7 @@ class EpisodeSpec:
     objects: int
     seed: int
     object_split: str = "test"
+    obs_mode: str = "rgb+masks"  # "rgb": the agent sees the two images alone (its perception segments them)
 
 
 def empty_row(spec: EpisodeSpec) -> dict:
@@ -104,6 +105,7 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
         spec.env_id,
         num_objects=spec.objects,
         object_split=spec.object_split,
+        obs_mode=spec.obs_mode,
         image_size=image_size,
         render_mode="rgb_array" if out else None,
         **({"render_substeps": video_substeps} if out and video_substeps else {}),

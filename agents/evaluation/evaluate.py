@@ -17,10 +17,12 @@ from agents.evaluation.episode import EpisodeSpec
 from agents.evaluation.results import RowWriter, RunLock, read_rows, repair
 from agents.evaluation.stats import summarize
 
-IDENTITY_KEYS = ("env", "agent", "object_split", "image_size", "protocol")  # a run folder holds one of each
+IDENTITY_KEYS = ("env", "agent", "object_split", "image_size", "protocol", "obs_mode")  # a run folder holds one
+IDENTITY_DEFAULTS = {"obs_mode": "rgb+masks"}  # for run folders written before the key existed
 
 
 SPLITS = ("train", "test", "all")
+OBS_MODES = ("rgb+masks", "rgb")  # the env's (dreamgrasp_env.envs.shelf_env.OBS_MODES)
 
 
 @dataclass
@@ -32,6 +34,7 @@ class EvalSettings:
     episodes: int = 20
     seed0: int = 0
     split: str = "test"
+    obs_mode: str = "rgb+masks"  # "rgb": no simulator masks in the observation (the agent segments the images)
     image_size: int | None = None  # default: 64 for the oracle (it never looks), 256 for recon agents
     backend: str = "serial"
     workers: int = 2
@@ -58,14 +61,15 @@ class EvalSettings:
         return list(self.seeds) if self.seeds is not None else list(range(self.seed0, self.seed0 + self.episodes))
 
     def title(self) -> str:
+        seen = "" if self.obs_mode == "rgb+masks" else ", from RGB alone"
         if not self.protocol:
-            return f"{self.env}, agent {self.agent}, split {self.split}"
+            return f"{self.env}, agent {self.agent}{seen}, split {self.split}"
         from agents.evaluation.protocols import get_protocol
 
         p = get_protocol(self.protocol)
         part = "" if len(self.seed_list) == len(p.seeds) else \
             f" (first {len(self.seed_list)} of its {len(p.seeds)} scenes: not the full protocol)"  # fmt: skip
-        return f"protocol {p.name}{part}: {p.describe()}, agent {self.agent}"
+        return f"protocol {p.name}{part}: {p.describe()}, agent {self.agent}{seen}"
 
     def check(self) -> None:
         """Raise ValueError naming the first bad setting, before anything is written."""
@@ -88,6 +92,8 @@ class EvalSettings:
             raise ValueError(f"--seed0: seeds are non-negative, got {self.seed0}")
         if self.split not in SPLITS:
             raise ValueError(f"--split: {self.split!r} is not one of {', '.join(SPLITS)}")
+        if self.obs_mode not in OBS_MODES:
+            raise ValueError(f"--obs-mode: {self.obs_mode!r} is not one of {', '.join(OBS_MODES)}")
         if self.image_size is not None and not 16 <= self.image_size <= 2048:
             raise ValueError(f"--image-size: {self.image_size} is not within 16..2048")
         if self.backend not in BACKENDS:
@@ -144,11 +150,12 @@ def run_eval(s: EvalSettings) -> list[dict]:
     image_size = s.image_size or (64 if s.agent == "oracle" else 256)
     out = s.out
     config = {"env": s.env, "agent": s.agent, "object_split": s.split, "image_size": image_size,
-              "protocol": s.protocol}  # fmt: skip
+              "protocol": s.protocol, "obs_mode": s.obs_mode}  # fmt: skip
     cfg_path, csv_path = out / "config.json", out / "episodes.csv"
     if cfg_path.exists() and not s.overwrite:
         old = json.loads(cfg_path.read_text())
-        differ = [f"{k} {old.get(k)!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if old.get(k) != config[k]]
+        was = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
+        differ = [f"{k} {was[k]!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if was[k] != config[k]]
         if differ:
             raise RunFolderError(f"{out} holds results of another run ({'; '.join(differ)}); "
                                  "use --overwrite or another --out")  # fmt: skip
@@ -167,7 +174,10 @@ def run_eval(s: EvalSettings) -> list[dict]:
         atomic_write_text(cfg_path, json.dumps(record, indent=2))
         done = {(int(r["objects"]), int(r["seed"])) for r in repair(csv_path)}
         specs = [
-            EpisodeSpec(s.env, s.agent, n, seed, s.split) for n in s.objects for seed in seeds if (n, seed) not in done
+            EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode)
+            for n in s.objects
+            for seed in seeds
+            if (n, seed) not in done
         ]
         if done:
             print(f"resuming: {len(done)} episodes already in {csv_path}, {len(specs)} to run")
