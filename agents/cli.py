@@ -440,7 +440,8 @@ def build_parser() -> argparse.ArgumentParser:
         ],
         help="the paper's recognition benchmark: depth accuracy and mask IoU",
     )
-    rb.add_argument("--preset", required=True, help="a recon preset, or oracle / oracle_shifted (ruler checks)")
+    rb.add_argument("--preset", required=True,
+                    help="a recon preset, or a ruler row: oracle, oracle_shifted, oracle_bbox_cylinders, visual_hull")
     rb.add_argument("--objects", type=int, nargs="+", default=[2, 3, 4, 5], help="object counts")
     rb.add_argument("--scenes", type=int, default=20, help="scenes per object count")
     rb.add_argument("--image-size", type=int, default=128, help="novel-view render size")
