@@ -126,10 +126,11 @@ def test_bad_input_is_named(scene):
 def test_divergence_stops_with_a_clear_message(scene):
     """A prior that returns NaN (an fp16 diffusion model can) stops training with the iteration named."""
     from recon.gaussians import init_model
+    from recon.priors.base import Guidance
     from recon.stages.coarse import train_coarse
     from recon.views import Workspace, make_views
 
-    class NaNGuidance:
+    class NaNGuidance(Guidance):  # a prior implements the base class (stages call begin_stage on it)
         name = "nan"
 
         def loss(self, model, render, step):
