@@ -171,8 +171,9 @@ def place_check(
     if support is None:
         return PlaceCheck(False, move, "no surface under the place pose")
     into = motion.joint_move_poses(HOME_Q, place_paths[0][0]) + motion.path_poses(place_paths[:1])
-    hit = world.hits(held.body(), into, ignore={own})
-    hit |= world.hits(held.body(), motion.path_poses(place_paths[1:2]), ignore={own, support})
+    body = held.body()  # one held body (its swing allowance computed once) for both checks
+    hit = world.hits(body, into, ignore={own})
+    hit |= world.hits(body, motion.path_poses(place_paths[1:2]), ignore={own, support})
     if hit:
         return PlaceCheck(False, move, "carried object touches " + ", ".join(sorted(hit)))
     # The placed object itself is ignored (the fingers open around it), so the current world serves.
