@@ -81,6 +81,11 @@ def test_compare_scene_names_the_first_difference() -> None:
         p, published, published | {"instances": {"1": "cup/09", "2": "mug/09"}}
     )
     assert "target to 2" in compare_scene(p, published, published | {"target": 2})
+    placed = published | {"xy_cm": {"1": [80.0, 3.0], "2": [70.0, -5.0]}}
+    assert compare_scene(p, placed, placed | {"xy_cm": {"1": [80.3, 3.0], "2": [70.0, -5.2]}}) is None
+    assert "object 2 at [70.0, -3.0] cm, published [70.0, -5.0] cm" in compare_scene(
+        p, placed, placed | {"xy_cm": {"1": [80.0, 3.0], "2": [70.0, -3.0]}}
+    )
 
 
 # ---------------------------------------------------------------------------- the failure table

@@ -72,11 +72,21 @@ def published_folder() -> Path:
 
 
 # ---------------------------------------------------------------------------- scenes
-def scene_of(seed: int, info: dict) -> dict:
-    """A reset's published record: the seed and the object instance (asset name) behind each id."""
+POSITION_TOLERANCE_CM = 0.6  # settled positions are published in cm; a sampler change moves objects by more
+
+
+def scene_of(seed: int, info: dict, env=None) -> dict:
+    """A reset's published record: the seed, the object instance (asset name) behind each id and, given
+    the env, each object's settled xy on the board in cm (so a sampler that draws the same instances
+    but places them elsewhere is caught too)."""
     scene: dict = {"seed": int(seed), "instances": {str(i): str(n) for i, n in sorted(info["instances"].items())}}
     if "target" in info:
         scene["target"] = int(info["target"]["id"])
+    if env is not None:
+        base = env.unwrapped
+        c = base.sim.client
+        scene["xy_cm"] = {str(i): [round(100 * float(v), 1) for v in c.getBasePositionAndOrientation(o.body)[0][:2]]
+                          for i, o in sorted(base.objects.items())}  # fmt: skip
     return scene
 
 
@@ -101,7 +111,7 @@ def generate(p: Protocol, env=None, progress=None) -> dict:
             except Exception as error:  # a sampler that cannot draw this seed's scene: name the seed
                 raise ProtocolError(f"protocol {p.name}: seed {seed} does not reset "
                                     f"({type(error).__name__}: {error})") from error  # fmt: skip
-            scenes.append(scene_of(seed, info))
+            scenes.append(scene_of(seed, info, env))
             if progress:
                 progress(i + 1, len(p.seeds))
     finally:
@@ -146,6 +156,11 @@ def compare_scene(p: Protocol, published: dict, actual: dict) -> str | None:
             return f"seed {seed} resets object {i} to {got[i]!r}, published {want[i]!r}"
     if "target" in published and published["target"] != actual.get("target"):
         return f"seed {seed} resets the target to {actual.get('target')}, published {published['target']}"
+    if "xy_cm" in published and "xy_cm" in actual:  # files written before positions were published have none
+        for i in sorted(published["xy_cm"], key=int):
+            a, b = published["xy_cm"][i], actual["xy_cm"].get(i)
+            if b is None or max(abs(u - v) for u, v in zip(a, b, strict=True)) > POSITION_TOLERANCE_CM:
+                return f"seed {seed} puts object {i} at {b} cm, published {a} cm"
     return None
 
 
@@ -161,10 +176,11 @@ def check_published(p: Protocol, seed: int | None = None, folder: Path | None = 
     env = make_env(p) if own else env
     try:
         _, info = env.reset(seed=seed)
+        actual = scene_of(seed, info, env)
     finally:
         if own:
             env.close()
-    diff = compare_scene(p, published, scene_of(seed, info))
+    diff = compare_scene(p, published, actual)
     if diff:
         raise ProtocolError(f"protocol {p.name}: the env's scene sampler changed ({diff}); the published scenes "
                             f"are stale: regenerate them with `{REGENERATE} --only {p.name}`")  # fmt: skip

@@ -19,7 +19,8 @@ from dreamgrasp_env.utils.transforms import quat_to_matrix, yaw_quat
 SETTLE_STEPS = 240
 WALL_MARGIN = 0.012  # front and back
 SIDE_MARGIN = 0.06  # side walls: leaves the 0.21 m wide hand room to reach objects at the sides
-GAP = 0.008
+GAP = 0.008  # the smallest footprint gap a draw may leave (retrieval screens check FINGER_ROOM after moving them)
+FINGER_ROOM = 0.02  # footprint gap that lets a finger (1.9 cm wide at its tip) in between two objects
 
 
 @dataclass
@@ -87,8 +88,9 @@ def sample_placements(
     shelf: Shelf,
     x_ranges: list[tuple[float, float]] | None = None,
     tries: int = 200,
+    gap: float = GAP,
 ) -> list[Placement] | None:
-    """Non-overlapping footprint circles on the board (rejection sampling); None when they do not fit.
+    """Footprint circles on the board at least `gap` apart (rejection sampling); None when they do not fit.
 
     `x_ranges` optionally restricts each object's depth range (fractions 0 = front, 1 = back).
     """
@@ -102,7 +104,7 @@ def sample_placements(
         x_hi = lo[0] + r + WALL_MARGIN + fx[1] * (hi[0] - lo[0] - 2 * (r + WALL_MARGIN))
         for _ in range(tries):
             xy = np.array([rng.uniform(x_lo, x_hi), rng.uniform(lo[1] + r + SIDE_MARGIN, hi[1] - r - SIDE_MARGIN)])
-            if all(np.linalg.norm(xy - q) > r + rq + GAP for q, rq in placed):
+            if all(np.linalg.norm(xy - q) > r + rq + gap for q, rq in placed):
                 break
         else:
             return None

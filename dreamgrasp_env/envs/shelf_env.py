@@ -18,6 +18,8 @@ from dreamgrasp_env.envs.blocking import is_retrieval_scene
 from dreamgrasp_env.envs.executor import BIN_Q, PickPlaceExecutor, StepOutcome
 from dreamgrasp_env.envs.ground_truth import GroundTruth, instance_truth
 from dreamgrasp_env.envs.scene import (
+    FINGER_ROOM,
+    GAP,
     PlacedObject,
     SceneRejected,
     build_scene,
@@ -90,6 +92,7 @@ class ShelfEnv(gym.Env):
     default_num_objects: int | tuple[int, int] = (2, 5)
     min_objects = 1
     max_draws = MAX_DRAWS  # scene draws per reset before giving up
+    object_gap = GAP  # smallest footprint gap between objects in the default sampler
 
     def __init__(
         self,
@@ -278,7 +281,7 @@ class ShelfEnv(gym.Env):
             assets = [self.library.asset(name) for name in self._requested]
         else:
             assets = choose_instances(rng, self.library, self.object_pool, n)
-        placements = sample_placements(rng, assets, self.shelf)
+        placements = sample_placements(rng, assets, self.shelf, gap=self.object_gap)
         if placements is None:
             return None
         return build_scene(self.sim.client, self.shelf, assets, placements, rng)
@@ -479,9 +482,14 @@ class ShelfDeclutterEnv(ShelfEnv):
     Reward: the number of objects newly out of the compartment. Terminates on a collision or when
     every object is out; `info["is_success"]` then says whether it was cleared without a collision.
     Truncates after `max_steps` (default 2 per object + 2).
+
+    Objects stand at least `FINGER_ROOM` (2 cm) apart, footprint to footprint: the task is picking,
+    not pushing, and closer neighbours leave no room for a finger on either side (protocol v2; v1
+    scenes allowed 8 mm, where 6-object scenes had pairs that no grasp could separate).
     """
 
     task_name = "declutter"
+    object_gap = FINGER_ROOM
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -531,7 +539,7 @@ class TargetRetrievalEnv(ShelfEnv):
     min_objects = 3
     max_draws = 4 * MAX_DRAWS  # a hidden-but-visible target behind a screen with finger room is a rarer draw
     TARGET_MAX_RADIUS = 0.038  # fits the 0.08 m opening with room
-    FINGER_ROOM = 0.02  # footprint gap between objects: a finger (1.9 cm wide at its tip) fits between two
+    FINGER_ROOM = FINGER_ROOM  # footprint gap between objects, checked after the screen moves them
     MIN_TARGET_PIXELS = 50  # the target shows at least this many pixels in one view ...
     VISIBILITY_SIZE = 128  # ... rendered at this size whatever `image_size` is, so scenes do not depend on it
 
