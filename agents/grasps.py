@@ -9,6 +9,7 @@ front. Each grasp is scored; the best are kept.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -101,47 +102,59 @@ def sample_antipodal(
             continue
         if r not in best or dist[k] > dist[best[r]]:
             best[r] = k
-    for r, k in best.items():
-        p1, p2, axis = points[r], locs[k], d[r]
-        n2 = mesh.face_normals[tri_idx[k]]
-        if np.dot(n2, axis) < np.cos(cone):  # second contact's normal must point along the closing direction
-            continue
-        quality = 0.5 * (np.dot(-normals[r], axis) + np.dot(n2, axis))
-        centre = (p1 + p2) / 2
-        y = axis
-        # Approach directions perpendicular to the closing axis.
-        ref = np.cross(y, [0.0, 0.0, 1.0])
-        if np.linalg.norm(ref) < 1e-3:
-            ref = np.cross(y, [1.0, 0.0, 0.0])
-        ref = _unit(ref)
-        ref2 = np.cross(y, ref)
-        for theta in np.linspace(0, 2 * np.pi, cfg.approach_rolls, endpoint=False):
-            z = np.cos(theta) * ref + np.sin(theta) * ref2
-            pitch_down = np.degrees(np.arcsin(np.clip(-z[2], -1, 1)))
-            from_front = z[0] >= cfg.min_forward and -cfg.max_pitch_up_deg <= pitch_down <= cfg.max_pitch_down_deg
-            from_above = pitch_down >= cfg.min_top_down_deg  # where the compartment leaves room above
-            if not (from_front or from_above):
-                continue
-            x = np.cross(y, z)
-            off_axis = np.linalg.norm((centre - centre_axis)[:2])
-            lever = abs(centre[2] - com[2])  # grasps far from the centre of mass let the object swing
-            # The hand is 0.21 m long along the closing axis: a vertical closing axis rarely fits a shelf.
-            width = float(np.linalg.norm(p2 - p1))
-            thin = 0.3 if width < 0.015 else 0.0  # a thin stem leaves no room for the arm's tracking error
-            score = quality + 0.3 * max(z[0], -z[2]) - 2.0 * off_axis - 2.0 * lever - 0.8 * abs(y[2]) - thin
-            for depth in cfg.finger_depths:
-                T = np.eye(4)
-                T[:3, :3] = np.column_stack([x, y, z])
-                T[:3, 3] = centre + z * depth
-                grasps.append(
-                    Grasp(
-                        instance_id,
-                        T,
-                        float(np.linalg.norm(p2 - p1)),
-                        float(score + 2.0 * depth),
-                        {"contacts": (p1, p2)},
-                    )
-                )
+    if not best:
+        return grasps
+    rs = np.fromiter(best.keys(), dtype=int)
+    ks = np.fromiter(best.values(), dtype=int)
+    p1, p2, axis = points[rs], locs[ks], d[rs]  # [P,3]
+    n2 = mesh.face_normals[tri_idx[ks]]
+    ok = np.einsum("ij,ij->i", n2, axis) >= np.cos(cone)  # second contact's normal must point along the closing
+    p1, p2, axis, n2, n1 = p1[ok], p2[ok], axis[ok], n2[ok], normals[rs[ok]]
+    if not len(p1):
+        return grasps
+    quality = 0.5 * (np.einsum("ij,ij->i", -n1, axis) + np.einsum("ij,ij->i", n2, axis))
+    centre = (p1 + p2) / 2
+    y = axis
+    # Approach directions perpendicular to the closing axis.
+    ref = np.cross(y, [0.0, 0.0, 1.0])
+    vertical = np.linalg.norm(ref, axis=1) < 1e-3
+    ref[vertical] = np.cross(y[vertical], [1.0, 0.0, 0.0])
+    ref = _unit(ref)
+    ref2 = np.cross(y, ref)
+    theta = np.linspace(0, 2 * np.pi, cfg.approach_rolls, endpoint=False)
+    z = np.cos(theta)[None, :, None] * ref[:, None] + np.sin(theta)[None, :, None] * ref2[:, None]  # [P,R,3]
+    pitch_down = np.degrees(np.arcsin(np.clip(-z[..., 2], -1, 1)))
+    from_front = (
+        (z[..., 0] >= cfg.min_forward) & (pitch_down >= -cfg.max_pitch_up_deg) & (pitch_down <= cfg.max_pitch_down_deg)
+    )
+    from_above = pitch_down >= cfg.min_top_down_deg  # where the compartment leaves room above
+    pair, roll = np.nonzero(from_front | from_above)  # in (pair, roll) order, as the scores tie-break
+    if not len(pair):
+        return grasps
+    z, y = z[pair, roll], y[pair]
+    x = np.cross(y, z)
+    off_axis = np.linalg.norm((centre[pair] - centre_axis)[:, :2], axis=1)
+    lever = np.abs(centre[pair, 2] - com[2])  # grasps far from the centre of mass let the object swing
+    # The hand is 0.21 m long along the closing axis: a vertical closing axis rarely fits a shelf.
+    width = np.linalg.norm(p2 - p1, axis=1)[pair]
+    thin = np.where(width < 0.015, 0.3, 0.0)  # a thin stem leaves no room for the arm's tracking error
+    score = (quality[pair] + 0.3 * np.maximum(z[:, 0], -z[:, 2]) - 2.0 * off_axis - 2.0 * lever
+             - 0.8 * np.abs(y[:, 2]) - thin)  # fmt: skip
+    R = np.stack([x, y, z], axis=2)  # [G,3,3] columns x, y, z
+    for g in range(len(pair)):
+        for depth in cfg.finger_depths:
+            T = np.eye(4)
+            T[:3, :3] = R[g]
+            T[:3, 3] = centre[pair[g]] + z[g] * depth
+            grasps.append(
+                Grasp(
+                    instance_id,
+                    T,
+                    float(width[g]),
+                    float(score[g] + 2.0 * depth),
+                    {"contacts": (p1[pair[g]], p2[pair[g]])},
+                )  # fmt: skip
+            )
     grasps.sort(key=lambda g: -g.score)
     return grasps[: cfg.keep]
 
@@ -149,14 +162,15 @@ def sample_antipodal(
 class FingerClearance:
     """Checks that the open fingers reach a grasp without cutting through the object itself.
 
-    Checked at via-poses of the straight approach (last `approach_length` metres) and at the grasp:
-    this rejects pinches of a cup's front wall (the inner finger would pass through the wall).
+    Checked over the whole straight approach (its last `approach_length` metres) and at the grasp:
+    this rejects pinches of a cup's front wall (the inner finger would pass through the wall). A
+    convex piece moved along a line sweeps the convex hull of its start and end, so each hand
+    piece is one swept convex in the grasp frame, built once: one test per piece and grasp (13
+    via-poses per piece before, 2.2 s of a 6.5 s declutter plan).
     """
 
     def __init__(self, mesh: trimesh.Trimesh, approach_length: float = 0.12, margin: float = 0.004) -> None:
         import fcl
-
-        from agents.collision import _convex
 
         # Grown a little: the simulator's convex pieces fill shallow concavities the mesh has.
         vertices = np.asarray(mesh.vertices) + np.asarray(mesh.vertex_normals) * margin
@@ -167,18 +181,24 @@ class FingerClearance:
         self._fcl = fcl
         self.object = fcl.CollisionObject(bvh, fcl.Transform())
         # The whole open hand: neither a finger nor the palm may pass through the object on the way in.
-        self.pads = [fcl.CollisionObject(_convex(p), fcl.Transform()) for p in gripper_pieces(MAX_OPENING)]
+        self.pads = [fcl.CollisionObject(g, fcl.Transform()) for g in _swept_hand(MAX_OPENING, approach_length)]
         self.approach_length = approach_length
 
     def __call__(self, grasp: Grasp) -> bool:
-        from agents.collision import line_poses
-
         fcl = self._fcl
-        poses = line_poses(grasp.pose, self.approach_length, step=0.01)
-        for T in poses[::-1]:  # the grasp pose first: most rejections happen there
-            tf = fcl.Transform(T[:3, :3], T[:3, 3])
-            for o in self.pads:
-                o.setTransform(tf)
-                if fcl.collide(o, self.object, fcl.CollisionRequest(), fcl.CollisionResult()):
-                    return False
+        T = grasp.pose
+        tf = fcl.Transform(np.asarray(T[:3, :3], dtype=np.float64), np.asarray(T[:3, 3], dtype=np.float64))
+        for o in self.pads:
+            o.setTransform(tf)
+            if fcl.collide(o, self.object, fcl.CollisionRequest(), fcl.CollisionResult()):
+                return False
         return True
+
+
+@functools.lru_cache(maxsize=4)
+def _swept_hand(width: float, length: float) -> list:
+    """fcl convexes of the hand's pieces (grasp frame) swept `length` back along -z: hull of both ends."""
+    from agents.collision import _convex
+
+    back = np.array([0.0, 0.0, -length])
+    return [_convex(np.vstack([p, p + back])) for p in gripper_pieces(width)]
