@@ -236,7 +236,7 @@ def cmd_recon_bench(args) -> int:
         if overrides:  # every scene reconstructs with the resolved config, a preset kept in the run folder
             preset = _pin_config(args, config, args.out)
     try:
-        settings = BenchSettings(image_size=args.image_size)
+        settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode)
         table = run_bench(preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
     except ValueError as error:
         raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
@@ -440,11 +440,16 @@ def build_parser() -> argparse.ArgumentParser:
         ],
         help="the paper's recognition benchmark: depth accuracy and mask IoU",
     )
-    rb.add_argument("--preset", required=True,
-                    help="a recon preset, or a ruler row: oracle, oracle_shifted, oracle_bbox_cylinders, visual_hull")
+    rb.add_argument(
+        "--preset",
+        required=True,
+        help="a recon preset, or a ruler row: oracle, oracle_shifted, oracle_bbox_cylinders, visual_hull",
+    )
     rb.add_argument("--objects", type=int, nargs="+", default=[2, 3, 4, 5], help="object counts")
     rb.add_argument("--scenes", type=int, default=20, help="scenes per object count")
     rb.add_argument("--image-size", type=int, default=128, help="novel-view render size")
+    rb.add_argument("--obs-mode", choices=["rgb+masks", "rgb"], default="rgb+masks",
+                    help="rgb: no simulator masks; the instances are segmented from the two images")  # fmt: skip
     rb.add_argument("--pictures", type=int, default=1, help="scenes per object count with pictures")
     rb.add_argument("--overwrite", action="store_true", help="replace another run's results in --out")
     rb.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")

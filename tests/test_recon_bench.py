@@ -160,3 +160,19 @@ def test_compare_runs_keeps_only_the_scenes_every_run_scored(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no scored scenes"):
         compare_runs([tmp_path / "a", tmp_path / "empty"])
+
+
+def test_visual_hull_row_from_rgb_alone_matches_the_mask_given_row(tmp_path):
+    """obs_mode rgb: the hull is carved from the segmenter's masks, and scores like the one from the
+    simulator's masks on the same scene; a folder of the mask-given run refuses an rgb run."""
+    from agents.evaluation.recon_bench import BenchSettings, run_bench, run_scene
+
+    given = run_scene("visual_hull", 2, 0, BenchSettings(image_size=48, azimuths=6))[0]
+    rgb = run_scene("visual_hull", 2, 0, BenchSettings(image_size=48, azimuths=6, obs_mode="rgb"))[0]
+    assert rgb["error"] == "" and rgb["instances"] == 2
+    assert abs(rgb["iou"] - given["iou"]) < 0.05 and abs(rgb["f_0.02"] - given["f_0.02"]) < 0.05
+    run_bench("oracle", [2], 1, tmp_path, BenchSettings(image_size=32, azimuths=4), progress=False)
+    with pytest.raises(ValueError, match="another run"):
+        run_bench("oracle", [2], 1, tmp_path, BenchSettings(image_size=32, azimuths=4, obs_mode="rgb"))
+    with pytest.raises(ValueError, match="unknown obs_mode 'depth'"):
+        run_bench("oracle", [2], 1, tmp_path / "x", BenchSettings(obs_mode="depth"))

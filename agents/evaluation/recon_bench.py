@@ -70,6 +70,10 @@ class BenchSettings:
     elevations_deg: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0)
     azimuths: int = 20
     split: str = "test"
+    obs_mode: str = "rgb+masks"  # "rgb": no simulator masks; instances segmented from the two images (issue 15)
+
+
+OBS_MODES = ("rgb+masks", "rgb")
 
 
 def bench_cameras(centre: np.ndarray, s: BenchSettings):
@@ -201,7 +205,7 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
     t0 = time.perf_counter()
     base = {"preset": preset, "objects": objects, "seed": seed}
     env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=objects, image_size=s.input_size,
-                   object_split=s.split)  # fmt: skip
+                   object_split=s.split, obs_mode=s.obs_mode)  # fmt: skip
     try:
         obs, info = env.reset(seed=seed)
         gt = env.unwrapped.ground_truth()
@@ -253,8 +257,11 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
             save_scene_pictures(pictures, preset, objects, seed, cams, gt_all, sources)
             from recon.report import write_comparison_glb  # the report's 3D view: true and predicted meshes
 
-            write_comparison_glb(pictures / f"{preset}_{objects}obj_seed{seed}.glb",
-                                 {i: (t.label, t.mesh) for i, t in gt.instances.items()}, meshes_of.get("mesh") or {})
+            write_comparison_glb(
+                pictures / f"{preset}_{objects}obj_seed{seed}.glb",
+                {i: (t.label, t.mesh) for i, t in gt.instances.items()},
+                meshes_of.get("mesh") or {},
+            )
     except Exception as err:  # recorded, and the benchmark goes on
         rows.append({**base, "source": "-", "error": f"{type(err).__name__}: {err}",
                      "traceback": traceback.format_exc(limit=3)})  # fmt: skip
@@ -414,6 +421,8 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
 
     if scenes < 1:
         raise ValueError("--scenes must be at least 1")
+    if settings.obs_mode not in OBS_MODES:
+        raise ValueError(f"unknown obs_mode {settings.obs_mode!r}; known: {', '.join(OBS_MODES)}")
     if preset not in PSEUDO_PRESETS and preset not in available_presets() and not Path(preset).is_file():
         raise ValueError(
             f"unknown preset {preset!r}; available: {', '.join(available_presets() + list(PSEUDO_PRESETS))}"
@@ -423,7 +432,8 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     cfg_path = out / "config.json"
     if cfg_path.exists() and not overwrite:
         old = json.loads(cfg_path.read_text())
-        if old.get("kind") != "recon-bench" or old.get("settings") != json.loads(json.dumps(settings.__dict__)):
+        old_settings = {"obs_mode": "rgb+masks", **old.get("settings", {})}  # folders from before obs_mode
+        if old.get("kind") != "recon-bench" or old_settings != json.loads(json.dumps(settings.__dict__)):
             raise ValueError(f"{out} holds results of another run ({cfg_path}); use another folder or --overwrite")
     if overwrite and (out / "scenes.csv").exists():
         (out / "scenes.csv").unlink()
@@ -443,6 +453,10 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
         write_rows(out / "scenes.csv", new)
         rows += new
     table, data = summarize(read_rows(out / "scenes.csv"))
+    data["obs_mode"] = settings.obs_mode
+    if settings.obs_mode == "rgb":
+        table += ("\n\n*Input: the two RGB images alone (obs_mode rgb): instance masks, cross-view ids and labels "
+                  "from the shelf segmenter, not the simulator.*")  # fmt: skip
     (out / "summary.md").write_text(table + "\n")
     (out / "summary.json").write_text(json.dumps(data, indent=1))
     return table
