@@ -36,6 +36,7 @@ class GraspConfig:
     min_top_down_deg: float = 91.0  # approaches steeper than this come from above; off: the arm cannot enter
     keep: int = 300  # candidates kept per instance, after the finger-clearance check
     pool: int = 4000  # best-scored candidates the clearance check walks through to find `keep`
+    seen_weight: float = 0.15  # score added per contact on surface some view saw (reconstructions only)
 
 
 @dataclass
@@ -58,9 +59,14 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def sample_antipodal(
-    mesh: trimesh.Trimesh, instance_id: int, rng: np.random.Generator, config: GraspConfig | None = None
+    mesh: trimesh.Trimesh,
+    instance_id: int,
+    rng: np.random.Generator,
+    config: GraspConfig | None = None,
+    seen_faces: np.ndarray | None = None,
 ) -> list[Grasp]:
-    """Scored antipodal grasps on `mesh` (world frame), best first."""
+    """Scored antipodal grasps on `mesh` (world frame), best first. With `seen_faces` ([F] bool: the views
+    saw that face) a contact on seen surface scores `seen_weight` more than one on the guessed back."""
     cfg = config or GraspConfig()
     if len(mesh.faces) == 0:
         return []
@@ -113,6 +119,9 @@ def sample_antipodal(
     if not len(p1):
         return grasps
     quality = 0.5 * (np.einsum("ij,ij->i", -n1, axis) + np.einsum("ij,ij->i", n2, axis))
+    if seen_faces is not None and len(seen_faces) == len(mesh.faces):
+        seen = np.asarray(seen_faces, dtype=float)
+        quality = quality + cfg.seen_weight * (seen[faces[rs[ok]]] + seen[tri_idx[ks[ok]]])
     centre = (p1 + p2) / 2
     y = axis
     # Approach directions perpendicular to the closing axis.

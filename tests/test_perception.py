@@ -176,3 +176,51 @@ def test_grasp_sampler_ignores_zero_area_faces() -> None:
     assert not mesh.nondegenerate_faces().all()
     grasps = sample_antipodal(mesh, 1, np.random.default_rng(0), GraspConfig(surface_points=200, keep=50))
     assert grasps and all(np.all(np.isfinite(g.pose)) for g in grasps)
+
+
+def test_the_views_see_an_objects_front_not_its_back_and_its_hull_grows_only_behind() -> None:
+    """A lone object on the shelf: faces turned to the cameras (at the shelf's open front, -x) and inside its
+    masks count as seen, its back does not; the hull grown where unseen moves its back, not its front."""
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+    from agents.perception import OraclePerception
+    from agents.perception.visibility import grow_unseen, seen_faces, seen_fraction
+
+    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=1, image_size=96)
+    try:
+        obs, info = env.reset(seed=0, options={"objects": ["bottle/00"]})
+        inst = OraclePerception(env).perceive(obs, info).instances[1]
+    finally:
+        env.close()
+    views = {"masks": obs["masks"], "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
+    seen = seen_faces(inst.mesh, 1, views)
+    nx = inst.mesh.face_normals[:, 0]
+    assert seen[nx < -0.7].mean() > 0.8 and seen[nx > 0.7].mean() < 0.05
+    assert 0.3 < seen_fraction(inst.mesh, seen) < 0.8
+    grown = grow_unseen(inst.hull, 1, views, margin=0.01)
+    assert grown.bounds[1, 0] - inst.hull.bounds[1, 0] > 0.007  # the back moved out
+    assert abs(grown.bounds[0, 0] - inst.hull.bounds[0, 0]) < 0.002  # the seen front stayed
+    other = {**views, "masks": np.zeros_like(obs["masks"])}  # masks of nothing: no face of instance 1 is seen
+    assert not seen_faces(inst.mesh, 1, other).any()
+
+
+def test_grasps_prefer_contacts_on_surface_the_views_saw() -> None:
+    """With the upper part of a cylinder marked seen, the best grasps touch it more often than without the marks
+    (which prefer the height of the centre of mass)."""
+    import trimesh
+
+    from agents.grasps import GraspConfig, sample_antipodal
+
+    mesh = trimesh.creation.cylinder(radius=0.03, height=0.12, sections=48).subdivide_to_size(0.01)
+    mesh.apply_translation([0.7, 0.0, 0.25])
+    seen = mesh.triangles_center[:, 2] > 0.27  # the top 4 cm only
+    cfg = GraspConfig(surface_points=400, keep=40)
+
+    def on_seen(grasps) -> float:
+        ids = [int(mesh.nearest.on_surface([p])[2][0]) for g in grasps for p in g.meta["contacts"]]
+        return float(np.mean(seen[ids]))
+
+    plain = sample_antipodal(mesh, 1, np.random.default_rng(0), cfg)
+    marked = sample_antipodal(mesh, 1, np.random.default_rng(0), cfg, seen_faces=seen)
+    assert on_seen(marked) > on_seen(plain) + 0.1

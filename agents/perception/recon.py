@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from agents.perception.geometry import region_box
 from agents.perception.scene import InstanceEstimate, LostInstance, SceneEstimate
 from agents.perception.views import carved_points, recon_input
+from agents.perception.visibility import UNSEEN_MARGIN, grow_unseen, seen_faces, seen_fraction
 
 
 class ReconPerception:
@@ -14,16 +17,20 @@ class ReconPerception:
     separate or lost, or whose mesh cannot be planned with, are listed in `SceneEstimate.lost_instances`
     with the reason and the box their masks allow (the planners keep out of it), never silently dropped. The last
     reconstruction is kept in `last` (timings, backend, Gaussians) for logs and pictures.
+
+    What the views did not see is reported (`agents.perception.visibility`): each instance's `seen_faces`
+    (grasps on seen surface are preferred) and a hull grown by `unseen_margin` where no view saw it.
     """
 
     def __init__(self, preset: str = "cgc", overrides: dict | None = None, progress: bool = False,
-                 segmenter=None) -> None:  # fmt: skip
+                 segmenter=None, unseen_margin: float = UNSEEN_MARGIN) -> None:  # fmt: skip
         from recon import load_preset
 
         self.config = load_preset(preset, overrides)  # fails now, with the list of presets, if unknown
         self.name = f"recon:{self.config.name}"
         self.progress = progress
         self.segmenter = segmenter  # used only when the observation has no masks (obs_mode="rgb")
+        self.unseen_margin = unseen_margin
         self.last = None
         self.last_input = None
 
@@ -50,6 +57,11 @@ class ReconPerception:
             if i not in instances and i not in lost:
                 lost[i] = self._lost(given, i, "reconstruction returned no instance for it")
         scene = SceneEstimate(instances, source=self.name, lost_instances=lost).checked()
+        for i, inst in scene.instances.items():
+            faces = seen_faces(inst.mesh, i, given.views)
+            hull = grow_unseen(inst.hull, i, given.views, self.unseen_margin)
+            scene.instances[i] = replace(inst, hull=hull, seen_faces=faces,
+                                         seen_fraction=seen_fraction(inst.mesh, faces))  # fmt: skip
         for i, gone in scene.lost_instances.items():  # a mesh the planners cannot use: keep out of its hull
             if gone.region is None:
                 scene.lost_instances[i] = self._lost(given, i, gone.reason)

@@ -18,6 +18,8 @@ class InstanceEstimate:
     mesh: trimesh.Trimesh
     hull: trimesh.Trimesh
     collision_mesh: trimesh.Trimesh | None = None  # what the fingers must not touch on the way in, if known
+    seen_faces: np.ndarray | None = None  # [F] bool per mesh face: some view saw it (None: all known, the oracle)
+    seen_fraction: float = 1.0  # share of the mesh's area the views saw
 
     def transformed(self, T: np.ndarray) -> InstanceEstimate:
         mesh, hull = self.mesh.copy(), self.hull.copy()

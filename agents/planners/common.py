@@ -52,7 +52,7 @@ def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspC
     for i, inst in sorted(scene.instances.items()):
         clear = FingerClearance(inst.collision_mesh if inst.collision_mesh is not None else inst.mesh)
         kept: list[Grasp] = []
-        for g in sample_antipodal(inst.mesh, i, rng, pool):
+        for g in sample_antipodal(inst.mesh, i, rng, pool, inst.seen_faces):
             if clear(g):
                 kept.append(g)
                 if len(kept) >= cfg.keep:

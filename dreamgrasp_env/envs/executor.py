@@ -156,8 +156,11 @@ class PickPlaceExecutor:
             self._move(bin_q, monitor)
         else:  # via home: the free moves stay the ones checked against the shelf
             self._move(HOME_Q, monitor)
+            monitor.phase = "carry to the place"
             self._move(place_paths[0][0], monitor)
+            monitor.phase = "in to the place"
             self._line(place_paths[0], monitor)
+            monitor.phase = "touch down"
             monitor.carry = False  # touching down on the surface is the point of placing
             self._line(place_paths[1], monitor)
         if out.grasped not in self._finger_contacts():
