@@ -228,3 +228,31 @@ def test_body_registry() -> None:
         assert sim.bodies == {}
     finally:
         sim.close()
+
+
+def test_a_free_move_blocked_by_a_box_goes_around_it_through_ompl() -> None:
+    """The straight joint move from home sweeps the hand through a box; OMPL's path ends at the goal and
+    every segment of it passes the same clearance test the straight move failed."""
+    from dataclasses import dataclass
+
+    from dreamgrasp_env.sim.free_motion import free_path
+    from dreamgrasp_env.sim.panda import GRASP_LINK, HOME_Q
+
+    @dataclass
+    class Box:
+        name: str
+        center: tuple
+        half_extents: tuple
+
+    kin = PandaKinematics()
+    goal = HOME_Q.copy()
+    goal[0] += 1.6
+    assert free_path(kin, HOME_Q, goal) == [goal] or np.allclose(free_path(kin, HOME_Q, goal)[0], goal)
+    hand, _ = kin.fk((HOME_Q + goal) / 2, GRASP_LINK)  # where the hand passes halfway
+    kin.add_box_obstacles([Box("box", tuple(hand), (0.06, 0.06, 0.06))])
+    assert not kin.joint_path_clear(HOME_Q, goal)
+    path = free_path(kin, HOME_Q, goal)
+    assert path is not None and len(path) >= 2 and np.allclose(path[-1], goal)
+    assert all(kin.joint_path_clear(a, b) for a, b in zip([HOME_Q, *path[:-1]], path, strict=True))
+    kin.add_box_obstacles([Box("at the goal", tuple(kin.fk(goal, GRASP_LINK)[0]), (0.05, 0.05, 0.05))])
+    assert free_path(kin, HOME_Q, goal) is None  # a goal that is not clear has no path

@@ -112,7 +112,7 @@ class PickPlaceExecutor:
             place_paths = place_plan.paths
         monitor = ContactMonitor(self.sim, self.robot.body, self.robot.link_names, object_bodies)
         try:
-            self._pick(plan.paths, object_bodies, monitor, out)
+            self._pick(plan.paths, object_bodies, monitor, out, plan.via)
             if out.grasped is not None:
                 self._carry_and_release(place_paths, bin_q, monitor, out)
             monitor.phase = "return home"
@@ -124,12 +124,19 @@ class PickPlaceExecutor:
         return out
 
     def _pick(
-        self, paths: list[np.ndarray], object_bodies: set[int], monitor: ContactMonitor, out: StepOutcome
+        self,
+        paths: list[np.ndarray],
+        object_bodies: set[int],
+        monitor: ContactMonitor,
+        out: StepOutcome,
+        via: list[np.ndarray] | None = None,
     ) -> None:
-        """Pre-grasp, straight approach, close, lift, retreat; records what the fingers hold."""
+        """Free move to the stage (through `via` when planned around the shelf), straight approach, close,
+        lift, retreat; records what the fingers hold."""
         approach, lift, retreat = paths
         self.robot.command_gripper(MAX_OPENING)
-        self._move(approach[0], monitor)
+        for q in via or [approach[0]]:
+            self._move(q, monitor)
         monitor.phase = "approach"
         self._line(approach, monitor)
         monitor.phase = "close"

@@ -2,7 +2,8 @@
 
 The env's executor plans with it before anything moves; agents build their own (their own
 `PandaKinematics`, the published shelf geometry) to check that a grasp will be executable.
-Segments: a free joint move to a stage pose outside the shelf, a straight approach along the
+Segments: a free joint move to a stage pose outside the shelf (around the shelf through OMPL's
+waypoints when the straight joint move would hit it, `free_motion`), a straight approach along the
 gripper's z axis, a short lift, and the straight retreat along the reversed approach.
 
 Poses in and out are 4x4 matrices of the grasp-target frame (z approach). Each plan converts its
@@ -15,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from dreamgrasp_env.sim.free_motion import free_path
 from dreamgrasp_env.sim.kinematics import PandaKinematics
 from dreamgrasp_env.sim.panda import HOME_Q
 from dreamgrasp_env.sim.shelf import Shelf
@@ -42,10 +44,12 @@ def flip_about_approach(quat: np.ndarray) -> np.ndarray:
 
 
 class MotionPlan(NamedTuple):
-    """Joint paths of the straight segments and the pose they reach (the commanded one or its flip)."""
+    """Joint paths of the straight segments, the pose they reach (the commanded one or its flip), and the
+    free move's waypoints from home to the first path's start (`[paths[0][0]]` when straight)."""
 
     paths: list[np.ndarray]
     pose: np.ndarray  # [4,4]
+    via: list[np.ndarray] | None = None  # [K][7], None: straight from home
 
 
 class MotionPlanner:
@@ -115,13 +119,19 @@ class MotionPlanner:
                 start = self.kin.solve_ik(stage, q, seeds=[HOME_Q], restarts=10)
                 if start.q is None:
                     continue
-                if clear and (start.touches_obstacle or not self.kin.joint_path_clear(HOME_Q, start.q)):
+                if clear and start.touches_obstacle:
                     continue
+                via = None
+                if clear and not self.kin.joint_path_clear(HOME_Q, start.q):
+                    # The straight joint move sweeps the arm through the shelf: a path around it (OMPL).
+                    via = free_path(self.kin, HOME_Q, start.q)
+                    if via is None:
+                        continue
                 paths = self._line_plan([stage, position, position + lift, stage + lift], q, start.q, clear)
                 if paths is not None and clear and not self.kin.joint_path_clear(paths[-1][-1], HOME_Q):
                     continue
                 if paths is not None:
-                    return MotionPlan(paths, pose_to_matrix(position, q))
+                    return MotionPlan(paths, pose_to_matrix(position, q), via)
         return None
 
     def plan_place(self, pose: np.ndarray, clear: bool | None = None) -> MotionPlan | None:
