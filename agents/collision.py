@@ -237,5 +237,28 @@ def check_grasp_trajectory(
     retreat_poses = line_poses(grasp, back, offset=lift)[::-1]
     # The object may rest on the board when the lift starts; the board counts only once it has lifted.
     faces = None if carried_hull is None else np.asarray(carried_hull.faces)
-    retreat = world.hits(GripperBody(width + 0.004, attached, faces), retreat_poses, ignore)
+    held = GripperBody(width + 0.004, attached, faces)
+    retreat = world.hits(held, retreat_poses, ignore)
+    if carried_hull is not None and retreat & world.shelf_parts:
+        retreat -= _left_behind(world, held, grasp, retreat_poses[-1], carried_hull, retreat, ignore)
     return TrajectoryCheck(approach, retreat)
+
+
+def _left_behind(world: CollisionWorld, held: GripperBody, grasp: np.ndarray, end: np.ndarray,
+                 carried_hull: trimesh.Trimesh, hits: set[str], ignore: Iterable[str]) -> set[str]:  # fmt: skip
+    """Shelf parts that the held object is within the margin of before it moves, and that the lift and retreat
+    move it away from (an object standing by the back wall): a straight move that starts away from a convex
+    box only gets farther from it. A reconstruction whose unseen back lies a few mm deeper than the truth put
+    every grasp of such an object 'into' the back wall (declutter-4 seed 1047)."""
+    start = world.hits(held, [grasp], ignore) & hits & world.shelf_parts
+    move = end[:3, 3] - grasp[:3, 3]
+    c = np.asarray(carried_hull.centroid)
+    out = set()
+    for b in world.shelf.boxes:
+        name = f"shelf/{b.name}"
+        if name in start:
+            lo, hi = np.asarray(b.center) - b.half_extents, np.asarray(b.center) + b.half_extents
+            towards = np.clip(c, lo, hi) - c  # to the box's nearest point
+            if float(np.dot(move, towards)) < 0.0:
+                out.add(name)
+    return out

@@ -292,3 +292,32 @@ def test_antipodal_pairs_have_the_expected_width_and_cone(shape: str) -> None:
             assert sides[0] * np.cos(cone) - 1e-6 <= g.width <= sides[0] / np.cos(cone) + 1e-6
     best = grasps[0].width  # the best-scored pair squeezes straight across
     assert min(abs(best - e) for e in sides) < 2e-3, (best, sides)
+
+
+def test_a_retreat_that_leaves_the_wall_an_object_stands_by_is_free_one_that_lifts_into_the_top_is_not() -> None:
+    """An object 9 mm from the back wall (inside the 12 mm margin before it moves): the front grasp's lift and
+    retreat move it away, so the wall does not count; the same object 9 mm under the top board does count,
+    since the lift moves it towards the board."""
+    from agents.collision import check_grasp_trajectory
+
+    geometry = ShelfGeometry.from_dict(Shelf().as_dict())
+    lo, hi = geometry.interior_bounds
+
+    def front_grasp(centre: np.ndarray) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # z into the shelf
+        T[:3, 3] = centre
+        return T
+
+    r = 0.03
+    by_wall = trimesh.creation.cylinder(radius=r, height=0.12)
+    by_wall.apply_translation([hi[0] - r - 0.009, 0.0, lo[2] + 0.06])
+    world = CollisionWorld(geometry, {"object 1": by_wall})
+    check = check_grasp_trajectory(world, front_grasp(by_wall.centroid), 0.06, by_wall, ignore={"object 1"})
+    assert "shelf/back" not in check.hits, check
+
+    tall = trimesh.creation.cylinder(radius=r, height=hi[2] - lo[2] - 0.009)
+    tall.apply_translation([0.65, 0.0, lo[2] + (hi[2] - lo[2] - 0.009) / 2])
+    world = CollisionWorld(geometry, {"object 1": tall})
+    check = check_grasp_trajectory(world, front_grasp(tall.centroid), 0.06, tall, ignore={"object 1"})
+    assert "shelf/top" in check.retreat, check
