@@ -160,6 +160,17 @@ def test_compare_runs_keeps_only_the_scenes_every_run_scored(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no scored scenes"):
         compare_runs([tmp_path / "a", tmp_path / "empty"])
+    # The same preset twice: from the masks and from RGB alone (its config says so), or two folders of one kind.
+    (tmp_path / "a_rgb").mkdir()
+    write_rows(tmp_path / "a_rgb" / "scenes.csv", rows("a", [(2, 1), (3, 0)], 0.6))
+    (tmp_path / "a_rgb" / "config.json").write_text('{"kind": "recon-bench", "settings": {"obs_mode": "rgb"}}')
+    _, both = compare_runs([tmp_path / "a", tmp_path / "a_rgb"])
+    assert both["a/mesh"]["scenes"] == 2 and both["a (rgb)/mesh"]["scenes"] == 2
+    assert abs(both["a (rgb)/mesh"]["inst_rel_0.05"] - (0.61 + 0.60) / 2) < 1e-9
+    (tmp_path / "a2").mkdir()
+    write_rows(tmp_path / "a2" / "scenes.csv", rows("a", [(2, 1), (3, 0)], 0.6))
+    _, twice = compare_runs([tmp_path / "a", tmp_path / "a2"])
+    assert "a [a]/mesh" in twice and "a [a2]/mesh" in twice
 
 
 def test_visual_hull_row_from_rgb_alone_matches_the_mask_given_row(tmp_path):

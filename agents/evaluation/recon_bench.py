@@ -462,6 +462,16 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     return table
 
 
+def _run_label(folder: Path, rows: list[dict]) -> str:
+    """A run's method name: its preset, with "(rgb)" when it scored the two images alone."""
+    preset = next((r["preset"] for r in rows if r.get("preset")), folder.name)
+    try:
+        mode = json.loads((folder / "config.json").read_text()).get("settings", {}).get("obs_mode", "rgb+masks")
+    except (OSError, ValueError):
+        mode = "rgb+masks"
+    return f"{preset} (rgb)" if mode == "rgb" else preset
+
+
 def compare_runs(folders: list[Path], common: bool = True) -> tuple[str, dict]:
     """Side by side: the rows of several recon-bench folders, restricted to the scenes every run has.
 
@@ -471,12 +481,17 @@ def compare_runs(folders: list[Path], common: bool = True) -> tuple[str, dict]:
     """
     if len(folders) < 1:
         raise ValueError("name at least one recon-bench folder")
-    runs = []
+    runs, labels = [], []
     for folder in folders:
         rows = read_rows(Path(folder) / "scenes.csv")  # failed scenes too: they count as 0
         if not any(r.get("source") not in ("-", None, "") for r in rows):
             raise ValueError(f"{folder} has no scored scenes (no scenes.csv rows); is it a recon-bench folder?")
         runs.append(rows)
+        labels.append(_run_label(Path(folder), rows))
+    for i, rows in enumerate(runs):  # a row per run: the same preset twice (masks and RGB, two versions) stays apart
+        label = labels[i] if labels.count(labels[i]) == 1 else f"{labels[i]} [{Path(folders[i]).name}]"
+        for r in rows:
+            r["preset"] = label
     keys = [{(int(r["objects"]), int(r["seed"])) for r in rows} for rows in runs]
     shared = set.intersection(*keys) if common else set.union(*keys)
     if not shared:
