@@ -3,12 +3,13 @@
 The primitive's free move goes from home to a stage pose outside the shelf. The straight joint
 interpolation between them can sweep the arm through a board or a side wall although both ends are
 clear; then OMPL (`ompl` on the package index) searches the 7-D joint box of the Panda for a path
-whose configurations keep `ARM_CLEARANCE` from the known boxes (`PandaKinematics.in_collision`), the
-path is shortened (OMPL's simplifier), and every segment of the result is checked again by the same
-test the straight move uses (`joint_path_clear`), so the agents' checks and the executed motion agree.
+whose configurations keep `DETOUR_CLEARANCE` from the known boxes (`PandaKinematics.in_collision`;
+near its two ends only `ARM_CLEARANCE`), the path is shortened (OMPL's simplifier), and every segment
+of the result is checked again at `CHECK_STEP`, as `joint_path_clear` checks a straight move. The
+agents and the env plan with the same planner, so their checks and the executed motion agree.
 
 OMPL's random generator can be seeded only once per process (before it first samples), so it is seeded
-with `OMPL_SEED` on import: the same episodes run in the same order give the same paths.
+with `OMPL_SEED` at the first query: the same episodes run in the same order give the same paths.
 """
 
 from __future__ import annotations

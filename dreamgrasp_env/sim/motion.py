@@ -122,11 +122,11 @@ class MotionPlanner:
                 if clear and start.touches_obstacle:
                     continue
                 via = None
-                if clear and not self.kin.joint_path_clear(HOME_Q, start.q):
-                    # The straight joint move sweeps the arm through the shelf: a path around it (OMPL).
+                if clear:  # straight from home when that is clear, else a path around the shelf (OMPL)
                     via = free_path(self.kin, HOME_Q, start.q)
                     if via is None:
                         continue
+                    via = via if len(via) > 1 else None
                 paths = self._line_plan([stage, position, position + lift, stage + lift], q, start.q, clear)
                 if paths is not None and clear and not self.kin.joint_path_clear(paths[-1][-1], HOME_Q):
                     continue
