@@ -108,6 +108,10 @@ def _write_report(kind: str, out: Path) -> None:
 
 
 # `eval`'s scene options: a protocol fixes them all, so they are unset (argparse.SUPPRESS) unless given.
+SPLIT_HELP = (
+    "object split: train, test (= easy), hard (packs, flat bottles, mugs, objects on their side, "
+    "textures, lighting by seed) or all (train and test)"
+)
 EVAL_SCENE_DEFAULTS = {"env": None, "objects": [2, 4], "episodes": 20, "seed0": 0, "split": "test"}
 
 
@@ -236,7 +240,7 @@ def cmd_recon_bench(args) -> int:
         if overrides:  # every scene reconstructs with the resolved config, a preset kept in the run folder
             preset = _pin_config(args, config, args.out)
     try:
-        settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode)
+        settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode, split=args.split)
         table = run_bench(preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
     except ValueError as error:
         raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
@@ -356,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--agent", default="oracle", help=agent_help)
     ro.add_argument("--seed", type=int, default=0, help="episode seed")
     ro.add_argument("--objects", type=int, default=4, help="objects per scene")
-    ro.add_argument("--split", default="test", help="object split: train, test or all")
+    ro.add_argument("--split", default="test", help=SPLIT_HELP)
     ro.add_argument("--out", type=Path, required=True, help="output folder")
     ro.add_argument("--video", action="store_true", help="also write rollout-episode-0.mp4 (third-person, the arm "
                     "moving; needs the video extra)")  # fmt: skip
@@ -385,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--obs-mode", default="rgb+masks", choices=("rgb+masks", "rgb"),
                     help="rgb: no simulator masks in the observation; recon agents segment the images")  # fmt: skip
     ev.add_argument("--split", default=argparse.SUPPRESS,
-                    help=f"object split: train, test or all (default: {d['split']})")  # fmt: skip
+                    help=f"{SPLIT_HELP} (default: {d['split']})")  # fmt: skip
     ev.add_argument("--agent", default="oracle", help=agent_help)
     ev.add_argument("--image-size", type=int, default=None, help="default: 64 for oracle, 256 for recon agents")
     ev.add_argument("--backend", choices=["serial", "process", "ray"], default="serial", help="where episodes run")
@@ -425,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     cap.add_argument("--env", default=ENV_DEFAULT, help="env id")
     cap.add_argument("--seed", type=int, default=0, help="scene seed")
     cap.add_argument("--objects", type=int, default=4, help="objects per scene")
-    cap.add_argument("--split", default="test", help="object split: train, test or all")
+    cap.add_argument("--split", default="test", help=SPLIT_HELP)
     cap.add_argument("--image-size", type=int, default=256, help="camera image size, pixels")
     cap.add_argument("--out", type=Path, required=True, help="output folder")
     cap.set_defaults(func=cmd_capture)
@@ -450,7 +454,11 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--image-size", type=int, default=128, help="novel-view render size")
     rb.add_argument("--obs-mode", choices=["rgb+masks", "rgb"], default="rgb+masks",
                     help="rgb: no simulator masks; the instances are segmented from the two images")  # fmt: skip
-    rb.add_argument("--pictures", type=int, default=1, help="scenes per object count with pictures")
+    rb.add_argument("--split", choices=["easy", "hard", "all", "train"], default="easy",
+                    help="easy: the test objects upright in plain colours (the numbers before the splits); hard: "
+                         "packs, flat bottles, mugs, objects on their side, textures and lighting by seed; "
+                         "all: both")  # fmt: skip
+    rb.add_argument("--pictures", type=int, default=1, help="scenes per object count (and split) with pictures")
     rb.add_argument("--overwrite", action="store_true", help="replace another run's results in --out")
     rb.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")
     rb.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)

@@ -16,12 +16,14 @@ from agents.evaluation.backends import run_specs
 from agents.evaluation.episode import EpisodeSpec
 from agents.evaluation.results import RowWriter, RunLock, read_rows, repair
 from agents.evaluation.stats import summarize
+from dreamgrasp_env.objects.library import OBJECT_SPLITS
 
 IDENTITY_KEYS = ("env", "agent", "object_split", "image_size", "protocol", "obs_mode")  # a run folder holds one
 IDENTITY_DEFAULTS = {"obs_mode": "rgb+masks"}  # for run folders written before the key existed
 
 
-SPLITS = ("train", "test", "all")
+SPLITS = OBJECT_SPLITS
+
 OBS_MODES = ("rgb+masks", "rgb")  # the env's (dreamgrasp_env.envs.shelf_env.OBS_MODES)
 
 
@@ -217,8 +219,7 @@ def _fmt(x: float | None, spec: str = ".2f") -> str:
 def summary_table(summary: list[dict]) -> str:
     """Markdown: success per (env, objects), then per group the failure table, largest row first."""
     md = [
-        "| env | objects | episodes | success rate | 95% CI | mean steps | planning s / decision, median | "
-        "p90 |",
+        "| env | objects | episodes | success rate | 95% CI | mean steps | planning s / decision, median | p90 |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:

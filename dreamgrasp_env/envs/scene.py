@@ -8,10 +8,11 @@ yields the same accepted scene.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from dreamgrasp_env.objects.collision import pieces_obj_file, visual_obj_file
+from dreamgrasp_env.objects.collision import pieces_obj_file, textured_obj_file, visual_obj_file
 from dreamgrasp_env.objects.library import ObjectAsset, ObjectLibrary
 from dreamgrasp_env.sim.shelf import Shelf
 from dreamgrasp_env.utils.transforms import quat_to_matrix, yaw_quat
@@ -21,6 +22,7 @@ WALL_MARGIN = 0.012  # front and back
 SIDE_MARGIN = 0.06  # side walls: leaves the 0.21 m wide hand room to reach objects at the sides
 GAP = 0.008  # the smallest footprint gap a draw may leave (retrieval screens check FINGER_ROOM after moving them)
 FINGER_ROOM = 0.02  # footprint gap that lets a finger (1.9 cm wide at its tip) in between two objects
+LYING_ROLLING_FRICTION = 0.02  # an object on its side (hard split) stays where it was put, as on a shelf liner
 
 
 @dataclass
@@ -58,16 +60,20 @@ def random_color(rng: np.random.Generator) -> tuple[float, float, float, float]:
     return (float(r), float(g), float(b), 1.0)
 
 
-def spawn_object(client, asset: ObjectAsset, position: np.ndarray, quat: np.ndarray, color) -> int:
+def spawn_object(
+    client, asset: ObjectAsset, position: np.ndarray, quat: np.ndarray, color, texture: Path | None = None
+) -> int:
     """Create a dynamic body from the asset's mesh (visual) and convex pieces (collision).
 
     Both shapes come from cached OBJ files: visual shapes made from vertex lists stay in PyBullet's
-    memory after `resetSimulation`, so an env that rebuilds its world every reset would grow.
+    memory after `resetSimulation`, so an env that rebuilds its world every reset would grow. With a
+    `texture` (a PNG) the visual mesh carries texture coordinates and the texture replaces the colour.
     """
+    lying = not np.allclose(asset.rest, np.eye(3))
     vis = client.createVisualShape(
         client.GEOM_MESH,
-        fileName=str(visual_obj_file(asset.mesh)),
-        rgbaColor=color,
+        fileName=str(visual_obj_file(asset.mesh) if texture is None else textured_obj_file(asset.mesh, asset.rest)),
+        rgbaColor=color if texture is None else (1.0, 1.0, 1.0, 1.0),
         specularColor=[0.3, 0.3, 0.3],
     )
     col = client.createCollisionShape(client.GEOM_MESH, fileName=str(pieces_obj_file(asset.collision_pieces)))
@@ -78,7 +84,10 @@ def spawn_object(client, asset: ObjectAsset, position: np.ndarray, quat: np.ndar
         basePosition=list(map(float, position)),
         baseOrientation=list(map(float, quat)),
     )
-    client.changeDynamics(body, -1, lateralFriction=0.9, spinningFriction=0.002, rollingFriction=0.0005)
+    rolling = LYING_ROLLING_FRICTION if lying else 0.0005
+    client.changeDynamics(body, -1, lateralFriction=0.9, spinningFriction=0.002, rollingFriction=rolling)
+    if texture is not None:
+        client.changeVisualShape(body, -1, textureUniqueId=client.loadTexture(str(texture)))
     return body
 
 
@@ -119,13 +128,15 @@ def build_scene(
     assets: list[ObjectAsset],
     placements: list[Placement],
     rng: np.random.Generator,
+    textures: list[Path] | None = None,
 ) -> list[PlacedObject]:
     """Spawn objects just above the board and let them settle; raises SceneRejected on a bad result."""
     board = shelf.interior_bounds[0, 2]
     objects = []
     for i, (asset, pl) in enumerate(zip(assets, placements, strict=True)):
         pos = np.array([pl.xy[0], pl.xy[1], board + asset.bottom_offset + 0.003])
-        body = spawn_object(client, asset, pos, yaw_quat(pl.yaw), random_color(rng))
+        texture = textures[i] if textures is not None else None
+        body = spawn_object(client, asset, pos, yaw_quat(pl.yaw), random_color(rng), texture)
         objects.append(PlacedObject(i + 1, asset, body, tuple(client.getVisualShapeData(body)[0][7])))
     for _ in range(SETTLE_STEPS):
         client.stepSimulation()

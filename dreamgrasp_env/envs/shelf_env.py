@@ -17,6 +17,7 @@ from gymnasium import spaces
 from dreamgrasp_env.envs.blocking import is_retrieval_scene
 from dreamgrasp_env.envs.executor import BIN_Q, PickPlaceExecutor, StepOutcome
 from dreamgrasp_env.envs.ground_truth import GroundTruth, instance_truth
+from dreamgrasp_env.envs.hard import HardStyle, draw_textures, lay_down, turn_handles
 from dreamgrasp_env.envs.scene import (
     FINGER_ROOM,
     GAP,
@@ -26,10 +27,10 @@ from dreamgrasp_env.envs.scene import (
     choose_instances,
     sample_placements,
 )
-from dreamgrasp_env.objects.library import ObjectLibrary, default_library
+from dreamgrasp_env.objects.library import OBJECT_SPLITS, ObjectLibrary, default_library
 from dreamgrasp_env.protocol import ActionMode, StepReason
 from dreamgrasp_env.sim.bullet import BodyKind, BulletSim
-from dreamgrasp_env.sim.camera import CameraConfig, render
+from dreamgrasp_env.sim.camera import DEFAULT_LIGHTING, CameraConfig, Lighting, random_lighting, render
 from dreamgrasp_env.sim.kinematics import PandaKinematics
 from dreamgrasp_env.sim.panda import Panda
 from dreamgrasp_env.sim.shelf import Shelf, ShelfBox, ShelfConfig
@@ -125,8 +126,8 @@ class ShelfEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if max_steps is not None and (not _is_int(max_steps) or max_steps < 1):
             raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
-        if not isinstance(object_split, str) or object_split not in ("train", "test", "all"):
-            raise ValueError(f"object_split must be 'train', 'test' or 'all', got {object_split!r}")
+        if not isinstance(object_split, str) or object_split not in OBJECT_SPLITS:
+            raise ValueError(f"object_split must be one of {', '.join(OBJECT_SPLITS)}, got {object_split!r}")
         if shelf is not None and not isinstance(shelf, ShelfConfig):
             raise ValueError(f"shelf must be a ShelfConfig or None, got {type(shelf).__name__} {shelf!r}")
         if cameras is not None:
@@ -147,6 +148,9 @@ class ShelfEnv(gym.Env):
         self.library = library if library is not None else default_library()
         self.object_pool = self.library.names(object_split)
         self.object_split = object_split
+        self.hard = object_split == "hard"  # textures, objects on their side, lighting by seed (envs.hard)
+        self.lighting: Lighting = DEFAULT_LIGHTING
+        self.hard_style: HardStyle | None = None
         self.image_size = int(image_size)
         self.obs_mode = obs_mode
         self.render_mode = render_mode
@@ -231,6 +235,7 @@ class ShelfEnv(gym.Env):
                 break
         else:
             raise RuntimeError(f"no valid scene in {self.max_draws} draws; fewer objects or a larger shelf would fit")
+        self.lighting = random_lighting(rng) if self.hard else DEFAULT_LIGHTING
         self.objects = {o.instance_id: o for o in objects}
         for o in objects:
             self.sim.register(f"object {o.instance_id} ({o.label})", o.body, BodyKind.OBJECT)
@@ -274,17 +279,29 @@ class ShelfEnv(gym.Env):
             self.executor.client = _FrameHook(self.executor.client, self.render_substeps, self._substep_frame)
 
     def _substep_frame(self) -> None:
-        self.substep_frames.append(render(self.sim.client, third_person_camera()).rgb)
+        self.substep_frames.append(render(self.sim.client, third_person_camera(), lighting=self.lighting).rgb)
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
         if self._requested:
             assets = [self.library.asset(name) for name in self._requested]
         else:
             assets = choose_instances(rng, self.library, self.object_pool, n)
+        style = self.hard_style = HardStyle() if self.hard else None
+        if style is not None:
+            assets = lay_down(rng, self.library, assets, style)
         placements = sample_placements(rng, assets, self.shelf, gap=self.object_gap)
         if placements is None:
             return None
-        return build_scene(self.sim.client, self.shelf, assets, placements, rng)
+        if style is not None:
+            turn_handles(rng, assets, placements, self.cameras, style)
+        return build_scene(self.sim.client, self.shelf, assets, placements, rng, self._textures(rng, len(assets)))
+
+    def _textures(self, rng: np.random.Generator, n: int) -> list | None:
+        """Hard scenes print every object (envs.hard); the others are plain colours."""
+        if not self.hard:
+            return None
+        self.hard_style = self.hard_style or HardStyle(poses=["upright"] * n)
+        return draw_textures(rng, n, self.hard_style)
 
     def _reset_info(self) -> dict:
         return {
@@ -299,6 +316,7 @@ class ShelfEnv(gym.Env):
             },
             "scene_draws": self._scene_draws,
             "max_steps": self.max_steps,
+            **({"hard": {**self.hard_style.as_dict(), "lighting": self.lighting.as_dict()}} if self.hard else {}),
         }
 
     # ------------------------------------------------------------------ observation
@@ -307,7 +325,7 @@ class ShelfEnv(gym.Env):
         rgbs, masks = [], []
         body_to_id = {o.body: i for i, o in self.objects.items() if i not in self.removed}
         for cam in self.cameras:
-            img = render(c, cam)
+            img = render(c, cam, lighting=self.lighting)
             rgbs.append(img.rgb)
             if self.obs_mode == "rgb+masks":
                 m = np.zeros(img.body_ids.shape, dtype=np.uint8)
@@ -443,7 +461,7 @@ class ShelfEnv(gym.Env):
     # ------------------------------------------------------------------ render / close
     def render(self):
         if self.render_mode == "rgb_array":
-            return render(self.sim.client, third_person_camera()).rgb
+            return render(self.sim.client, third_person_camera(), lighting=self.lighting).rgb
         return None
 
     def close(self) -> None:
@@ -597,7 +615,8 @@ class TargetRetrievalEnv(ShelfEnv):
             for j in range(i + 1, n):
                 if np.linalg.norm(rest[i].xy - rest[j].xy) < radii[i] + radii[j] + self.FINGER_ROOM:
                     return None  # the screen left no finger's room between two footprints
-        objects = build_scene(self.sim.client, self.shelf, assets, rest, rng)
+        self.hard_style = None
+        objects = build_scene(self.sim.client, self.shelf, assets, rest, rng, self._textures(rng, n))
         gt = {o.instance_id: o for o in objects}
         c = self.sim.client
         meshes = {i: instance_truth(c, o.body, i, o.label, o.asset.spec.name, o.asset.mesh).mesh for i, o in gt.items()}

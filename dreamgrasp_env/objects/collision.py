@@ -307,3 +307,47 @@ def visual_obj_file(mesh: trimesh.Trimesh) -> Path:
         return lines
 
     return _cached_obj("visual", h.hexdigest()[:24], body)
+
+
+def textured_obj_file(mesh: trimesh.Trimesh, rest: np.ndarray | None = None) -> Path:
+    """An OBJ of the mesh with vertex normals and texture coordinates, for a texture on the body.
+
+    The coordinates wrap the object as a label does: u the angle about its own vertical axis (the
+    library frame, undoing `rest` [3,3] for a laid-down asset), v the height. They are written per face
+    corner, so a face across the seam takes u past 1 (textures repeat) instead of smearing the whole
+    texture over one column of faces.
+    """
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    normals = np.ascontiguousarray(mesh.vertex_normals, dtype=np.float64)
+    faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    local = vertices @ (np.eye(3) if rest is None else np.asarray(rest, dtype=float))  # R^T v, as rows
+    u = (np.arctan2(local[:, 1], local[:, 0]) / (2 * np.pi)) % 1.0
+    v = (local[:, 2] - local[:, 2].min()) / max(float(np.ptp(local[:, 2])), 1e-9)
+    fu, fv = u[faces], v[faces]
+    on_axis = (np.hypot(local[:, 0], local[:, 1]) < 1e-6)[faces]  # no angle there: take the face's others'
+    seam = np.where(on_axis, np.nan, fu)
+    seam = np.nanmax(seam, 1, initial=0.0) - np.nanmin(np.where(on_axis, 2.0, fu), 1) > 0.5
+    fu[seam] = np.where(fu[seam] < 0.5, fu[seam] + 1.0, fu[seam])
+    if on_axis.any():
+        others = np.where(on_axis, np.nan, fu)
+        fill = np.nanmean(np.where(on_axis.all(1, keepdims=True), 0.0, others), 1, keepdims=True)
+        fu = np.where(on_axis, np.broadcast_to(fill, fu.shape), fu)
+    uv = np.stack([fu.ravel(), fv.ravel()], -1)
+    h = hashlib.sha256()
+    for a in (vertices, normals, faces, uv):
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+
+    def body() -> list[str]:
+        lines = ["o mesh"]
+        lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in vertices.tolist()]
+        lines += [f"vt {a!r} {b!r}" for a, b in uv.tolist()]
+        lines += [f"vn {x!r} {y!r} {z!r}" for x, y, z in normals.tolist()]
+        corners = np.arange(1, 3 * len(faces) + 1).reshape(-1, 3).tolist()
+        lines += [
+            f"f {a}/{ta}/{a} {b}/{tb}/{b} {c}/{tc}/{c}"
+            for (a, b, c), (ta, tb, tc) in zip((faces + 1).tolist(), corners, strict=True)
+        ]
+        return lines
+
+    return _cached_obj("textured", h.hexdigest()[:24], body)

@@ -6,6 +6,7 @@ An instance is identified by a name such as ``"bottle/03"`` or ``"duck"``. Its m
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +16,7 @@ import pybullet_data
 import trimesh
 
 from dreamgrasp_env.objects.collision import CoacdParams, convex_pieces
-from dreamgrasp_env.objects.procedural import PROCEDURAL
+from dreamgrasp_env.objects.procedural import PROCEDURAL, PROCEDURAL_HARD
 
 LIBRARY_SEED = 20250701  # fixes the procedural instances, like a dataset's files
 INSTANCES_PER_CLASS = 10
@@ -33,6 +34,16 @@ HOUSEHOLD: dict[str, tuple[str, str, float, str, str]] = {
 RANDOM_URDFS = [f"{i:03d}" for i in range(10)]  # a fixed subset of pybullet_data/random_urdfs
 RANDOM_URDF_TEST = {"008", "009"}
 MIN_BLOB_HEIGHT = 0.06
+
+# The hard split (issue 16): shapes that are not solids of revolution (packs, flat bottles: all of their
+# instances), and beside them the test instances that are not (mugs, whose handles a hard scene may turn
+# toward a camera; a blob) and a few that are, to be laid on their side. Hard scenes texture every object,
+# lay about half of them down and vary the lighting by seed (`dreamgrasp_env.envs.hard`).
+HARD_EXTRA = ("mug/04", "mug/09", "duck", "random/008", "bottle/04", "beer_bottle/09", "cup/04", "wine_glass/09")
+# The object splits an env draws from: "easy" is "test" (today's scenes); "all" is train and test.
+OBJECT_SPLITS = ("train", "test", "easy", "hard", "all")
+LYING_MIN_HEIGHT = 0.03  # a rest pose lower than this is not offered (too flat to see or grasp)
+LYING_MAX_RADIUS = 0.09  # nor one whose footprint would not leave room for others
 
 # Instances that fail the library's acceptance check (`agents.evaluation.library_check`: alone in
 # the shelf, the oracle grasps and carries them out at >= 95 % of seeded placements), with the
@@ -65,6 +76,7 @@ class ObjectSpec:
     up_axis: str = "z"  # "x", "y", "z" or "stable"
     index: int = 0
     target_extent: float = 0.0
+    hard: bool = False  # in the hard split's pool
 
 
 @dataclass
@@ -76,6 +88,7 @@ class ObjectAsset:
     collision_pieces: list[np.ndarray] = field(repr=False)
     cache_hit: bool = True
     mass: float = 0.2
+    rest: np.ndarray = field(default_factory=lambda: np.eye(3), repr=False)  # [3,3] library frame -> this asset's frame
 
     @property
     def bottom_offset(self) -> float:
@@ -128,16 +141,28 @@ class ObjectLibrary:
             self.specs[f"random/{idx}"] = ObjectSpec(
                 f"random/{idx}", "toy", "random", split, f"random_urdfs/{idx}/{idx}.obj", "stable", target_extent=0.068
             )
+        for category, (label, _) in PROCEDURAL_HARD.items():
+            for i in range(INSTANCES_PER_CLASS):
+                name = f"{category}/{i:02d}"
+                self.specs[name] = ObjectSpec(name, label, category, "hard", "procedural", index=i, hard=True)
+        for name in HARD_EXTRA:
+            self.specs[name] = dataclasses.replace(self.specs[name], hard=True)
 
     def names(self, split: str = "all", include_excluded: bool = False) -> list[str]:
-        """Instance names of a split ("train", "test" or "all"), in a fixed order; without `EXCLUDED` ones."""
-        if split not in ("train", "test", "all"):
-            raise ValueError(f"split must be 'train', 'test' or 'all', got {split!r}")
-        return [
-            n
-            for n, s in self.specs.items()
-            if (split == "all" or s.split == split) and (include_excluded or n not in EXCLUDED)
-        ]
+        """Instance names of a split (`OBJECT_SPLITS`), in a fixed order; without `EXCLUDED` ones.
+
+        "easy" is "test"; "all" is train and test (the hard split's own shapes are in "hard" only).
+        """
+        if split not in OBJECT_SPLITS:
+            raise ValueError(f"split must be one of {', '.join(OBJECT_SPLITS)}, got {split!r}")
+        split = "test" if split == "easy" else split
+
+        def member(s: ObjectSpec) -> bool:
+            if split == "hard":
+                return s.hard
+            return s.split in ("train", "test") if split == "all" else s.split == split
+
+        return [n for n, s in self.specs.items() if member(s) and (include_excluded or n not in EXCLUDED)]
 
     def spec(self, name: str) -> ObjectSpec:
         try:
@@ -153,8 +178,10 @@ class ObjectLibrary:
     def _mesh(self, name: str) -> trimesh.Trimesh:
         spec = self.spec(name)
         if spec.source == "procedural":
-            _, make = PROCEDURAL[spec.category]
-            seed = np.random.SeedSequence([LIBRARY_SEED, list(PROCEDURAL).index(spec.category), spec.index])
+            table = PROCEDURAL_HARD if spec.category in PROCEDURAL_HARD else PROCEDURAL
+            _, make = table[spec.category]
+            offset = len(PROCEDURAL) if table is PROCEDURAL_HARD else 0
+            seed = np.random.SeedSequence([LIBRARY_SEED, offset + list(table).index(spec.category), spec.index])
             mesh = make(np.random.default_rng(seed))
         else:
             mesh = trimesh.load(Path(pybullet_data.getDataPath()) / spec.source, force="mesh", process=True)
@@ -180,6 +207,37 @@ class ObjectLibrary:
         mesh = self._mesh(name)
         pieces, hit = convex_pieces(mesh, self.coacd_params)
         return ObjectAsset(self.spec(name), mesh, pieces, cache_hit=hit)
+
+    def lying_poses(self, name: str) -> list[np.ndarray]:
+        """Rotations [3,3] that rest the instance on its side, most likely first (trimesh's stable poses of
+        its convex hull, the upright one and those lower than `LYING_MIN_HEIGHT` or wider than
+        `LYING_MAX_RADIUS` left out); empty for an instance with none."""
+        return [r.copy() for r in self._lying_poses(name)]
+
+    @functools.cache  # noqa: B019
+    def _lying_poses(self, name: str) -> tuple[np.ndarray, ...]:
+        mesh = self._mesh(name)
+        transforms, probs = mesh.convex_hull.compute_stable_poses(n_samples=1, threshold=0.02)
+        out = []
+        for T in transforms[np.argsort(-probs)]:
+            R = T[:3, :3]
+            if R[2, 2] > np.cos(np.deg2rad(20.0)):  # the upright pose (or near it)
+                continue
+            v = mesh.vertices @ R.T
+            if np.ptp(v[:, 2]) < LYING_MIN_HEIGHT or np.max(np.linalg.norm(v[:, :2], axis=1)) > LYING_MAX_RADIUS:
+                continue
+            out.append(R)
+        return tuple(out)
+
+    def posed_asset(self, name: str, rest: np.ndarray) -> ObjectAsset:
+        """The instance turned by `rest` [3,3] about its centre of mass (mesh and collision pieces), as one
+        asset: a body spawned upright from it rests as the turned object (a bottle on its side)."""
+        base = self._asset(name)
+        R = np.asarray(rest, dtype=float)
+        mesh = base.mesh.copy()
+        mesh.apply_transform(np.block([[R, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]))
+        pieces = [np.asarray(p) @ R.T for p in base.collision_pieces]
+        return ObjectAsset(base.spec, mesh, pieces, cache_hit=base.cache_hit, mass=base.mass, rest=R)
 
 
 @functools.lru_cache(maxsize=1)

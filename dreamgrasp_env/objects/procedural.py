@@ -137,3 +137,68 @@ PROCEDURAL: dict[str, tuple[str, Callable[[np.random.Generator], trimesh.Trimesh
     "cup": ("cup", cup),
     "mug": ("mug", mug),
 }
+
+
+# --------------------------------------------------------------------------- the hard split's shapes
+# Not solids of revolution: lofted superellipse sections (a box is a superellipse of high exponent, a
+# flat bottle an ellipse), so the cross-section is not a disc and the front does not predict the back
+# by rotation. Their category order is part of the library seed (append only).
+
+
+def _superellipse(a: float, b: float, n: float, k: int) -> np.ndarray:
+    """[k, 2] points of |x/a|^n + |y/b|^n = 1, counter-clockwise."""
+    t = np.linspace(0.0, 2 * np.pi, k, endpoint=False)
+    c, s = np.cos(t), np.sin(t)
+    return np.stack([a * np.sign(c) * np.abs(c) ** (2 / n), b * np.sign(s) * np.abs(s) ** (2 / n)], -1)
+
+
+def _loft(sections: list[tuple[float, float, float, float]], k: int = 48) -> trimesh.Trimesh:
+    """A watertight solid through horizontal superellipse sections (a, b, exponent, z), bottom to top, capped."""
+    rings = [np.column_stack([_superellipse(a, b, n, k), np.full(k, z)]) for a, b, n, z in sections]
+    vertices = np.concatenate([*rings, [[0.0, 0.0, sections[0][3]], [0.0, 0.0, sections[-1][3]]]])
+    bottom, top = len(vertices) - 2, len(vertices) - 1
+    faces = []
+    for r in range(len(rings) - 1):
+        for j in range(k):
+            a, b = r * k + j, r * k + (j + 1) % k
+            c, d = a + k, b + k
+            faces += [[a, b, d], [a, d, c]]
+    last = (len(rings) - 1) * k
+    for j in range(k):
+        faces.append([bottom, (j + 1) % k, j])
+        faces.append([top, last + j, last + (j + 1) % k])
+    mesh = trimesh.Trimesh(vertices, np.asarray(faces), process=True)
+    mesh.fix_normals()
+    return mesh
+
+
+def box(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A pack (juice, tea, crackers): a rounded box at most 6.6 cm across its narrow side."""
+    a = rng.uniform(0.022, 0.033)  # half of the narrow side (a hand's grasp)
+    b = rng.uniform(0.030, 0.048)
+    height = rng.uniform(0.07, 0.20)
+    n = rng.uniform(6.0, 12.0)
+    return _loft([(a, b, n, 0.0), (a, b, n, height)])
+
+
+def flat_bottle(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A shampoo or detergent bottle: an elliptic body narrowing at the shoulder into a round neck."""
+    a = rng.uniform(0.018, 0.028)
+    b = a * rng.uniform(1.4, 2.0)
+    body_h = rng.uniform(0.09, 0.17)
+    shoulder = rng.uniform(0.02, 0.035)
+    neck_r, neck_h = rng.uniform(0.009, 0.013), rng.uniform(0.015, 0.03)
+    n = rng.uniform(2.0, 3.0)
+    sections = [(a, b, n, 0.0), (a, b, n, body_h)]
+    for t in np.linspace(0.25, 1.0, 4):
+        s = np.sin(t * np.pi / 2)
+        sections.append((a + (neck_r - a) * s, b + (neck_r - b) * s, n + (2.0 - n) * s, body_h + t * shoulder))
+    sections.append((neck_r, neck_r, 2.0, body_h + shoulder + neck_h))
+    return _loft(sections)
+
+
+# category -> (text label, generator): the hard split only (never in the train and test pools)
+PROCEDURAL_HARD: dict[str, tuple[str, Callable[[np.random.Generator], trimesh.Trimesh]]] = {
+    "box": ("box", box),
+    "flat_bottle": ("bottle", flat_bottle),
+}

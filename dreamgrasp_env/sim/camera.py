@@ -140,7 +140,49 @@ class CameraImages:
     camera: CameraConfig = field(repr=False)
 
 
-def render(client, camera: CameraConfig, shadow: bool = False) -> CameraImages:
+@dataclass(frozen=True)
+class Lighting:
+    """TinyRenderer's light: a direction towards the light, its colour and the shading coefficients.
+
+    The default is the light every easy scene is rendered in (PyBullet's own coefficients); hard scenes
+    draw one per seed (`random_lighting`).
+    """
+
+    direction: tuple[float, float, float] = (-0.3, -0.5, 1.0)
+    color: tuple[float, float, float] | None = None
+    ambient: float | None = None
+    diffuse: float | None = None
+    specular: float | None = None
+
+    def camera_image_args(self) -> dict:
+        """Keyword arguments of `getCameraImage` (the coefficients left at PyBullet's when None)."""
+        args = {"lightDirection": list(self.direction)}
+        for key, value in (("lightColor", self.color), ("lightAmbientCoeff", self.ambient),
+                           ("lightDiffuseCoeff", self.diffuse), ("lightSpecularCoeff", self.specular)):  # fmt: skip
+            if value is not None:
+                args[key] = list(value) if isinstance(value, tuple) else float(value)
+        return args
+
+    def as_dict(self) -> dict:
+        return {"direction": list(self.direction), "color": None if self.color is None else list(self.color),
+                "ambient": self.ambient, "diffuse": self.diffuse, "specular": self.specular}  # fmt: skip
+
+
+DEFAULT_LIGHTING = Lighting()
+
+
+def random_lighting(rng: np.random.Generator) -> Lighting:
+    """A light from anywhere above the front half, warm to cool, dim to bright ambient."""
+    azimuth, elevation = rng.uniform(-np.pi, np.pi), rng.uniform(np.deg2rad(20), np.deg2rad(80))
+    direction = (np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation))
+    warmth = rng.uniform(-1, 1)
+    color = (1.0, 1.0 - 0.08 * abs(warmth), 1.0 - 0.2 * max(warmth, 0.0)) if warmth > 0 else (
+        1.0 - 0.15 * abs(warmth), 1.0 - 0.05 * abs(warmth), 1.0)  # fmt: skip
+    return Lighting(tuple(map(float, direction)), tuple(map(float, color)), float(rng.uniform(0.35, 0.75)),
+                    float(rng.uniform(0.25, 0.6)), float(rng.uniform(0.0, 0.15)))  # fmt: skip
+
+
+def render(client, camera: CameraConfig, shadow: bool = False, lighting: Lighting | None = None) -> CameraImages:
     """Render one camera with TinyRenderer; deterministic, needs no GPU or display."""
     w, h = camera.width, camera.height
     _, _, rgba, depth_buffer, seg = client.getCameraImage(
@@ -150,7 +192,7 @@ def render(client, camera: CameraConfig, shadow: bool = False) -> CameraImages:
         projectionMatrix=camera.gl_projection_matrix(),
         renderer=pybullet.ER_TINY_RENDERER,
         shadow=int(shadow),
-        lightDirection=[-0.3, -0.5, 1.0],
+        **(lighting or DEFAULT_LIGHTING).camera_image_args(),
     )
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
     zbuf = np.asarray(depth_buffer, dtype=np.float64).reshape(h, w)
