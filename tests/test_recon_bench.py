@@ -151,7 +151,7 @@ def test_compare_runs_keeps_only_the_scenes_every_run_scored(tmp_path):
     write_rows(tmp_path / "a" / "scenes.csv", rows("a", [(2, 0), (2, 1), (3, 0)], 0.5))
     write_rows(tmp_path / "b" / "scenes.csv", rows("b", [(2, 1), (3, 0), (3, 1)], 0.7))
     table, data = compare_runs([tmp_path / "a", tmp_path / "b"])
-    assert data["scenes"] == [(2, 1), (3, 0)]
+    assert data["scenes"] == [("easy", 2, 1), ("easy", 3, 0)]  # rows from before the splits are easy scenes
     assert data["a/mesh"]["scenes"] == 2 and data["b/mesh"]["scenes"] == 2
     assert abs(data["a/mesh"]["inst_rel_0.05"] - (0.51 + 0.50) / 2) < 1e-9  # seeds 1 and 0 only
     assert "2 scenes common to all runs" in table

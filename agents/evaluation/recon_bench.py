@@ -57,8 +57,8 @@ METRIC_KEYS = [f"scene_rel_{t:.2f}" for t in THRESHOLDS] + [f"inst_rel_{t:.2f}" 
 ABS_THRESHOLDS = (0.01, 0.02, 0.05, 0.10, 0.20)  # metres
 ABS_KEYS = [f"scene_abs_{t:.2f}m" for t in ABS_THRESHOLDS] + [f"inst_abs_{t:.2f}m" for t in ABS_THRESHOLDS]
 SURFACE_KEYS = ["chamfer_mm"] + [f"f_{t:.2f}" for t in SURFACE_THRESHOLDS]  # per instance, means over instances
-ROW_FIELDS = ["preset", "source", "objects", "seed", *METRIC_KEYS, *ABS_KEYS, *SURFACE_KEYS, "instances", "lost",
-              "recon_s", "scene_s", "error"]  # fmt: skip
+ROW_FIELDS = ["preset", "source", "split", "objects", "seed", *METRIC_KEYS, *ABS_KEYS, *SURFACE_KEYS, "instances",
+              "lost", "recon_s", "scene_s", "error"]  # fmt: skip
 
 
 @dataclass
@@ -69,11 +69,17 @@ class BenchSettings:
     radius: float = 1.5
     elevations_deg: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0)
     azimuths: int = 20
-    split: str = "test"
+    split: str = "easy"  # "easy" (the test objects, upright, plain colours), "hard" (dreamgrasp_env.envs.hard) or "all"
     obs_mode: str = "rgb+masks"  # "rgb": no simulator masks; instances segmented from the two images (issue 15)
+
+    @property
+    def scene_splits(self) -> tuple[str, ...]:
+        """The splits whose scenes this run scores, each for every object count and seed."""
+        return ("easy", "hard") if self.split == "all" else ("easy" if self.split == "test" else self.split,)
 
 
 OBS_MODES = ("rgb+masks", "rgb")
+BENCH_SPLITS = ("easy", "hard", "all", "train")  # "all": the easy and the hard scenes; "test" is read as "easy"
 
 
 def bench_cameras(centre: np.ndarray, s: BenchSettings):
@@ -196,16 +202,19 @@ def visual_hull_meshes(given, step: float = HULL_STEP_M) -> dict:
     return out
 
 
-def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: Path | None = None) -> list[dict]:
-    """Rows (one per prediction source) for one scene; a failure is a row with its error."""
+def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: Path | None = None,
+              split: str | None = None) -> list[dict]:  # fmt: skip
+    """Rows (one per prediction source) for one scene of `split` (the settings' first); a failure is a row with its
+    error."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401
 
     t0 = time.perf_counter()
-    base = {"preset": preset, "objects": objects, "seed": seed}
+    split = split or s.scene_splits[0]
+    base = {"preset": preset, "split": split, "objects": objects, "seed": seed}
     env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=objects, image_size=s.input_size,
-                   object_split=s.split, obs_mode=s.obs_mode)  # fmt: skip
+                   object_split="test" if split == "easy" else split, obs_mode=s.obs_mode)  # fmt: skip
     try:
         obs, info = env.reset(seed=seed)
         gt = env.unwrapped.ground_truth()
@@ -254,11 +263,11 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
             row.update(instances=n_inst, lost=lost, recon_s=round(recon_s, 2), error="" if n_inst else "no instance")
             rows.append(row)
         if pictures is not None:
-            save_scene_pictures(pictures, preset, objects, seed, cams, gt_all, sources)
+            save_scene_pictures(pictures, preset, objects, seed, cams, gt_all, sources, split)
             from recon.report import write_comparison_glb  # the report's 3D view: true and predicted meshes
 
             write_comparison_glb(
-                pictures / f"{preset}_{objects}obj_seed{seed}.glb",
+                pictures / f"{picture_stem(preset, split, objects, seed)}.glb",
                 {i: (t.label, t.mesh) for i, t in gt.instances.items()},
                 meshes_of.get("mesh") or {},
             )
@@ -270,7 +279,14 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
     return rows
 
 
-def save_scene_pictures(folder: Path, preset: str, objects: int, seed: int, cams, gt, sources) -> None:
+def picture_stem(preset: str, split: str, objects: int, seed: int) -> str:
+    """File name (no suffix) of a scene's pictures: the easy split keeps the names from before the splits."""
+    return f"{preset}_{'' if split == 'easy' else split + '_'}{objects}obj_seed{seed}"
+
+
+def save_scene_pictures(
+    folder: Path, preset: str, objects: int, seed: int, cams, gt, sources, split: str = "easy"
+) -> None:
     """Ground-truth vs predicted depth from four views with the error drawn, and the instance masks."""
     import matplotlib
 
@@ -280,7 +296,9 @@ def save_scene_pictures(folder: Path, preset: str, objects: int, seed: int, cams
     from recon.figures import colourise
 
     folder.mkdir(parents=True, exist_ok=True)
-    picks = [20 + k for k in (0, 5, 10, 15)]  # elevation 20 degrees, four azimuths
+    # Elevation 20 degrees, four azimuths (with the default 4 x 20 cameras); spread over fewer cameras otherwise.
+    picks = [20 + k for k in (0, 5, 10, 15)] if len(cams) >= 40 else sorted(
+        {int(k) for k in np.linspace(0, len(cams) - 1, min(4, len(cams)))})  # fmt: skip
     n_src = len(sources)
     fig, axes = plt.subplots(len(picks), 2 + 3 * n_src, figsize=(2.0 * (2 + 3 * n_src), 2.0 * len(picks)))
     vmax = float(gt.depth[gt.depth > 0].max()) if (gt.depth > 0).any() else 2.0
@@ -302,9 +320,9 @@ def save_scene_pictures(folder: Path, preset: str, objects: int, seed: int, cams
             ax.set_axis_off()
             if r == 0:
                 ax.set_title(title, fontsize=7)
-    fig.suptitle(f"{preset}, {objects} objects, seed {seed} (error clipped at 0.2 m)", fontsize=8)
+    fig.suptitle(f"{preset}, {split} split, {objects} objects, seed {seed} (error clipped at 0.2 m)", fontsize=8)
     fig.tight_layout()
-    fig.savefig(folder / f"{preset}_{objects}obj_seed{seed}.png", dpi=110)
+    fig.savefig(folder / f"{picture_stem(preset, split, objects, seed)}.png", dpi=110)
     plt.close(fig)
 
 
@@ -316,16 +334,21 @@ def scored_rows(rows: list[dict]) -> list[dict]:
     have: set[tuple] = set()
     for r in ok:
         sources.setdefault(r["preset"], set()).add(r["source"])
-        have.add((r["preset"], r["source"], int(r["objects"]), int(r["seed"])))
+        have.add((r["preset"], r["source"], _split(r), int(r["objects"]), int(r["seed"])))
     zeros = dict.fromkeys(METRIC_KEYS + ABS_KEYS + SURFACE_KEYS[1:], 0.0) | {"chamfer_mm": 1e3 * CHAMFER_CAP_M}
     out = list(ok)
     for r in rows:
         if r.get("source") not in ("-", None, ""):
             continue
         for src in sorted(sources.get(r["preset"], {"mesh"})):
-            if (r["preset"], src, int(r["objects"]), int(r["seed"])) not in have:
+            if (r["preset"], src, _split(r), int(r["objects"]), int(r["seed"])) not in have:
                 out.append({**r, **zeros, "source": src, "failed": True})
     return out
+
+
+def _split(row: dict) -> str:
+    """A row's scene split (rows from before the splits are easy scenes)."""
+    return row.get("split") or "easy"
 
 
 def _mean(rs: list[dict], key: str) -> float:
@@ -339,8 +362,10 @@ def summarize(rows: list[dict]) -> tuple[str, dict]:
     A failed scene counts as 0 in every mean (see scored_rows); `failed` says how many there were.
     """
     groups: dict[tuple, list[dict]] = {}
+    several = len({_split(r) for r in rows}) > 1  # then a method's row per split: "preset [hard]"
     for r in scored_rows(rows):
-        groups.setdefault((r["preset"], r["source"]), []).append(r)
+        name = f"{r['preset']} [{_split(r)}]" if several else r["preset"]
+        groups.setdefault((name, r["source"]), []).append(r)
     head = "| method | source | scenes | failed | scene d0.05 | d0.10 | d0.20 | inst d0.05 | d0.10 | d0.20 | mask IoU |"
     lines = ["Depth accuracy (relative threshold |d - d_gt| / d_gt < delta), mask IoU; means over scenes "
              "(a failed scene counts as 0).", "",
@@ -391,7 +416,7 @@ def summarize(rows: list[dict]) -> tuple[str, dict]:
     failed = [r for r in rows if r.get("source") in ("-", None, "")]
     if failed:
         lines += ["", f"{len(failed)} scene(s) failed (counted as 0): " + "; ".join(
-            f"{r['objects']}/{r['seed']}: {r['error']}" for r in failed[:5])]  # fmt: skip
+            f"{_split(r)} {r['objects']}/{r['seed']}: {r['error']}" for r in failed[:5])]  # fmt: skip
     return "\n".join(lines), table
 
 
@@ -428,11 +453,14 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
             f"unknown preset {preset!r}; available: {', '.join(available_presets() + list(PSEUDO_PRESETS))}"
         )
     out.mkdir(parents=True, exist_ok=True)
+    if settings.split not in (*BENCH_SPLITS, "test"):
+        raise ValueError(f"unknown split {settings.split!r}; known: {', '.join(BENCH_SPLITS)}")
     config = {"preset": preset, "settings": settings.__dict__, "kind": "recon-bench"}
     cfg_path = out / "config.json"
     if cfg_path.exists() and not overwrite:
         old = json.loads(cfg_path.read_text())
         old_settings = {"obs_mode": "rgb+masks", **old.get("settings", {})}  # folders from before obs_mode
+        old_settings["split"] = "easy" if old_settings.get("split") == "test" else old_settings.get("split")
         if old.get("kind") != "recon-bench" or old_settings != json.loads(json.dumps(settings.__dict__)):
             raise ValueError(f"{out} holds results of another run ({cfg_path}); use another folder or --overwrite")
     if overwrite and (out / "scenes.csv").exists():
@@ -444,15 +472,17 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
                                  "folder or --overwrite")  # fmt: skip
     cfg_path.write_text(json.dumps(config, indent=1))
     rows = read_rows(out / "scenes.csv")
-    done = {(r["preset"], int(r["objects"]), int(r["seed"])) for r in rows}
-    # Seed-major order: an interrupted run still covers every object count evenly (and resumes).
-    todo = [(n, s) for s in range(scenes) for n in object_counts if (preset, n, s) not in done]
-    for n, s in tqdm(todo, desc=f"recon-bench {preset}", disable=not progress):
+    done = {(r["preset"], _split(r), int(r["objects"]), int(r["seed"])) for r in rows}
+    # Seed-major order: an interrupted run still covers every object count (and split) evenly, and resumes.
+    todo = [(sp, n, s) for s in range(scenes) for sp in settings.scene_splits for n in object_counts
+            if (preset, sp, n, s) not in done]  # fmt: skip
+    for sp, n, s in tqdm(todo, desc=f"recon-bench {preset}", disable=not progress):
         pics = out / "pictures" if s < pictures_per_count else None
-        new = run_scene(preset, n, s, settings, pics)
+        new = run_scene(preset, n, s, settings, pics, sp)
         write_rows(out / "scenes.csv", new)
         rows += new
     table, data = summarize(read_rows(out / "scenes.csv"))
+    table += pictures_section(out)
     data["obs_mode"] = settings.obs_mode
     if settings.obs_mode == "rgb":
         table += ("\n\n*Input: the two RGB images alone (obs_mode rgb): instance masks, cross-view ids and labels "
@@ -460,6 +490,16 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     (out / "summary.md").write_text(table + "\n")
     (out / "summary.json").write_text(json.dumps(data, indent=1))
     return table
+
+
+def pictures_section(out: Path) -> str:
+    """Markdown links to the scene pictures (ground truth, prediction and per-pixel error side by side)."""
+    pngs = sorted((out / "pictures").glob("*.png")) if (out / "pictures").is_dir() else []
+    if not pngs:
+        return ""
+    lines = ["", "", "Pictures (ground truth, prediction and per-pixel |error|, 4 of the 80 views):", ""]
+    lines += [f"![{p.stem}](pictures/{p.name})" for p in pngs]
+    return "\n".join(lines)
 
 
 def _run_label(folder: Path, rows: list[dict]) -> str:
@@ -492,13 +532,13 @@ def compare_runs(folders: list[Path], common: bool = True) -> tuple[str, dict]:
         label = labels[i] if labels.count(labels[i]) == 1 else f"{labels[i]} [{Path(folders[i]).name}]"
         for r in rows:
             r["preset"] = label
-    keys = [{(int(r["objects"]), int(r["seed"])) for r in rows} for rows in runs]
+    keys = [{(_split(r), int(r["objects"]), int(r["seed"])) for r in rows} for rows in runs]
     shared = set.intersection(*keys) if common else set.union(*keys)
     if not shared:
         raise ValueError("the runs share no scene; run them on the same --objects and --scenes, or pass --all")
-    rows = [r for rs in runs for r in rs if (int(r["objects"]), int(r["seed"])) in shared]
+    rows = [r for rs in runs for r in rs if (_split(r), int(r["objects"]), int(r["seed"])) in shared]
     table, data = summarize(rows)
-    counts = sorted({n for n, _ in shared})
+    counts = sorted({n for _, n, _ in shared})
     what = "scenes common to all runs" if common else "all scenes of each run"
     head = f"{len(shared)} {what} (object counts {', '.join(map(str, counts))}) from: " + ", ".join(map(str, folders))
     return head + "\n\n" + table, data | {"scenes": sorted(shared)}
