@@ -121,7 +121,9 @@ class PriorConfig:
     free_space_weight: float = 100.0  # opacity of Gaussians an input view sees as background
     support_weight: float = 100.0  # opacity x distance (in length_unit) below the board / outside the walls
     length_unit: float = 0.01
-    symmetry: str = "rotational"  # "rotational" (vertical axis) or "mirror" (plane through the axis facing the cameras)
+    # auto (a solid of revolution unless a box explains the silhouettes better), rotational, box, mirror, central
+    # or hull: see recon.priors.shelf
+    symmetry: str = "auto"
     grid_cell: float = 0.002  # metres: cross-sections are computed on this grid
     slice_height: float = 0.01
     sample_spacing: float = 0.005  # metres between belief surface samples
@@ -240,7 +242,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "model.init": ("visual_hull", "random", "belief"),
     "coarse.background": ("random", "black", "white"),
     "refine.background": ("random", "black", "white"),
-    "prior.symmetry": ("rotational", "mirror"),
+    "prior.symmetry": ("auto", "rotational", "box", "mirror", "central", "hull"),
     "diffusion.zero123_variant": ("zero123", "stable"),
     "diffusion.dtype": ("float32", "float16", "bfloat16"),
 }

@@ -36,7 +36,7 @@ class ReconInstance:
     gaussians: GaussianModel
     mesh: trimesh.Trimesh | None
     hull: trimesh.Trimesh | None
-    from_prior: bool = False  # the mesh is the built-in prior's belief: the Gaussians kept nothing of it
+    from_prior: bool = False  # the mesh is the carved two-view hull (built-in prior): the Gaussians kept none of it
 
     @property
     def lost(self) -> bool:
@@ -283,7 +283,7 @@ def reconstruct(
         lost = mesh is None or len(mesh.faces) == 0
         fallback = guidance.fallback_mesh(inst_id, model_cpu, coarse.iterations) if lost else None
         from_prior = fallback is not None
-        if from_prior:  # the Gaussians lost it (a mostly hidden object): the prior's solid stands in
+        if from_prior:  # the Gaussians lost it (a mostly hidden object): the carved hull stands in, flagged
             mesh = fallback
             hull = mesh.convex_hull
         instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull, from_prior))

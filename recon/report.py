@@ -344,12 +344,12 @@ def write_recon_report(folder: str | Path) -> Path:
     for i in insts:
         size = "-" if not i.get("bounds") else " x ".join(f"{100 * d:.1f}" for d in np.ptp(np.array(i["bounds"]), 0))
         vol = i.get("hull_volume_m3")
-        state = "LOST" if i["lost"] else "from the prior" if i.get("from_prior") else "ok"
+        state = "LOST" if i["lost"] else "carved hull" if i.get("from_prior") else "ok"
         rows.append([i["id"], i["label"], state, i["gaussians"], i["mesh_vertices"], size,
                      "-" if vol is None else f"{vol * 1e6:.1f}"])  # fmt: skip
         bad.append(state != "ok")
     failures = [[f"instance {i['id']}", i["label"], "lost: no mesh (no Gaussians left)"] for i in insts if i["lost"]]
-    failures += [[f"instance {i['id']}", i["label"], "mesh from the prior's belief (the Gaussians lost it)"]
+    failures += [[f"instance {i['id']}", i["label"], "mesh: the carved two-view hull (the Gaussians lost it)"]
                  for i in insts if i.get("from_prior")]  # fmt: skip
     failures += [[f"view {v} mask {m}", "-", "unmatched (no 3D instance)"]
                  for v, masks in enumerate(summary.get("unmatched_masks") or []) for m in masks]  # fmt: skip

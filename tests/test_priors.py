@@ -336,8 +336,9 @@ def test_two_objects_one_behind_the_other_leave_no_mass_in_the_hull_ghosts():
     assert prior < 0.01 and prior < plain / 3, (plain, prior)
 
 
-def test_a_lost_instance_falls_back_to_the_priors_belief(monkeypatch):
-    """When segmentation keeps no Gaussian of an instance, the built-in prior's solid stands in (flagged)."""
+def test_a_lost_instance_falls_back_to_the_carved_hull(monkeypatch):
+    """When segmentation keeps no Gaussian of an instance, its carved two-view hull stands in (flagged), not a
+    made-up solid: it holds the whole true cylinder and reaches past its back, where the views could not see."""
     prims = [Primitive("cylinder", (0.66, 0.0, 0.215), (0.035, 0.055), (0.2, 0.4, 0.85))]
     scene = front_views(prims, size=64)
     inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
@@ -347,9 +348,40 @@ def test_a_lost_instance_falls_back_to_the_priors_belief(monkeypatch):
     result = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, cfg, progress=False)
     (inst,) = result.instances
     assert len(inst.gaussians) == 0 and inst.from_prior and not inst.lost
-    assert np.allclose(inst.mesh.bounds[:, :2].mean(0), [0.66, 0.0], atol=0.012)
+    rim = np.array([[0.66 + 0.033 * np.cos(a), 0.033 * np.sin(a), 0.215] for a in np.linspace(0, 2 * np.pi, 12)])
+    assert inst.mesh.contains(rim).mean() >= 0.9  # the cylinder's mid-height rim, 2 mm in from its surface
+    assert inst.mesh.bounds[1, 0] > 0.66 + 0.035 + 0.01  # the hull runs on behind the object
     assert result.summary()["instances"][0]["from_prior"] is True
     plain = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("cgc_fast", {
         "resolution": 64, "model": {"num_gaussians": 500}, "coarse": {"iterations": 3},
         "segmentation": {"min_opacity": 1.0}}), progress=False)  # fmt: skip
     assert plain.instances[0].lost and not plain.instances[0].from_prior
+
+
+def test_the_auto_prior_keeps_a_solid_of_revolution_for_a_can_and_a_box_for_a_long_pack():
+    """The built-in prior proposes a solid of revolution and a box per instance and keeps the disc unless its
+    silhouettes leave the masks uncovered: a can stays rotational; a pack lying with its 12 cm length toward the
+    cameras (4 cm wide, 6 cm high) is no disc and becomes a box, much closer to the true surface."""
+    import dataclasses
+
+    import trimesh
+
+    from recon.config import PriorConfig
+    from recon.metrics import surface_samples, surface_scores
+    from recon.priors.shelf import silhouette_beliefs
+
+    half, centre = np.array([0.06, 0.02, 0.03]), np.array([0.68, 0.08, 0.19])
+    prims = [Primitive("cylinder", (0.62, -0.1, 0.215), (0.03, 0.055), (0.2, 0.4, 0.85)),
+             Primitive("box", tuple(centre), tuple(half), (0.8, 0.3, 0.2))]  # fmt: skip
+    views, _ = make_views(front_views(prims, size=128), {1: "can", 2: "pack"})
+    ws = Workspace.from_any(SHELF_WORKSPACE)
+    beliefs = silhouette_beliefs(views, ws, 0.16, PriorConfig())
+    assert beliefs[1].kind == "rotational" and beliefs[2].kind == "box", {i: b.as_dict() for i, b in beliefs.items()}
+    assert beliefs[2].coverage["box"] > beliefs[2].coverage["rotational"] + 0.1
+    truth = trimesh.creation.box(extents=2 * half)
+    truth.apply_translation(centre)
+    truth_pts = surface_samples(truth, seed=1)
+    forced = silhouette_beliefs(views, ws, 0.16, dataclasses.replace(PriorConfig(), symmetry="rotational"))
+    f_box = surface_scores(beliefs[2].points, truth_pts)["f_0.01"]
+    f_disc = surface_scores(forced[2].points, truth_pts)["f_0.01"]
+    assert forced[2].kind == "rotational" and f_box > f_disc + 0.2, (f_box, f_disc)

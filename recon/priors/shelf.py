@@ -17,6 +17,7 @@ to the believed back surface where it is not.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -34,7 +35,10 @@ from recon.priors.base import Guidance
 from recon.rasterize import RenderOutput, rasterize
 from recon.views import Views, Workspace
 
-SYMMETRIES = ("rotational", "mirror")
+SYMMETRIES = ("rotational", "mirror", "central", "box", "hull", "auto")
+AUTO_ORDER = ("rotational", "box")  # "auto" keeps the solid of revolution while its silhouettes cover ...
+AUTO_KEEP = 0.9  # ... this share of the object's mask pixels in every view, else the hypothesis that covers most
+BOX_ANGLES_DEG = tuple(range(0, 90, 5))  # the box hypothesis's yaw candidates (a rectangle repeats every 90)
 FRAMED_KEEP = 0.7  # median ratio of the in-frame to the frame-tolerant largest circle for the in-frame region
 
 
@@ -45,7 +49,7 @@ class Belief:
     instance_id: int
     points: np.ndarray  # [P, 3] surface samples (world)
     spacing: float  # sample spacing (metres): the belief Gaussians' size
-    kind: str  # "rotational" or "mirror"
+    kind: str  # a SYMMETRIES kind other than "auto" (what auto chose)
     axis_xy: np.ndarray  # [2] the vertical symmetry axis
     lower: np.ndarray  # [3]
     upper: np.ndarray  # [3]
@@ -53,6 +57,7 @@ class Belief:
     radii: np.ndarray | None = None  # [Z] rotational: radius per slice from the board up (0 above the top)
     z0: float = 0.0  # the board
     slice_height: float = 0.01
+    coverage: dict[str, float] | None = None  # symmetry "auto": each hypothesis's silhouette coverage
 
     @functools.cached_property
     def _tree(self):
@@ -90,7 +95,7 @@ class Belief:
         return {
             "id": self.instance_id, "kind": self.kind, "axis_xy": self.axis_xy.tolist(),
             "lower": self.lower.tolist(), "upper": self.upper.tolist(), "slices": self.slices,
-            "samples": len(self.points),
+            "samples": len(self.points), "coverage": self.coverage,
         }  # fmt: skip
 
 
@@ -228,24 +233,26 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
         towards = axis - camera_xy
         towards /= max(np.linalg.norm(towards), 1e-9)
+        grid = (gx, gy, xs, ys)
+
+        shape = (regions[i], radius, solid, top, axis, towards, grid, cfg.min_radius)
+
+        def sections_of(kind: str, shape=shape) -> list[tuple[int, np.ndarray]]:
+            return _sections(kind, *shape)
+
+        kind, coverage = cfg.symmetry, None
+        if kind == "auto":  # the simplest hypothesis whose silhouettes cover what the views show of the object
+            candidates = {k: sections_of(k) for k in AUTO_ORDER}
+            coverage = {k: _coverage(sec, zs, cfg.slice_height, xs, ys, views, i) for k, sec in candidates.items()}
+            kind = AUTO_ORDER[0]
+            if coverage[kind] < AUTO_KEEP:
+                kind = max(AUTO_ORDER, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
+            sections = candidates[kind]
+        else:
+            sections = sections_of(kind)
         rows_per_slice = max(1, math.ceil(cfg.slice_height / cfg.sample_spacing))
-        samples, sections = [], []
-        for b in range(top + 1):  # slices below the lowest solid one take its radius: resting on the board
-            r = radius[b] if radius[b] >= cfg.min_radius else radius[solid.min()] if b < solid.min() else 0.0
-            if r <= 0:
-                continue
-            disc = (gx - axis[0]) ** 2 + (gy - axis[1]) ** 2 <= r * r
-            if cfg.symmetry == "mirror":
-                region = regions[i][b]
-                depth = (gx - axis[0]) * towards[0] + (gy - axis[1]) * towards[1]
-                mx, my = gx - 2 * depth * towards[0], gy - 2 * depth * towards[1]
-                mi = np.clip(np.round((mx - xs[0]) / cell).astype(int), 0, len(xs) - 1)
-                mj = np.clip(np.round((my - ys[0]) / cell).astype(int), 0, len(ys) - 1)
-                section = region & region[mi, mj]
-                section = section if section.any() else disc
-            else:
-                section = disc
-            sections.append((b, section))
+        samples = []
+        for b, section in sections:
             ring = _boundary_points(section, xs, ys, stride)
             for k in range(rows_per_slice):
                 zr = zs[b] - cfg.slice_height / 2 + (k + 0.5) * cfg.slice_height / rows_per_slice
@@ -256,13 +263,161 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         pts = np.concatenate(samples)
         spacing = max(cfg.sample_spacing, cell)
         radii = None
-        if cfg.symmetry == "rotational":
+        if kind == "rotational":
             radii = np.zeros(len(zs))
             for b in range(top + 1):
                 radii[b] = radius[b] if radius[b] >= cfg.min_radius else radius[solid.min()] if b < solid.min() else 0
-        beliefs[i] = Belief(i, pts, spacing, cfg.symmetry, axis, pts.min(0), pts.max(0), int(usable.sum()), radii,
-                            float(floor_z), cfg.slice_height)  # fmt: skip
+        beliefs[i] = Belief(i, pts, spacing, kind, axis, pts.min(0), pts.max(0), int(usable.sum()), radii,
+                            float(floor_z), cfg.slice_height, coverage)  # fmt: skip
     return beliefs
+
+
+def _sections(kind: str, regions: list[np.ndarray], radius: np.ndarray, solid: np.ndarray, top: int,
+              axis: np.ndarray, towards: np.ndarray, grid, min_radius: float) -> list:  # fmt: skip
+    """Per height slice from the board to `top`, the believed cross-section of one object (a bool grid).
+
+    rotational: the disc of the slice's radius about the axis; mirror: the hull's cross-section cut by its
+    reflection through the plane through the axis that faces the cameras; central: cut by its reflection
+    through the axis point (boxes and packs are centrally symmetric whatever their yaw); hull: the two-view
+    hull's cross-section itself. Slices below the lowest solid one (hidden feet) take that slice's section.
+    """
+    gx, gy, xs, ys = grid
+    lowest = int(solid.min())
+    if kind == "box":
+        return _box_sections(regions, radius, solid, top, grid, min_radius)
+
+    def index(px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cell = xs[1] - xs[0] if len(xs) > 1 else 1.0
+        return (np.clip(np.round((px - xs[0]) / cell).astype(int), 0, len(xs) - 1),
+                np.clip(np.round((py - ys[0]) / cell).astype(int), 0, len(ys) - 1))  # fmt: skip
+
+    def disc(b: int) -> np.ndarray | None:
+        r = radius[b] if radius[b] >= min_radius else radius[lowest] if b < lowest else 0.0
+        return (gx - axis[0]) ** 2 + (gy - axis[1]) ** 2 <= r * r if r > 0 else None
+
+    out: list[tuple[int, np.ndarray]] = []
+    for b in range(top + 1):
+        d = disc(b)
+        if d is None:
+            continue
+        if kind == "rotational":
+            out.append((b, d))
+            continue
+        region = regions[max(b, lowest)]
+        if kind == "mirror":
+            depth = (gx - axis[0]) * towards[0] + (gy - axis[1]) * towards[1]
+            mi, mj = index(gx - 2 * depth * towards[0], gy - 2 * depth * towards[1])
+            section = region & region[mi, mj]
+        elif kind == "central":
+            mi, mj = index(2 * axis[0] - gx, 2 * axis[1] - gy)
+            section = region & region[mi, mj]
+        else:  # hull
+            section = region.copy()
+        out.append((b, section if section.any() else d))
+    return out
+
+
+def _largest_rectangle(mask: np.ndarray) -> tuple[int, int, int, int, int]:
+    """(area, row0, row1, col0, col1) of the largest all-True axis-aligned rectangle of a 2D bool grid (inclusive)."""
+    h, w = mask.shape
+    heights = np.zeros(w, int)
+    best = (0, 0, -1, 0, -1)
+    for r in range(h):
+        heights = np.where(mask[r], heights + 1, 0)
+        if not heights.any():
+            continue
+        for left in np.flatnonzero(heights):
+            run = np.minimum.accumulate(heights[left:])
+            area = run * np.arange(1, len(run) + 1)
+            k = int(area.argmax())
+            if area[k] > best[0]:
+                best = (int(area[k]), r - int(run[k]) + 1, r, int(left), int(left) + k)
+    return best
+
+
+def _rectangle_at(region: np.ndarray, theta: float, grid) -> tuple[int, np.ndarray | None]:
+    """The largest rectangle inside a slice's region with its sides at yaw theta: (area in cells, its cells)."""
+    gx, gy, xs, ys = grid
+    ii, jj = np.nonzero(region)
+    if len(ii) == 0:
+        return 0, None
+    cell = float(xs[1] - xs[0])
+    c0 = np.array([xs[ii].mean(), ys[jj].mean()])
+    cos, sin = math.cos(theta), math.sin(theta)
+    px, py = xs[ii] - c0[0], ys[jj] - c0[1]
+    u, v = cos * px + sin * py, -sin * px + cos * py  # the region's cells in the rectangle's frame
+    us = np.arange(u.min(), u.max() + cell / 2, cell)
+    vs = np.arange(v.min(), v.max() + cell / 2, cell)
+    U, V = np.meshgrid(us, vs, indexing="ij")
+    X, Y = c0[0] + cos * U - sin * V, c0[1] + sin * U + cos * V
+    xi = np.round((X - xs[0]) / cell).astype(int)
+    yj = np.round((Y - ys[0]) / cell).astype(int)
+    ok = (xi >= 0) & (xi < len(xs)) & (yj >= 0) & (yj < len(ys))
+    sampled = np.zeros(U.shape, bool)
+    sampled[ok] = region[xi[ok], yj[ok]]
+    area, r0, r1, k0, k1 = _largest_rectangle(sampled)
+    if area == 0:
+        return 0, None
+    gu = cos * (gx - c0[0]) + sin * (gy - c0[1])
+    gv = -sin * (gx - c0[0]) + cos * (gy - c0[1])
+    half = cell / 2
+    inside = (gu >= us[r0] - half) & (gu <= us[r1] + half) & (gv >= vs[k0] - half) & (gv <= vs[k1] + half)
+    return area, inside & region
+
+
+def _box_sections(regions, radius, solid, top, grid, min_radius: float) -> list:
+    """A box or pack: per slice the largest rectangle inside the hull's cross-section, all at one yaw (the one
+    whose rectangles are largest over three slices through the object's height); slices below the lowest solid
+    one take its rectangle. A rectangle is centrally symmetric, so the hidden back mirrors the seen front."""
+    lowest = int(solid.min())
+    probe = sorted({int(q) for q in np.quantile(solid, [0.25, 0.5, 0.75])})
+    totals = [sum(_rectangle_at(regions[b], math.radians(a), grid)[0] for b in probe) for a in BOX_ANGLES_DEG]
+    theta = math.radians(BOX_ANGLES_DEG[int(np.argmax(totals))])
+    out = []
+    low_section = None
+    for b in range(top + 1):
+        if b < lowest:
+            continue
+        if radius[b] < min_radius and b > lowest:
+            continue
+        _, section = _rectangle_at(regions[b], theta, grid)
+        if section is None or not section.any():
+            continue
+        if low_section is None:
+            low_section = section
+            out += [(k, section) for k in range(lowest)]
+        out.append((b, section))
+    return out
+
+
+def _coverage(sections, zs: np.ndarray, slice_height: float, xs: np.ndarray, ys: np.ndarray, views: Views,
+              instance_id: int, levels: int = 4, min_pixels: int = 50) -> float:  # fmt: skip
+    """Share of instance_id's mask pixels that the believed sections' silhouette covers, in the view where it
+    covers least (views showing fewer than `min_pixels` of it are left out; 1.0 if none shows enough)."""
+    pts = []
+    for b, section in sections:
+        ii, jj = np.nonzero(section)
+        for k in range(levels):
+            z = zs[b] - slice_height / 2 + (k + 0.5) * slice_height / levels
+            pts.append(np.stack([xs[ii], ys[jj], np.full(len(ii), z)], -1))
+    if not pts:
+        return 0.0
+    pix, _, inside = project_points(torch.tensor(np.concatenate(pts), dtype=torch.float32), views.to("cpu"))
+    W, H = views.size
+    masks = views.masks.cpu().numpy()
+    worst = 1.0
+    for v in range(views.count):
+        mask = masks[v] == instance_id
+        if mask.sum() < min_pixels:
+            continue
+        ok = inside[v].numpy()
+        col, row = pix[v, ok, 0].long().numpy(), pix[v, ok, 1].long().numpy()
+        keep = (col >= 0) & (col < W) & (row >= 0) & (row < H)
+        mark = np.zeros((H, W), bool)
+        mark[row[keep], col[keep]] = True
+        mark = ndimage.binary_dilation(mark, iterations=1)
+        worst = min(worst, float((mark & mask).sum() / mask.sum()))
+    return worst
 
 
 def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
@@ -298,6 +453,7 @@ class ShelfPrior(Guidance):
         self._belief_gaussians: dict = {}
         self._bank: dict = {}  # camera_bank: cameras per solid and the belief renders made from them
         self.updated_at = -1
+        self._hulls: dict[int, Belief] | None = None  # the carved hulls, for lost instances
         self.floor_z = float(workspace.lower[2]) if cfg.floor_z is None else float(cfg.floor_z)
 
     # -- belief -------------------------------------------------------------------------------
@@ -451,7 +607,10 @@ class ShelfPrior(Guidance):
         return self.match_terms(out, target)
 
     def fallback_mesh(self, instance_id: int, model: GaussianModel, step: int) -> trimesh.Trimesh | None:
-        """The believed solid of an instance the Gaussians lost (a mostly hidden object), fitted if no step did."""
-        self.prepare(model, step)
-        belief = self.beliefs.get(instance_id)
+        """For an instance the Gaussians lost (a mostly hidden object): the carved two-view hull's solid (the convex
+        hull of its cross-sections), not a made-up symmetric solid; the pipeline flags it (`from_prior`)."""
+        if self._hulls is None:
+            cfg = dataclasses.replace(self.cfg, symmetry="hull")
+            self._hulls = silhouette_beliefs(self.views, self.workspace, self.floor_z, cfg)
+        belief = self._hulls.get(instance_id)
         return None if belief is None else belief.mesh()
