@@ -240,7 +240,8 @@ def cmd_recon_bench(args) -> int:
         if overrides:  # every scene reconstructs with the resolved config, a preset kept in the run folder
             preset = _pin_config(args, config, args.out)
     try:
-        settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode, split=args.split)
+        settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode, split=args.split,
+                                 seed0=args.seed0)  # fmt: skip
         table = run_bench(preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
     except ValueError as error:
         raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
@@ -451,6 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rb.add_argument("--objects", type=int, nargs="+", default=[2, 3, 4, 5], help="object counts")
     rb.add_argument("--scenes", type=int, default=20, help="scenes per object count")
+    rb.add_argument("--seed0", type=int, default=0, help="first scene seed (scenes are seed0 .. seed0 + scenes - 1)")
     rb.add_argument("--image-size", type=int, default=128, help="novel-view render size")
     rb.add_argument("--obs-mode", choices=["rgb+masks", "rgb"], default="rgb+masks",
                     help="rgb: no simulator masks; the instances are segmented from the two images")  # fmt: skip

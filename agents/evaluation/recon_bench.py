@@ -71,6 +71,7 @@ class BenchSettings:
     azimuths: int = 20
     split: str = "easy"  # "easy" (the test objects, upright, plain colours), "hard" (dreamgrasp_env.envs.hard) or "all"
     obs_mode: str = "rgb+masks"  # "rgb": no simulator masks; instances segmented from the two images (issue 15)
+    seed0: int = 0  # scenes are seeds seed0 .. seed0 + scenes - 1 (keep the seeds you tune on apart from these)
 
     @property
     def scene_splits(self) -> tuple[str, ...]:
@@ -446,6 +447,8 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
 
     if scenes < 1:
         raise ValueError("--scenes must be at least 1")
+    if settings.seed0 < 0:
+        raise ValueError(f"--seed0 must be >= 0, got {settings.seed0}")
     if settings.obs_mode not in OBS_MODES:
         raise ValueError(f"unknown obs_mode {settings.obs_mode!r}; known: {', '.join(OBS_MODES)}")
     if preset not in PSEUDO_PRESETS and preset not in available_presets() and not Path(preset).is_file():
@@ -459,7 +462,7 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     cfg_path = out / "config.json"
     if cfg_path.exists() and not overwrite:
         old = json.loads(cfg_path.read_text())
-        old_settings = {"obs_mode": "rgb+masks", **old.get("settings", {})}  # folders from before obs_mode
+        old_settings = {"obs_mode": "rgb+masks", "seed0": 0, **old.get("settings", {})}  # older folders
         old_settings["split"] = "easy" if old_settings.get("split") == "test" else old_settings.get("split")
         if old.get("kind") != "recon-bench" or old_settings != json.loads(json.dumps(settings.__dict__)):
             raise ValueError(f"{out} holds results of another run ({cfg_path}); use another folder or --overwrite")
@@ -474,10 +477,11 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     rows = read_rows(out / "scenes.csv")
     done = {(r["preset"], _split(r), int(r["objects"]), int(r["seed"])) for r in rows}
     # Seed-major order: an interrupted run still covers every object count (and split) evenly, and resumes.
-    todo = [(sp, n, s) for s in range(scenes) for sp in settings.scene_splits for n in object_counts
+    seeds = range(settings.seed0, settings.seed0 + scenes)
+    todo = [(sp, n, s) for s in seeds for sp in settings.scene_splits for n in object_counts
             if (preset, sp, n, s) not in done]  # fmt: skip
     for sp, n, s in tqdm(todo, desc=f"recon-bench {preset}", disable=not progress):
-        pics = out / "pictures" if s < pictures_per_count else None
+        pics = out / "pictures" if s < settings.seed0 + pictures_per_count else None
         new = run_scene(preset, n, s, settings, pics, sp)
         write_rows(out / "scenes.csv", new)
         rows += new

@@ -235,7 +235,7 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         towards /= max(np.linalg.norm(towards), 1e-9)
         grid = (gx, gy, xs, ys)
 
-        shape = (regions[i], radius, solid, top, axis, towards, grid, cfg.min_radius)
+        shape = (regions[i], radius, solid, top, axis, towards, grid, cfg.min_radius, eyes[:, :2])
 
         def sections_of(kind: str, shape=shape) -> list[tuple[int, np.ndarray]]:
             return _sections(kind, *shape)
@@ -273,7 +273,8 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
 
 
 def _sections(kind: str, regions: list[np.ndarray], radius: np.ndarray, solid: np.ndarray, top: int,
-              axis: np.ndarray, towards: np.ndarray, grid, min_radius: float) -> list:  # fmt: skip
+              axis: np.ndarray, towards: np.ndarray, grid, min_radius: float,
+              eyes_xy: np.ndarray | None = None) -> list:  # fmt: skip
     """Per height slice from the board to `top`, the believed cross-section of one object (a bool grid).
 
     rotational: the disc of the slice's radius about the axis; mirror: the hull's cross-section cut by its
@@ -284,7 +285,7 @@ def _sections(kind: str, regions: list[np.ndarray], radius: np.ndarray, solid: n
     gx, gy, xs, ys = grid
     lowest = int(solid.min())
     if kind == "box":
-        return _box_sections(regions, radius, solid, top, grid, min_radius)
+        return _box_sections(regions, radius, solid, top, grid, min_radius, eyes_xy)
 
     def index(px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cell = xs[1] - xs[0] if len(xs) > 1 else 1.0
@@ -365,14 +366,36 @@ def _rectangle_at(region: np.ndarray, theta: float, grid) -> tuple[int, np.ndarr
     return area, inside & region
 
 
-def _box_sections(regions, radius, solid, top, grid, min_radius: float) -> list:
-    """A box or pack: per slice the largest rectangle inside the hull's cross-section, all at one yaw (the one
-    whose rectangles are largest over three slices through the object's height); slices below the lowest solid
-    one take its rectangle. A rectangle is centrally symmetric, so the hidden back mirrors the seen front."""
+def _angular_span(cells_xy: np.ndarray, eye_xy: np.ndarray) -> float:
+    """Radians the cells subtend seen from a camera's ground position (the width of their silhouette)."""
+    a = np.arctan2(cells_xy[:, 1] - eye_xy[1], cells_xy[:, 0] - eye_xy[0])
+    return float(a.max() - a.min()) if len(a) else 0.0
+
+
+def _box_sections(regions, radius, solid, top, grid, min_radius: float, eyes_xy: np.ndarray | None = None) -> list:
+    """A box or pack: per slice the largest rectangle inside the hull's cross-section, all at one yaw; slices
+    below the lowest solid one take its rectangle. The yaw is the one whose rectangles on three slices through
+    the object's height fill the silhouettes' width best from every camera (then the largest): in the long
+    wedge a two-view hull leaves, the largest rectangle alone lies along the wedge, narrower than the object
+    it came from. A rectangle is centrally symmetric, so the hidden back mirrors the seen front."""
+    gx, gy, xs, ys = grid
     lowest = int(solid.min())
     probe = sorted({int(q) for q in np.quantile(solid, [0.25, 0.5, 0.75])})
-    totals = [sum(_rectangle_at(regions[b], math.radians(a), grid)[0] for b in probe) for a in BOX_ANGLES_DEG]
-    theta = math.radians(BOX_ANGLES_DEG[int(np.argmax(totals))])
+
+    def score(theta: float) -> tuple[float, float]:
+        fill, area = [], 0
+        for b in probe:
+            a, cells = _rectangle_at(regions[b], theta, grid)
+            area += a
+            if eyes_xy is None or cells is None:
+                continue
+            r_xy = np.stack([gx[cells], gy[cells]], -1)
+            h_xy = np.stack([gx[regions[b]], gy[regions[b]]], -1)
+            fill.append(min(_angular_span(r_xy, e) / max(_angular_span(h_xy, e), 1e-9) for e in eyes_xy))
+        return (round(float(np.mean(fill)), 2) if fill else 0.0, area)
+
+    scores = [score(math.radians(a)) for a in BOX_ANGLES_DEG]
+    theta = math.radians(BOX_ANGLES_DEG[max(range(len(scores)), key=lambda k: scores[k])])
     out = []
     low_section = None
     for b in range(top + 1):
