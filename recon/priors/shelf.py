@@ -242,11 +242,14 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
 
         kind, coverage = cfg.symmetry, None
         if kind == "auto":  # the simplest hypothesis whose silhouettes cover what the views show of the object
-            candidates = {k: sections_of(k) for k in AUTO_ORDER}
-            coverage = {k: _coverage(sec, zs, cfg.slice_height, xs, ys, views, i) for k, sec in candidates.items()}
-            kind = AUTO_ORDER[0]
-            if coverage[kind] < AUTO_KEEP:
-                kind = max(AUTO_ORDER, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
+            candidates, coverage = {}, {}
+            for k in AUTO_ORDER:  # the others only when the solid of revolution leaves the masks uncovered
+                candidates[k] = sections_of(k)
+                coverage[k] = _coverage(candidates[k], zs, cfg.slice_height, xs, ys, views, i)
+                if coverage[AUTO_ORDER[0]] >= AUTO_KEEP:
+                    break
+            kind = max(coverage, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
+            kind = AUTO_ORDER[0] if coverage[AUTO_ORDER[0]] >= AUTO_KEEP else kind
             sections = candidates[kind]
         else:
             sections = sections_of(kind)
