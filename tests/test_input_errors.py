@@ -52,7 +52,7 @@ BAD_ARGUMENTS = {
     "image_size bool": ({"image_size": True}, "image_size must be an int in .16, 2048., got True"),
     "image_size float": ({"image_size": 64.0}, "image_size must be an int"),
     "max_steps bool": ({"max_steps": True}, "max_steps must be a positive int, got True"),
-    "object_split": ({"object_split": "bogus"}, "object_split must be one of train, test, easy, hard, all, got 'bogus'"),
+    "object_split": ({"object_split": "bogus"}, "object_split must be one of train, test, easy, hard, all, got 'bogus'"),  # noqa: E501
     "shelf": ({"shelf": {"inner_width": 1}}, "shelf must be a ShelfConfig or None, got dict"),
     "obs_mode": ({"obs_mode": ["rgb"]}, "obs_mode must be one of"),
     "render_mode": ({"render_mode": "window"}, "render_mode must be one of"),
