@@ -118,12 +118,15 @@ def test_the_hard_env_passes_gymnasiums_checker():
 def test_recon_bench_split_all_scores_easy_and_hard_scenes(tmp_path):
     from agents.evaluation.recon_bench import BenchSettings, read_rows, run_bench
 
-    s = BenchSettings(image_size=32, azimuths=4, elevations_deg=(20.0,), input_size=64, split="all")
+    s = BenchSettings(image_size=32, azimuths=4, elevations_deg=(20.0,), input_size=64, split="all", seed0=7)
     table = run_bench("oracle_bbox_cylinders", [2], 1, tmp_path, s, pictures_per_count=1, progress=False)
     rows = read_rows(tmp_path / "scenes.csv")
-    assert sorted(r["split"] for r in rows) == ["easy", "hard"]
+    assert sorted(r["split"] for r in rows) == ["easy", "hard"] and {r["seed"] for r in rows} == {"7"}
     assert "oracle_bbox_cylinders [hard]" in table and "oracle_bbox_cylinders [easy]" in table
-    assert (tmp_path / "pictures" / "oracle_bbox_cylinders_hard_2obj_seed0.png").is_file()
-    assert "pictures/oracle_bbox_cylinders_hard_2obj_seed0.png" in (tmp_path / "summary.md").read_text()
+    assert (tmp_path / "pictures" / "oracle_bbox_cylinders_hard_2obj_seed7.png").is_file()
+    assert "pictures/oracle_bbox_cylinders_hard_2obj_seed7.png" in (tmp_path / "summary.md").read_text()
+    with pytest.raises(ValueError, match="another run"):  # the same folder with other seeds is refused
+        run_bench("oracle_bbox_cylinders", [2], 1, tmp_path, BenchSettings(**{**s.__dict__, "seed0": 0}),
+                  progress=False)  # fmt: skip
     with pytest.raises(ValueError, match="unknown split"):
         run_bench("oracle", [2], 1, tmp_path / "x", BenchSettings(split="medium"), progress=False)
