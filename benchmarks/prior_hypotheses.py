@@ -30,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     ap.add_argument("--preset", default="dreamgrasp_builtin_fast")
     ap.add_argument("--out", type=Path, default=None, help="also write the rows as JSON here")
+    ap.add_argument("--no-occlusion", action="store_true", help="prior.occlusion_aware off (the region before it)")
     args = ap.parse_args(argv)
 
     import gymnasium as gym
@@ -41,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     from recon.priors.shelf import silhouette_beliefs
     from recon.views import Workspace, make_views
 
-    cfg = load_preset(args.preset)
+    cfg = load_preset(args.preset, {"prior": {"occlusion_aware": not args.no_occlusion}})
     scores: dict[str, list[float]] = {k: [] for k in KINDS}
     rows = []
     t0 = time.perf_counter()

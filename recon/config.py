@@ -129,6 +129,9 @@ class PriorConfig:
     sample_spacing: float = 0.005  # metres between belief surface samples
     min_radius: float = 0.004  # a slice whose cross-section holds no circle this large is not solid
     min_unoccluded_slices: int = 3  # fewer slices seen whole by every view: fit the axis to the generous region
+    # A cell a view sees as an instance whose mask touches this one's counts as possibly this one (hidden behind
+    # it) in that view's part of the hull; off: only this instance's own pixels (and outside the frame) count.
+    occlusion_aware: bool = True
     outside_weight: float = 100.0  # opacity x distance (length_unit) beyond outside_margin from every belief
     outside_margin: float = 0.015
     scene_view: bool = True  # one novel camera per iteration sees all beliefs (catches far ghosts)

@@ -385,3 +385,30 @@ def test_the_auto_prior_keeps_a_solid_of_revolution_for_a_can_and_a_box_for_a_lo
     f_box = surface_scores(beliefs[2].points, truth_pts)["f_0.01"]
     f_disc = surface_scores(forced[2].points, truth_pts)["f_0.01"]
     assert forced[2].kind == "rotational" and f_box > f_disc + 0.2, (f_box, f_disc)
+
+
+def test_a_can_partly_hidden_behind_another_is_fitted_where_it_stands():
+    """A can partly hidden behind another in one view: the view's hull region admits the occluder's pixels as
+    possibly the hidden can (prior.occlusion_aware), so the fitted solid is the can, not the sliver both views see
+    of it (belief F@1cm on three such placements, on against off)."""
+    import dataclasses
+
+    import trimesh
+
+    from recon.config import PriorConfig
+    from recon.metrics import surface_samples, surface_scores
+    from recon.priors.shelf import silhouette_beliefs
+
+    ws = Workspace.from_any(SHELF_WORKSPACE)
+    scores = {True: [], False: []}
+    for rear in ((0.74, 0.04), (0.70, 0.06), (0.78, 0.02)):
+        prims = [Primitive("cylinder", (0.60, 0.03, 0.24), (0.03, 0.08), (0.2, 0.4, 0.85)),
+                 Primitive("cylinder", (*rear, 0.215), (0.03, 0.055), (0.8, 0.3, 0.2))]  # fmt: skip
+        views, _ = make_views(front_views(prims, size=128), {1: "front", 2: "rear"})
+        truth = trimesh.creation.cylinder(radius=0.03, height=0.11, sections=48)
+        truth.apply_translation((*rear, 0.215))
+        pts = surface_samples(truth, seed=1)
+        for on in (True, False):
+            b = silhouette_beliefs(views, ws, 0.16, dataclasses.replace(PriorConfig(), occlusion_aware=on))
+            scores[on].append(surface_scores(b[2].points, pts)["f_0.01"] if 2 in b else 0.0)
+    assert np.mean(scores[True]) > 0.7 and np.mean(scores[False]) < 0.4, scores

@@ -177,12 +177,16 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
     def edt(region: np.ndarray) -> np.ndarray:  # distance to the region's edge (the workspace's edge counts)
         return edge_distance(region) * cell
 
+    neighbours = _touching(views, ids) if cfg.occlusion_aware else None
     for z in zs:
         lab = plane_labels(views, xs, ys, float(z))
         objects = (lab != 0).all(0)
         for i in ids:
             framed = (lab == i).all(0)  # every view sees i (inside every frame)
-            strict = ((lab == i) | (lab < 0)).all(0) & (lab == i).any(0)  # outside a view's frame counts as i
+            strict = (lab == i) | (lab < 0)  # outside a view's frame counts as i
+            if neighbours is not None:  # and so does a neighbour that may hide it
+                strict = strict | np.stack([np.isin(lab[v], neighbours[i][v]) for v in range(len(lab))])
+            strict = strict.all(0) & (lab == i).any(0)
             loose = objects & (lab == i).any(0)
             regions[i].append(strict if strict.any() else loose)
             framed_regions[i].append(framed if framed.any() else loose)
@@ -444,6 +448,18 @@ def _coverage(sections, zs: np.ndarray, slice_height: float, xs: np.ndarray, ys:
         mark = ndimage.binary_dilation(mark, iterations=1)
         worst = min(worst, float((mark & mask).sum() / mask.sum()))
     return worst
+
+
+def _touching(views: Views, ids: list[int], ring: int = 2) -> dict[int, list[list[int]]]:
+    """Per instance and view, the ids whose masks touch its mask (within `ring` pixels): what may hide part of it."""
+    masks = views.masks.cpu().numpy()
+    out: dict[int, list[list[int]]] = {i: [] for i in ids}
+    for v in range(len(masks)):
+        for i in ids:
+            own = masks[v] == i
+            edge = ndimage.binary_dilation(own, iterations=ring) & ~own
+            out[i].append([int(j) for j in np.unique(masks[v][edge]) if j not in (0, i)])
+    return out
 
 
 def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
