@@ -37,6 +37,7 @@ class ReconInstance:
     mesh: trimesh.Trimesh | None
     hull: trimesh.Trimesh | None
     from_prior: bool = False  # the mesh is the carved two-view hull (built-in prior): the Gaussians kept none of it
+    alternatives: np.ndarray | None = None  # [Q, 3] surface samples of shapes the views allow too (prior "auto")
 
     @property
     def lost(self) -> bool:
@@ -196,6 +197,14 @@ def believed_solids(guidance, views: Views, workspace: Workspace, config: ReconC
     return silhouette_beliefs(views.to("cpu"), workspace, floor_z, config.prior)
 
 
+def _alternative_points(beliefs: dict | None, instance_id: int) -> np.ndarray | None:
+    """The surface samples of the other shape hypotheses the prior found plausible for one instance."""
+    belief = (beliefs or {}).get(instance_id)
+    if belief is None or not belief.alternatives:
+        return None
+    return np.concatenate(list(belief.alternatives.values()))
+
+
 def gaussian_box(gaussians: GaussianModel, ws: Workspace, quantile: float) -> tuple[np.ndarray, np.ndarray]:
     """The box of the Gaussians' centres (between the quantile and 1 - quantile), grown by 3 median Gaussian
     radii and clipped to the workspace."""
@@ -272,6 +281,7 @@ def reconstruct(
         if summary is not None:
             priors[role] = summary
     instances = []
+    beliefs = solids if solids is not None else getattr(guidance, "beliefs", None)
     model_cpu = model.to("cpu")
     for k, inst_id in enumerate(seg.instance_ids):
         members = model_cpu.subset(assignment.cpu() == k)
@@ -286,7 +296,8 @@ def reconstruct(
         if from_prior:  # the Gaussians lost it (a mostly hidden object): the carved hull stands in, flagged
             mesh = fallback
             hull = mesh.convex_hull
-        instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull, from_prior))
+        instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull, from_prior,
+                                       _alternative_points(beliefs, inst_id)))  # fmt: skip
     clock.lap("export_instances")
     visible = model_cpu.subset(model_cpu.opacities.detach() > config.segmentation.min_opacity)
     scene = None

@@ -7,7 +7,7 @@ from dataclasses import replace
 from agents.perception.geometry import region_box
 from agents.perception.scene import InstanceEstimate, LostInstance, SceneEstimate
 from agents.perception.views import carved_points, recon_input
-from agents.perception.visibility import UNSEEN_MARGIN, grow_unseen, seen_faces, seen_fraction
+from agents.perception.visibility import UNSEEN_MARGIN, grow_unseen, seen_faces, seen_fraction, with_alternatives
 
 
 class ReconPerception:
@@ -19,7 +19,8 @@ class ReconPerception:
     reconstruction is kept in `last` (timings, backend, Gaussians) for logs and pictures.
 
     What the views did not see is reported (`agents.perception.visibility`): each instance's `seen_faces`
-    (grasps on seen surface are preferred) and a hull grown by `unseen_margin` where no view saw it.
+    (grasps on seen surface are preferred) and a hull grown by `unseen_margin` where no view saw it, and
+    over the other shapes the prior found the views allow.
     """
 
     def __init__(self, preset: str = "cgc", overrides: dict | None = None, progress: bool = False,
@@ -45,7 +46,7 @@ class ReconPerception:
         self.last_input = given
         result = reconstruct(given.views, given.labels, given.workspace, self.config, progress=self.progress)
         self.last = result
-        instances, lost = {}, {}
+        instances, lost, alternatives = {}, {}, {}
         for inst in result.instances:
             if inst.id not in given.labels:
                 continue
@@ -53,13 +54,14 @@ class ReconPerception:
                 lost[inst.id] = self._lost(given, inst.id, "reconstruction lost it")
             else:
                 instances[inst.id] = InstanceEstimate(inst.id, inst.label, inst.mesh, inst.hull)
+                alternatives[inst.id] = inst.alternatives
         for i in given.labels:
             if i not in instances and i not in lost:
                 lost[i] = self._lost(given, i, "reconstruction returned no instance for it")
         scene = SceneEstimate(instances, source=self.name, lost_instances=lost).checked()
         for i, inst in scene.instances.items():
             faces = seen_faces(inst.mesh, i, given.views)
-            hull = grow_unseen(inst.hull, i, given.views, self.unseen_margin)
+            hull = with_alternatives(grow_unseen(inst.hull, i, given.views, self.unseen_margin), alternatives.get(i))
             scene.instances[i] = replace(inst, hull=hull, seen_faces=faces,
                                          seen_fraction=seen_fraction(inst.mesh, faces))  # fmt: skip
         for i, gone in scene.lost_instances.items():  # a mesh the planners cannot use: keep out of its hull

@@ -9,6 +9,10 @@ obstacle's or a carried object's unknown back is given room.
 A point counts as seen when some view's camera faces it (its normal points to the camera) and it
 projects into that view's mask of its own instance: another object in front covers it in the mask,
 so occlusion by neighbours needs no ray casting.
+
+Where the prior found more than one shape consistent with the two silhouettes (a round bottle and a
+pack turned corner-on look alike from two front cameras), the hull also takes in the shapes it did
+not keep (`with_alternatives`): the planners avoid every solid the views allow, not the one recon chose.
 """
 
 from __future__ import annotations
@@ -77,5 +81,15 @@ def grow_unseen(hull: trimesh.Trimesh, instance_id: int, views: dict, margin: fl
     v = np.asarray(hull.vertices) + out * (margin * ~seen)[:, None]
     try:
         return trimesh.convex.convex_hull(v)
+    except Exception:  # qhull on a degenerate set: keep the hull as it was
+        return hull
+
+
+def with_alternatives(hull: trimesh.Trimesh, alternatives: np.ndarray | None) -> trimesh.Trimesh:
+    """The convex hull of `hull` and the surface samples [Q, 3] of the shapes the views allow too."""
+    if alternatives is None or len(alternatives) == 0:
+        return hull
+    try:
+        return trimesh.convex.convex_hull(np.concatenate([np.asarray(hull.vertices), np.asarray(alternatives)]))
     except Exception:  # qhull on a degenerate set: keep the hull as it was
         return hull

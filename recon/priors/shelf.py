@@ -38,6 +38,7 @@ from recon.views import Views, Workspace
 SYMMETRIES = ("rotational", "mirror", "central", "box", "hull", "auto")
 AUTO_ORDER = ("rotational", "box")  # "auto" keeps the solid of revolution while its silhouettes cover ...
 AUTO_KEEP = 0.9  # ... this share of the object's mask pixels in every view, else the hypothesis that covers most
+AUTO_PLAUSIBLE = 0.2  # a hypothesis not kept but covering within this of the kept one stays an alternative
 BOX_ANGLES_DEG = tuple(range(0, 90, 5))  # the box hypothesis's yaw candidates (a rectangle repeats every 90)
 FRAMED_KEEP = 0.7  # median ratio of the in-frame to the frame-tolerant largest circle for the in-frame region
 
@@ -58,6 +59,7 @@ class Belief:
     z0: float = 0.0  # the board
     slice_height: float = 0.01
     coverage: dict[str, float] | None = None  # symmetry "auto": each hypothesis's silhouette coverage
+    alternatives: dict[str, np.ndarray] | None = None  # auto: surface samples [Q, 3] of the plausible others
 
     @functools.cached_property
     def _tree(self):
@@ -95,7 +97,7 @@ class Belief:
         return {
             "id": self.instance_id, "kind": self.kind, "axis_xy": self.axis_xy.tolist(),
             "lower": self.lower.tolist(), "upper": self.upper.tolist(), "slices": self.slices,
-            "samples": len(self.points), "coverage": self.coverage,
+            "samples": len(self.points), "coverage": self.coverage, "alternatives": sorted(self.alternatives or ()),
         }  # fmt: skip
 
 
@@ -257,17 +259,14 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
             sections = candidates[kind]
         else:
             sections = sections_of(kind)
-        rows_per_slice = max(1, math.ceil(cfg.slice_height / cfg.sample_spacing))
-        samples = []
-        for b, section in sections:
-            ring = _boundary_points(section, xs, ys, stride)
-            for k in range(rows_per_slice):
-                zr = zs[b] - cfg.slice_height / 2 + (k + 0.5) * cfg.slice_height / rows_per_slice
-                samples.append(np.concatenate([ring, np.full((len(ring), 1), zr)], -1))
-        b_top, top_section = sections[-1]
-        cap = _fill_points(top_section, xs, ys, stride)
-        samples.append(np.concatenate([cap, np.full((len(cap), 1), zs[b_top] + cfg.slice_height / 2)], -1))
-        pts = np.concatenate(samples)
+        def surface(sections: list[tuple[int, np.ndarray]]) -> np.ndarray:  # side rings and the top cap
+            return _surface_samples(sections, xs, ys, zs, stride, cfg)
+
+        pts = surface(sections)
+        alternatives = None
+        if coverage is not None and len(coverage) > 1:  # what the two views could not rule out, for the planners
+            alternatives = {k: surface(candidates[k]) for k in candidates
+                            if k != kind and coverage[k] >= coverage[kind] - AUTO_PLAUSIBLE} or None  # fmt: skip
         spacing = max(cfg.sample_spacing, cell)
         radii = None
         if kind == "rotational":
@@ -275,8 +274,24 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
             for b in range(top + 1):
                 radii[b] = radius[b] if radius[b] >= cfg.min_radius else radius[solid.min()] if b < solid.min() else 0
         beliefs[i] = Belief(i, pts, spacing, kind, axis, pts.min(0), pts.max(0), int(usable.sum()), radii,
-                            float(floor_z), cfg.slice_height, coverage)  # fmt: skip
+                            float(floor_z), cfg.slice_height, coverage, alternatives)  # fmt: skip
     return beliefs
+
+
+def _surface_samples(sections: list[tuple[int, np.ndarray]], xs: np.ndarray, ys: np.ndarray, zs: np.ndarray,
+                     stride: int, cfg: PriorConfig) -> np.ndarray:  # fmt: skip
+    """[P, 3] samples of a believed solid's surface: each slice's boundary ring and the top slice's cap."""
+    rows_per_slice = max(1, math.ceil(cfg.slice_height / cfg.sample_spacing))
+    samples = []
+    for b, section in sections:
+        ring = _boundary_points(section, xs, ys, stride)
+        for k in range(rows_per_slice):
+            zr = zs[b] - cfg.slice_height / 2 + (k + 0.5) * cfg.slice_height / rows_per_slice
+            samples.append(np.concatenate([ring, np.full((len(ring), 1), zr)], -1))
+    b_top, top_section = sections[-1]
+    cap = _fill_points(top_section, xs, ys, stride)
+    samples.append(np.concatenate([cap, np.full((len(cap), 1), zs[b_top] + cfg.slice_height / 2)], -1))
+    return np.concatenate(samples)
 
 
 def _sections(kind: str, regions: list[np.ndarray], radius: np.ndarray, solid: np.ndarray, top: int,
