@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-KINDS = ("rotational", "box", "mirror", "central", "hull", "auto")
+KINDS = ("rotational", "box", "prism", "mirror", "central", "hull", "auto")
 
 
 def main(argv: list[str] | None = None) -> int:

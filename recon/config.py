@@ -245,7 +245,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "model.init": ("visual_hull", "random", "belief"),
     "coarse.background": ("random", "black", "white"),
     "refine.background": ("random", "black", "white"),
-    "prior.symmetry": ("auto", "rotational", "box", "mirror", "central", "hull"),
+    "prior.symmetry": ("auto", "rotational", "box", "prism", "mirror", "central", "hull"),
     "diffusion.zero123_variant": ("zero123", "stable"),
     "diffusion.dtype": ("float32", "float16", "bfloat16"),
 }

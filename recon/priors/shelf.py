@@ -35,9 +35,9 @@ from recon.priors.base import Guidance
 from recon.rasterize import RenderOutput, rasterize
 from recon.views import Views, Workspace
 
-SYMMETRIES = ("rotational", "mirror", "central", "box", "hull", "auto")
-AUTO_ORDER = ("rotational", "box")  # "auto" keeps the solid of revolution while its silhouettes cover ...
-AUTO_KEEP = 0.9  # ... this share of the object's mask pixels in every view, else the hypothesis that covers most
+SYMMETRIES = ("rotational", "mirror", "central", "box", "prism", "hull", "auto")
+AUTO_ORDER = ("rotational", "box", "prism")  # "auto": of those whose silhouettes cover ...
+AUTO_KEEP = 0.9  # ... this share of the object's mask pixels in every view the largest, else the best covering
 AUTO_PLAUSIBLE = 0.2  # a hypothesis not kept but covering within this of the kept one stays an alternative
 BOX_ANGLES_DEG = tuple(range(0, 90, 5))  # the box hypothesis's yaw candidates (a rectangle repeats every 90)
 FRAMED_KEEP = 0.7  # median ratio of the in-frame to the frame-tolerant largest circle for the in-frame region
@@ -247,15 +247,10 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
             return _sections(kind, *shape)
 
         kind, coverage = cfg.symmetry, None
-        if kind == "auto":  # the simplest hypothesis whose silhouettes cover what the views show of the object
-            candidates, coverage = {}, {}
-            for k in AUTO_ORDER:  # the others only when the solid of revolution leaves the masks uncovered
-                candidates[k] = sections_of(k)
-                coverage[k] = _coverage(candidates[k], zs, cfg.slice_height, xs, ys, views, i)
-                if coverage[AUTO_ORDER[0]] >= AUTO_KEEP:
-                    break
-            kind = max(coverage, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
-            kind = AUTO_ORDER[0] if coverage[AUTO_ORDER[0]] >= AUTO_KEEP else kind
+        if kind == "auto":  # the largest hypothesis whose silhouettes cover what the views show of the object
+            candidates = {k: sections_of(k) for k in AUTO_ORDER}
+            coverage = {k: _coverage(candidates[k], zs, cfg.slice_height, xs, ys, views, i) for k in AUTO_ORDER}
+            kind = _choose(candidates, coverage)
             sections = candidates[kind]
         else:
             sections = sections_of(kind)
@@ -276,6 +271,18 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         beliefs[i] = Belief(i, pts, spacing, kind, axis, pts.min(0), pts.max(0), int(usable.sum()), radii,
                             float(floor_z), cfg.slice_height, coverage, alternatives)  # fmt: skip
     return beliefs
+
+
+def _choose(candidates: dict[str, list], coverage: dict[str, float]) -> str:
+    """The hypothesis "auto" keeps. While the solid of revolution covers AUTO_KEEP of the masks, it or the prism,
+    whichever fills more of the hull (a disc inside a pack's section leaves hull the pack fills; a bottle's
+    prism is its neck, which its silhouettes reject); else the best covering, ties to the earlier in AUTO_ORDER."""
+    first = AUTO_ORDER[0]
+    if coverage[first] >= AUTO_KEEP:
+        volume = {k: sum(int(section.sum()) for _, section in candidates[k]) for k in candidates}
+        covering = [k for k in (first, "prism") if k in candidates and coverage[k] >= AUTO_KEEP]
+        return max(covering, key=lambda k: (volume[k], -AUTO_ORDER.index(k)))
+    return max(coverage, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
 
 
 def _surface_samples(sections: list[tuple[int, np.ndarray]], xs: np.ndarray, ys: np.ndarray, zs: np.ndarray,
@@ -308,6 +315,8 @@ def _sections(kind: str, regions: list[np.ndarray], radius: np.ndarray, solid: n
     lowest = int(solid.min())
     if kind == "box":
         return _box_sections(regions, radius, solid, top, grid, min_radius, eyes_xy)
+    if kind == "prism":
+        return _prism_sections(regions, radius, solid, top, axis, grid, min_radius)
 
     def index(px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cell = xs[1] - xs[0] if len(xs) > 1 else 1.0
@@ -433,6 +442,29 @@ def _box_sections(regions, radius, solid, top, grid, min_radius: float, eyes_xy:
             out += [(k, section) for k in range(lowest)]
         out.append((b, section))
     return out
+
+
+def _prism_sections(regions, radius, solid, top, axis, grid, min_radius: float) -> list:
+    """An upright prism (a pack standing or lying, a can): one cross-section from the board to the top, the
+    intersection of the hull's cross-sections over the object's height. Seen from above, a silhouette ray
+    through the near bottom edge runs forward of the object as it rises and one through the far top edge
+    runs behind it as it falls, so each slice of the two-view hull is the true section stretched along the
+    rays by the object's height; the stretch is forward at the top and backward at the bottom, and their
+    intersection is the section itself. A shape that narrows (a bottle's neck) gets its narrowest section,
+    which its silhouettes then reject."""
+    gx, gy, xs, ys = grid
+    lowest = int(solid.min())
+    rows = [b for b in range(lowest, top + 1) if radius[b] >= min_radius]
+    section = np.logical_and.reduce([regions[b] for b in rows]) if rows else None
+    if section is None or not section.any():
+        return _sections("rotational", regions, radius, solid, top, axis, np.zeros(2), grid, min_radius)
+    labels, count = ndimage.label(section)  # the piece around the axis (or the largest)
+    if count > 1:
+        ai = int(np.clip(np.round((axis[0] - xs[0]) / (xs[1] - xs[0])), 0, len(xs) - 1))
+        aj = int(np.clip(np.round((axis[1] - ys[0]) / (ys[1] - ys[0])), 0, len(ys) - 1))
+        keep = labels[ai, aj] or int(np.argmax(np.bincount(labels.ravel())[1:]) + 1)
+        section = labels == keep
+    return [(b, section) for b in range(top + 1)]
 
 
 def _coverage(sections, zs: np.ndarray, slice_height: float, xs: np.ndarray, ys: np.ndarray, views: Views,
