@@ -23,7 +23,7 @@ from agents.agent import Agent
 from agents.perception import OraclePerception, Perception, ReconPerception
 
 # Command-line agent -> recon preset ("recon:<preset>" names any preset shipped with recon, or a YAML path).
-AGENT_PRESETS = {"cgc": "cgc", "zero123star": "zero123star_builtin_fast", "dreamgrasp": "dreamgrasp_builtin_fast"}
+AGENT_PRESETS = {"cgc": "cgc", "zero123star": "zero123star_builtin_fast", "dreamgrasp": "dreamgrasp_agent_fast"}
 AGENTS = ("oracle", *AGENT_PRESETS)
 RECON_PREFIX = "recon:"
 
