@@ -36,8 +36,8 @@ from recon.rasterize import RenderOutput, rasterize
 from recon.views import Views, Workspace
 
 SYMMETRIES = ("rotational", "mirror", "central", "box", "prism", "hull", "auto")
-AUTO_ORDER = ("rotational", "box", "prism")  # "auto": of those whose silhouettes cover ...
-AUTO_KEEP = 0.9  # ... this share of the object's mask pixels in every view the largest, else the best covering
+AUTO_ORDER = ("rotational", "box")  # "auto" keeps the solid of revolution while its silhouettes cover ...
+AUTO_KEEP = 0.9  # ... this share of the object's mask pixels in every view, else the hypothesis that covers most
 AUTO_PLAUSIBLE = 0.2  # a hypothesis not kept but covering within this of the kept one stays an alternative
 BOX_ANGLES_DEG = tuple(range(0, 90, 5))  # the box hypothesis's yaw candidates (a rectangle repeats every 90)
 FRAMED_KEEP = 0.7  # median ratio of the in-frame to the frame-tolerant largest circle for the in-frame region
@@ -247,10 +247,15 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
             return _sections(kind, *shape)
 
         kind, coverage = cfg.symmetry, None
-        if kind == "auto":  # the largest hypothesis whose silhouettes cover what the views show of the object
-            candidates = {k: sections_of(k) for k in AUTO_ORDER}
-            coverage = {k: _coverage(candidates[k], zs, cfg.slice_height, xs, ys, views, i) for k in AUTO_ORDER}
-            kind = _choose(candidates, coverage)
+        if kind == "auto":  # the simplest hypothesis whose silhouettes cover what the views show of the object
+            candidates, coverage = {}, {}
+            for k in AUTO_ORDER:  # the others only when the solid of revolution leaves the masks uncovered
+                candidates[k] = sections_of(k)
+                coverage[k] = _coverage(candidates[k], zs, cfg.slice_height, xs, ys, views, i)
+                if coverage[AUTO_ORDER[0]] >= AUTO_KEEP:
+                    break
+            kind = max(coverage, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
+            kind = AUTO_ORDER[0] if coverage[AUTO_ORDER[0]] >= AUTO_KEEP else kind
             sections = candidates[kind]
         else:
             sections = sections_of(kind)
@@ -271,18 +276,6 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         beliefs[i] = Belief(i, pts, spacing, kind, axis, pts.min(0), pts.max(0), int(usable.sum()), radii,
                             float(floor_z), cfg.slice_height, coverage, alternatives)  # fmt: skip
     return beliefs
-
-
-def _choose(candidates: dict[str, list], coverage: dict[str, float]) -> str:
-    """The hypothesis "auto" keeps. While the solid of revolution covers AUTO_KEEP of the masks, it or the prism,
-    whichever fills more of the hull (a disc inside a pack's section leaves hull the pack fills; a bottle's
-    prism is its neck, which its silhouettes reject); else the best covering, ties to the earlier in AUTO_ORDER."""
-    first = AUTO_ORDER[0]
-    if coverage[first] >= AUTO_KEEP:
-        volume = {k: sum(int(section.sum()) for _, section in candidates[k]) for k in candidates}
-        covering = [k for k in (first, "prism") if k in candidates and coverage[k] >= AUTO_KEEP]
-        return max(covering, key=lambda k: (volume[k], -AUTO_ORDER.index(k)))
-    return max(coverage, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
 
 
 def _surface_samples(sections: list[tuple[int, np.ndarray]], xs: np.ndarray, ys: np.ndarray, zs: np.ndarray,
@@ -450,8 +443,11 @@ def _prism_sections(regions, radius, solid, top, axis, grid, min_radius: float) 
     through the near bottom edge runs forward of the object as it rises and one through the far top edge
     runs behind it as it falls, so each slice of the two-view hull is the true section stretched along the
     rays by the object's height; the stretch is forward at the top and backward at the bottom, and their
-    intersection is the section itself. A shape that narrows (a bottle's neck) gets its narrowest section,
-    which its silhouettes then reject."""
+    intersection is the section itself. A shape that narrows (a bottle's neck) gets its narrowest section.
+    Forced only (not in AUTO_ORDER): on the hard dev scenes its belief F@1cm is 0.56 against the disc's 0.64 (the
+    partly filled top slice and the horizontal carving shrink the intersection below the true section), and
+    letting auto keep it where it fills more of the hull than the disc gained 0.006 there, within noise.
+    `benchmarks/prior_hypotheses.py` measures it."""
     gx, gy, xs, ys = grid
     lowest = int(solid.min())
     rows = [b for b in range(lowest, top + 1) if radius[b] >= min_radius]
