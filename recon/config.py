@@ -121,8 +121,8 @@ class PriorConfig:
     free_space_weight: float = 100.0  # opacity of Gaussians an input view sees as background
     support_weight: float = 100.0  # opacity x distance (in length_unit) below the board / outside the walls
     length_unit: float = 0.01
-    # auto (a solid of revolution unless a box explains the silhouettes better), rotational, box, mirror, central
-    # or hull: see recon.priors.shelf
+    # auto (a solid of revolution unless a box explains the silhouettes better), rotational, box, prism, mirror,
+    # central or hull: see recon.priors.shelf
     symmetry: str = "auto"
     grid_cell: float = 0.002  # metres: cross-sections are computed on this grid
     slice_height: float = 0.01

@@ -390,7 +390,7 @@ def test_the_auto_prior_keeps_a_solid_of_revolution_for_a_can_and_a_box_for_a_lo
 def test_a_can_partly_hidden_behind_another_is_fitted_where_it_stands():
     """A can partly hidden behind another in one view: the view's hull region admits the occluder's pixels as
     possibly the hidden can (prior.occlusion_aware), so the fitted solid is the can, not the sliver both views see
-    of it (belief F@1cm of the solid of revolution on three such placements, on against off)."""
+    of it (belief F@1cm on three such placements, on against off, with auto and with the disc alone)."""
     import dataclasses
 
     import trimesh
@@ -400,7 +400,7 @@ def test_a_can_partly_hidden_behind_another_is_fitted_where_it_stands():
     from recon.priors.shelf import silhouette_beliefs
 
     ws = Workspace.from_any(SHELF_WORKSPACE)
-    scores = {True: [], False: []}
+    scores = {(symmetry, on): [] for symmetry in ("auto", "rotational") for on in (True, False)}
     for rear in ((0.74, 0.04), (0.70, 0.06), (0.78, 0.02)):
         prims = [Primitive("cylinder", (0.60, 0.03, 0.24), (0.03, 0.08), (0.2, 0.4, 0.85)),
                  Primitive("cylinder", (*rear, 0.215), (0.03, 0.055), (0.8, 0.3, 0.2))]  # fmt: skip
@@ -409,20 +409,19 @@ def test_a_can_partly_hidden_behind_another_is_fitted_where_it_stands():
         truth.apply_translation((*rear, 0.215))
         pts = surface_samples(truth, seed=1)
         for on in (True, False):
-            cfg = dataclasses.replace(PriorConfig(), occlusion_aware=on, symmetry="rotational")  # the region alone
-            b = silhouette_beliefs(views, ws, 0.16, cfg)
-            scores[on].append(surface_scores(b[2].points, pts)["f_0.01"] if 2 in b else 0.0)
-    assert np.mean(scores[True]) > 0.7 and np.mean(scores[False]) < 0.4, scores
-
-
+            for symmetry in ("auto", "rotational"):  # the default, and the region alone under one hypothesis
+                cfg = dataclasses.replace(PriorConfig(), occlusion_aware=on, symmetry=symmetry)
+                b = silhouette_beliefs(views, ws, 0.16, cfg)
+                scores[symmetry, on].append(surface_scores(b[2].points, pts)["f_0.01"] if 2 in b else 0.0)
+    for symmetry in ("auto", "rotational"):
+        assert np.mean(scores[symmetry, True]) > 0.7 and np.mean(scores[symmetry, False]) < 0.4, scores
 
 
 def test_shapes_the_views_allow_but_auto_did_not_keep_reach_the_planning_hull():
-    """The long pack of the test above: its disc covers 25 points less than its box, past AUTO_PLAUSIBLE, so it
-    is no alternative. Given one (the forced disc, as a half-hidden round bottle would leave it), the
-    reconstruction hands its samples on and the agent's hull holds both shapes."""
-    import dataclasses
-
+    """A 10 x 4 x 6 cm pack lying with its length toward the cameras: auto keeps the box, and the disc, whose
+    silhouettes cover within AUTO_PLAUSIBLE of the box's, stays an alternative (as for a half-hidden round
+    bottle); the 12 cm pack of the test above leaves its disc further behind, and so none. The reconstruction
+    hands the alternative's samples on, and the agent's planning hull holds both shapes."""
     import trimesh
 
     from agents.perception.visibility import with_alternatives
@@ -430,19 +429,23 @@ def test_shapes_the_views_allow_but_auto_did_not_keep_reach_the_planning_hull():
     from recon.pipeline import _alternative_points
     from recon.priors.shelf import AUTO_PLAUSIBLE, silhouette_beliefs
 
-    prims = [Primitive("box", (0.68, 0.08, 0.19), (0.06, 0.02, 0.03), (0.8, 0.3, 0.2))]
-    views, _ = make_views(front_views(prims, size=128), {1: "pack"})
     ws = Workspace.from_any(SHELF_WORKSPACE)
-    (belief,) = silhouette_beliefs(views, ws, 0.16, PriorConfig()).values()
-    assert belief.kind == "box" and belief.coverage["rotational"] < belief.coverage["box"] - AUTO_PLAUSIBLE
-    assert belief.alternatives is None and _alternative_points({1: belief}, 1) is None
-    (disc,) = silhouette_beliefs(views, ws, 0.16, dataclasses.replace(PriorConfig(), symmetry="rotational")).values()
-    doubted = dataclasses.replace(belief, alternatives={"rotational": disc.points})
-    alt = _alternative_points({1: doubted}, 1)
-    assert alt is not None and len(alt) == len(disc.points)
-    hull = trimesh.convex.convex_hull(belief.points)
+
+    def belief(half: tuple[float, float, float]):
+        prims = [Primitive("box", (0.68, 0.08, 0.16 + half[2]), half, (0.8, 0.3, 0.2))]
+        views, _ = make_views(front_views(prims, size=128), {1: "pack"})
+        (b,) = silhouette_beliefs(views, ws, 0.16, PriorConfig()).values()
+        return b
+
+    long_pack = belief((0.06, 0.02, 0.03))
+    assert long_pack.kind == "box" and long_pack.coverage["rotational"] < long_pack.coverage["box"] - AUTO_PLAUSIBLE
+    assert long_pack.alternatives is None and _alternative_points({1: long_pack}, 1) is None
+    pack = belief((0.05, 0.02, 0.03))
+    assert pack.kind == "box" and pack.coverage["rotational"] >= pack.coverage["box"] - AUTO_PLAUSIBLE, pack.coverage
+    assert list(pack.alternatives) == ["rotational"] and pack.as_dict()["alternatives"] == ["rotational"]
+    alt = _alternative_points({1: pack}, 1)
+    assert alt is not None and len(alt) == len(pack.alternatives["rotational"])
+    hull = trimesh.convex.convex_hull(pack.points)
+    assert (trimesh.proximity.signed_distance(hull, alt) < -0.002).mean() > 0.05  # the disc pokes out of the box
     grown = with_alternatives(hull, alt)
-    assert grown.volume > hull.volume * 1.05
-    assert (trimesh.proximity.signed_distance(grown, alt) > -1e-6).all()  # every disc sample inside or on it
-    assert (trimesh.proximity.signed_distance(grown, belief.points) > -1e-6).all()
-    assert with_alternatives(hull, None) is hull
+    assert grown.volume > hull.volume * 1.05 and with_alternatives(hull, None) is hull

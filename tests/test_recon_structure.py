@@ -183,10 +183,15 @@ def test_every_packaged_preset_loads_by_name():
     builtin = load_preset("dreamgrasp_builtin_300")
     assert (builtin.guidance, builtin.instance_guidance, builtin.prior.start) == ("builtin", "builtin", 30)
     assert builtin.refine.iterations == 300 and builtin.strategy.densify_every == 50
-    fast = load_preset("dreamgrasp_builtin_fast")  # the agent's: the same chain, a short schedule from the beliefs
+    fast = load_preset("dreamgrasp_builtin_fast")  # recon-bench's: the same chain, a short schedule from the beliefs
     assert (fast.guidance, fast.instance_guidance, fast.model.init) == ("builtin", "builtin", "belief")
     assert (fast.coarse.iterations, fast.refine.iterations) == (80, 45)
     assert fast.coarse.sifr_weight == builtin.coarse.sifr_weight
+    from agents.registry import preset_of
+
+    agent = load_preset(preset_of("dreamgrasp"))  # the agent's: that schedule, solids of revolution, plain region
+    assert agent.name == "dreamgrasp_agent_fast" and (agent.coarse.iterations, agent.refine.iterations) == (80, 45)
+    assert (agent.prior.symmetry, agent.prior.occlusion_aware, fast.prior.symmetry) == ("rotational", False, "auto")
 
 
 def test_a_yaml_path_inherits_a_packaged_preset_and_a_relative_file(tmp_path):

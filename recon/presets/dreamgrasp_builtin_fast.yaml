@@ -1,6 +1,7 @@
-# dreamgrasp_fast with the built-in shelf prior: runs on a CPU with no downloads (the dreamgrasp agent's and
-# `make demo`'s preset). It starts from the prior's believed solids instead of filling the visual hull (whose
-# ghosts and solid insides took most of the Gaussians and iterations), so the coarse stage only has to fit
+# dreamgrasp_fast with the built-in shelf prior: runs on a CPU with no downloads (recon-bench's fast row; the
+# dreamgrasp agent and `make demo` use it through dreamgrasp_agent_fast). It starts from the prior's believed
+# solids instead of filling the visual hull (whose ghosts and solid insides took most of the Gaussians and
+# iterations), so the coarse stage only has to fit
 # colours, opacities and the front surface, and the refinement is short: 80 + 45 iterations, 6000 Gaussians.
 # On the 4-object scene of benchmarks/recon_time.py on 2 cores: 16 s against 85-118 s for the former 300 + 300
 # schedule from the hull (kept as dreamgrasp_builtin_300). recon-bench, 2-5 objects x seeds 0-9 (mesh):
