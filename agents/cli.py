@@ -228,6 +228,7 @@ def cmd_capture(args) -> int:
 
 def cmd_recon_bench(args) -> int:
     from agents.evaluation.recon_bench import PSEUDO_PRESETS, BenchSettings, run_bench
+    from agents.evaluation.results import RunFolderBusy
     from recon.config import dump_config
 
     overrides = _overrides(args)
@@ -243,7 +244,7 @@ def cmd_recon_bench(args) -> int:
         settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode, split=args.split,
                                  seed0=args.seed0)  # fmt: skip
         table = run_bench(preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
-    except ValueError as error:
+    except (ValueError, RunFolderBusy) as error:
         raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
     if config is not None:
         dump_config(config, args.out / RUN_CONFIG)

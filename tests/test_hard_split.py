@@ -130,3 +130,32 @@ def test_recon_bench_split_all_scores_easy_and_hard_scenes(tmp_path):
                   progress=False)  # fmt: skip
     with pytest.raises(ValueError, match="unknown split"):
         run_bench("oracle", [2], 1, tmp_path / "x", BenchSettings(split="medium"), progress=False)
+
+
+def test_recon_bench_locks_its_folder_records_the_commit_and_drops_a_torn_line(tmp_path):
+    """A second run into a folder a run is writing stops with one line before it writes anything; a killed
+    run's half-written last row is cut and its scene runs again; config.json records versions and commit."""
+    import json
+    import subprocess
+
+    from agents.evaluation.recon_bench import BenchSettings, read_rows, run_bench
+    from agents.evaluation.results import RunFolderBusy, RunLock
+
+    s = BenchSettings(image_size=32, azimuths=4, elevations_deg=(20.0,), input_size=64, seed0=3)
+    run_bench("oracle_bbox_cylinders", [2], 2, tmp_path, s, pictures_per_count=0, progress=False)
+    csv_path = tmp_path / "scenes.csv"
+    before = csv_path.read_text()
+    assert len(read_rows(csv_path)) == 2
+    with RunLock(tmp_path), pytest.raises(RunFolderBusy, match="in use by another run"):
+        run_bench("oracle_bbox_cylinders", [2], 2, tmp_path, s, overwrite=True, progress=False)
+    assert csv_path.read_text() == before  # --overwrite of a busy folder deleted nothing
+    lines = before.splitlines(keepends=True)
+    csv_path.write_text("".join(lines[:-1]) + lines[-1][: len(lines[-1]) // 2])  # killed mid-row
+    run_bench("oracle_bbox_cylinders", [2], 2, tmp_path, s, pictures_per_count=0, progress=False)
+    rows = read_rows(csv_path)
+    assert sorted(r["seed"] for r in rows) == ["3", "4"] and all(r["f_0.01"] for r in rows)
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["versions"]["torch"] and config["versions"]["commit"]
+    head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0 and config["versions"]["commit"] != "unknown":  # run from a git checkout
+        assert config["versions"]["commit"].split("-")[0] == head.stdout.strip()

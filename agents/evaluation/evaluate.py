@@ -125,10 +125,30 @@ class RunFolderError(ValueError):
     """The run folder holds another run's results."""
 
 
+def source_commit() -> str:
+    """The git commit of the checkout this code runs from ("-dirty" with uncommitted changes to tracked files),
+    or "unknown" for an installed wheel or without git: which code made a run's numbers."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    if not (root / "pyproject.toml").is_file() or not (root / ".git").exists():
+        return "unknown"
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                             text=True, timeout=10)  # fmt: skip
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if rev.returncode != 0 or not rev.stdout.strip():
+        return "unknown"
+    return rev.stdout.strip() + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
+
+
 def versions() -> dict[str, str]:
     import importlib.metadata as md
 
-    out = {"python": platform.python_version()}
+    out = {"python": platform.python_version(), "commit": source_commit()}
     for pkg in ("dreamgrasp", "gymnasium", "pybullet", "numpy", "scipy", "trimesh", "coacd", "python-fcl", "ruckig",
                 "torch"):  # fmt: skip
         try:

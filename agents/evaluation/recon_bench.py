@@ -431,6 +431,19 @@ def write_rows(path: Path, rows: list[dict]) -> None:
             w.writerow({k: r.get(k, "") for k in ROW_FIELDS})
 
 
+def drop_torn_line(path: Path) -> None:
+    """Cut a last line a killed run left half-written (rows are appended whole, so only it can be torn); its
+    scene runs again."""
+    if not path.exists():
+        return
+    text = path.read_text()
+    if text and not text.endswith("\n"):
+        from agents.evaluation.evaluate import atomic_write_text
+
+        print(f"{path}: dropped a torn last line; that scene runs again", flush=True)
+        atomic_write_text(path, text[: text.rfind("\n") + 1])
+
+
 def read_rows(path: Path) -> list[dict]:
     if not path.exists():
         return []
@@ -440,9 +453,9 @@ def read_rows(path: Path) -> list[dict]:
 
 def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, settings: BenchSettings,
               pictures_per_count: int = 1, overwrite: bool = False, progress: bool = True) -> str:  # fmt: skip
-    """Run (or resume) the benchmark into `out`: scenes.csv, summary.md/json, pictures/."""
-    from tqdm import tqdm
-
+    """Run (or resume) the benchmark into `out`: scenes.csv, summary.md/json, pictures/. The folder is locked
+    while the run writes it; config.json records the settings, the versions and the source commit."""
+    from agents.evaluation.results import RunLock
     from recon.config import available_presets
 
     if scenes < 1:
@@ -461,19 +474,33 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     config = {"preset": preset, "settings": settings.__dict__, "kind": "recon-bench"}
     cfg_path = out / "config.json"
     if cfg_path.exists() and not overwrite:
-        old = json.loads(cfg_path.read_text())
+        try:
+            old = json.loads(cfg_path.read_text())
+        except json.JSONDecodeError:
+            raise ValueError(f"{cfg_path} is not JSON; use another folder or --overwrite") from None
         old_settings = {"obs_mode": "rgb+masks", "seed0": 0, **old.get("settings", {})}  # older folders
         old_settings["split"] = "easy" if old_settings.get("split") == "test" else old_settings.get("split")
         if old.get("kind") != "recon-bench" or old_settings != json.loads(json.dumps(settings.__dict__)):
             raise ValueError(f"{out} holds results of another run ({cfg_path}); use another folder or --overwrite")
-    if overwrite and (out / "scenes.csv").exists():
-        (out / "scenes.csv").unlink()
-    if (out / "scenes.csv").exists():
-        with (out / "scenes.csv").open() as f:
-            if f.readline().strip().split(",") != ROW_FIELDS:
-                raise ValueError(f"{out / 'scenes.csv'} has other columns (an older recon-bench); use another "
-                                 "folder or --overwrite")  # fmt: skip
-    cfg_path.write_text(json.dumps(config, indent=1))
+    with RunLock(out):  # a second run into this folder stops here, before it writes or deletes anything
+        if overwrite and (out / "scenes.csv").exists():
+            (out / "scenes.csv").unlink()
+        if (out / "scenes.csv").exists():
+            with (out / "scenes.csv").open() as f:
+                if f.readline().strip().split(",") != ROW_FIELDS:
+                    raise ValueError(f"{out / 'scenes.csv'} has other columns (an older recon-bench); use another "
+                                     "folder or --overwrite")  # fmt: skip
+        return _run_locked(preset, object_counts, scenes, out, settings, config, pictures_per_count, progress)
+
+
+def _run_locked(preset: str, object_counts: list[int], scenes: int, out: Path, settings: BenchSettings,
+                config: dict, pictures_per_count: int, progress: bool) -> str:  # fmt: skip
+    from tqdm import tqdm
+
+    from agents.evaluation.evaluate import atomic_write_text, versions
+
+    atomic_write_text(out / "config.json", json.dumps({**config, "versions": versions()}, indent=1))
+    drop_torn_line(out / "scenes.csv")
     rows = read_rows(out / "scenes.csv")
     done = {(r["preset"], _split(r), int(r["objects"]), int(r["seed"])) for r in rows}
     # Seed-major order: an interrupted run still covers every object count (and split) evenly, and resumes.
@@ -491,8 +518,8 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
     if settings.obs_mode == "rgb":
         table += ("\n\n*Input: the two RGB images alone (obs_mode rgb): instance masks, cross-view ids and labels "
                   "from the shelf segmenter, not the simulator.*")  # fmt: skip
-    (out / "summary.md").write_text(table + "\n")
-    (out / "summary.json").write_text(json.dumps(data, indent=1))
+    atomic_write_text(out / "summary.md", table + "\n")
+    atomic_write_text(out / "summary.json", json.dumps(data, indent=1))
     return table
 
 
