@@ -259,13 +259,10 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
             sections = candidates[kind]
         else:
             sections = sections_of(kind)
-        def surface(sections: list[tuple[int, np.ndarray]]) -> np.ndarray:  # side rings and the top cap
-            return _surface_samples(sections, xs, ys, zs, stride, cfg)
-
-        pts = surface(sections)
+        pts = _surface_samples(sections, xs, ys, zs, stride, cfg)
         alternatives = None
         if coverage is not None and len(coverage) > 1:  # what the two views could not rule out, for the planners
-            alternatives = {k: surface(candidates[k]) for k in candidates
+            alternatives = {k: _surface_samples(candidates[k], xs, ys, zs, stride, cfg) for k in candidates
                             if k != kind and coverage[k] >= coverage[kind] - AUTO_PLAUSIBLE} or None  # fmt: skip
         spacing = max(cfg.sample_spacing, cell)
         radii = None
