@@ -21,6 +21,10 @@ class ReconPerception:
     What the views did not see is reported (`agents.perception.visibility`): each instance's `seen_faces`
     (grasps on seen surface are preferred) and a hull grown by `unseen_margin` where no view saw it, and
     over the other shapes the prior found the views allow.
+
+    recon works on canonical ids (`recon_input`), so the same scene named differently is the same reconstruction
+    and the same plan; the returned scene is keyed by the observation's ids again (the env's with masks), in
+    the canonical order. `last` and `last_input` keep the canonical ids (`last_input.source_ids` maps them).
     """
 
     def __init__(self, preset: str = "cgc", overrides: dict | None = None, progress: bool = False,
@@ -67,7 +71,7 @@ class ReconPerception:
         for i, gone in scene.lost_instances.items():  # a mesh the planners cannot use: keep out of its hull
             if gone.region is None:
                 scene.lost_instances[i] = self._lost(given, i, gone.reason)
-        return scene
+        return scene.renamed(given.source_ids)
 
     @staticmethod
     def _lost(given, instance_id: int, reason: str) -> LostInstance:

@@ -67,6 +67,12 @@ class SceneEstimate:
                 instances[i] = good
         return replace(self, instances=instances, lost_instances=lost)
 
+    def renamed(self, names: dict[int, int]) -> SceneEstimate:
+        """The scene with instance i called names.get(i, i), in the same order (the planners' draws follow it)."""
+        instances = {names.get(i, i): replace(v, instance_id=names.get(i, i)) for i, v in self.instances.items()}
+        lost = {names.get(i, i): replace(v, instance_id=names.get(i, i)) for i, v in self.lost_instances.items()}
+        return replace(self, instances=instances, lost_instances=lost)
+
     def without(self, instance_id: int) -> SceneEstimate:
         return replace(self, instances={i: v for i, v in self.instances.items() if i != instance_id})
 

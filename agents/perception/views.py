@@ -3,11 +3,15 @@
 Used by `ReconPerception` and the recognition benchmark alike, so both hand recon the same
 views, labels and workspace: the shelf's inner space is the workspace, and only instances that
 some view shows get a label (a labelled object hidden in both views is skipped, not an error).
+
+Instances are named canonically (`canonical_names`): by where their masks lie, not by the ids the observation
+gave them, so the reconstruction's random draws and the planners' grasp order follow the scene, never its
+naming. The simulator's masks and the RGB segmenter's then give recon the same input wherever they agree.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,7 +23,42 @@ class ReconInput:
     views: dict[str, np.ndarray]  # rgb [V,H,W,3] uint8, masks [V,H,W], K [V,3,3], cam2world [V,4,4]
     labels: dict[int, str]  # instance id -> text label, for every id some view shows
     workspace: tuple[np.ndarray, np.ndarray]  # (lower[3], upper[3]) world box
-    hidden: list[int]  # labelled ids that no view shows
+    hidden: list[int]  # labelled ids that no view shows (the observation's ids)
+    source_ids: dict[int, int] = field(default_factory=dict)  # canonical id -> the observation's id for it
+
+    def source_id(self, instance_id: int) -> int:
+        """The observation's id (the env's with masks, the association's from RGB) of a canonical id."""
+        return self.source_ids.get(instance_id, instance_id)
+
+
+def canonical_names(masks: np.ndarray, reference: int = 0) -> dict[int, int]:
+    """Observation id -> canonical id 1..N, from the masks' geometry alone.
+
+    Instances the reference view shows come first, left to right by their mask's centroid there (then top to
+    bottom); then those only another view shows, likewise in the first view that shows them. Any permutation of
+    the input ids gives the same canonical masks. masks [V,H,W] int, ids shared across views, 0 = background.
+    """
+    masks = np.asarray(masks)
+    order = [reference] + [v for v in range(len(masks)) if v != reference]
+    keys: dict[int, tuple[int, float, float]] = {}
+    for rank, v in enumerate(order):
+        flat = masks[v].astype(np.int64).ravel()
+        count = np.bincount(flat)
+        rows, cols = np.divmod(np.arange(flat.size), masks[v].shape[1])
+        sum_u, sum_v = np.bincount(flat, weights=cols), np.bincount(flat, weights=rows)
+        for i in np.flatnonzero(count):
+            if i > 0 and int(i) not in keys:
+                keys[int(i)] = (rank, sum_u[i] / count[i], sum_v[i] / count[i])
+    return {i: k + 1 for k, i in enumerate(sorted(keys, key=keys.get))}
+
+
+def renamed_masks(masks: np.ndarray, names: dict[int, int]) -> np.ndarray:
+    """masks with every id i replaced by names[i] (0 stays background)."""
+    masks = np.asarray(masks)
+    lut = np.zeros(int(masks.max(initial=0)) + 1, dtype=masks.dtype)
+    for i, j in names.items():
+        lut[i] = j
+    return lut[masks]
 
 
 def recon_input(obs: dict, info: dict, segmenter=None) -> ReconInput:
@@ -28,7 +67,8 @@ def recon_input(obs: dict, info: dict, segmenter=None) -> ReconInput:
     With `obs_mode="rgb+masks"` the simulator's masks and `info["labels"]` are used (the paper's simulation
     setting). With `obs_mode="rgb"` (no masks in the observation) `segmenter` (default `ShelfSegmenter`)
     segments the two images, `recon.association` gives the views' instances shared ids, and the labels are
-    perception's own guesses: nothing of the simulator's ids or labels is read.
+    perception's own guesses: nothing of the simulator's ids or labels is read. Either way the instances are
+    renamed canonically (`canonical_names`); `source_ids` maps the new ids back to the observation's.
     """
     lower, upper = np.asarray(info["shelf"]["interior_bounds"], dtype=float)
     if "masks" not in obs:
@@ -37,14 +77,18 @@ def recon_input(obs: dict, info: dict, segmenter=None) -> ReconInput:
         seen = perceive_views(obs, info, segmenter)
         if not seen.labels:
             raise ValueError(f"segmenter {seen.segmenter!r} found no object in either view")
-        views = {"rgb": obs["rgb"], "masks": seen.masks, "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
-        return ReconInput(views, seen.labels, (lower, upper), [])
-    views = {"rgb": obs["rgb"], "masks": obs["masks"], "K": obs["intrinsic_cv"], "cam2world": obs["cam2world"]}
-    present = sorted(set(np.unique(obs["masks"]).tolist()) - {0})
-    known = {int(i): str(v) for i, v in info.get("labels", {}).items()}
-    labels = {i: known.get(i, "object") for i in present}
-    hidden = sorted(i for i in known if i not in labels)
-    return ReconInput(views, labels, (lower, upper), hidden)
+        masks, labels, hidden = seen.masks, seen.labels, []
+    else:
+        masks = np.asarray(obs["masks"])
+        present = sorted(set(np.unique(masks).tolist()) - {0})
+        known = {int(i): str(v) for i, v in info.get("labels", {}).items()}
+        labels = {i: known.get(i, "object") for i in present}
+        hidden = sorted(i for i in known if i not in labels)
+    names = canonical_names(masks)
+    views = {"rgb": obs["rgb"], "masks": renamed_masks(masks, names), "K": obs["intrinsic_cv"],
+             "cam2world": obs["cam2world"]}  # fmt: skip
+    labels = {names[i]: labels[i] for i in sorted(labels, key=names.get)}
+    return ReconInput(views, labels, (lower, upper), hidden, {j: i for i, j in names.items()})
 
 
 def carved_points(given: ReconInput, instance_id: int, step: float = 0.01) -> np.ndarray:

@@ -46,10 +46,11 @@ class PlannerConfig:
 def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspConfig) -> dict[int, list[Grasp]]:
     """The best `cfg.keep` antipodal grasps per instance whose open fingers reach the grasp without
     cutting the object, found by walking the best `cfg.pool` in score order (on a wide bottle the
-    best-scored body grasps leave the fingers no room; its neck grasps score lower)."""
+    best-scored body grasps leave the fingers no room; its neck grasps score lower). Instances are sampled in
+    the scene's order (perception's canonical order), not by id, so renaming them changes no draw."""
     out = {}
     pool = replace(cfg, keep=cfg.pool)
-    for i, inst in sorted(scene.instances.items()):
+    for i, inst in scene.instances.items():
         clear = FingerClearance(inst.collision_mesh if inst.collision_mesh is not None else inst.mesh)
         kept: list[Grasp] = []
         for g in sample_antipodal(inst.mesh, i, rng, pool, inst.seen_faces):
