@@ -66,12 +66,21 @@ RUN_CONFIG = "recon_config.yaml"  # the resolved recon config that eval / recon-
 def _pin_config(args, config, out: Path) -> str:
     """A run with --set: the resolved config as preset `<preset>+set` in out/presets/ (on $DREAMGRASP_PRESET_PATH
     for this process and the workers it starts), so the episodes' agents and the scenes load it by name. A folder
-    that holds a run with another resolved config is refused unless --overwrite. Returns the preset name."""
+    that holds a run with another resolved config is refused unless --overwrite, and a folder another run is
+    writing is refused before the preset file is touched (its workers load that file). Returns the preset name."""
     import os
 
     import yaml
 
+    from agents.evaluation.results import RunFolderBusy, RunLock
     from recon.config import PRESET_PATH_ENV, dump_config
+
+    if out.is_dir():
+        try:
+            with RunLock(out):  # only a probe: the run takes the lock itself once it starts
+                pass
+        except RunFolderBusy as error:
+            raise SystemExit(f"dreamgrasp {args.command}: {error}") from None
 
     name = f"{Path(config.name).stem}+set"
     config.name = name

@@ -78,3 +78,17 @@ def test_set_values_are_yaml_scalars_merged_over_the_preset() -> None:
         parse_overrides(["coarse.dbscan_eps=0.1"])
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         parse_overrides(["coarse.iterations"])
+
+
+def test_set_into_a_folder_another_run_is_writing_stops_before_its_preset_is_rewritten(tmp_path: Path) -> None:
+    """The workers of the run in the folder load its pinned preset by name: a second run's --set (even with
+    --overwrite) must not rewrite that file before it finds the folder busy."""
+    from agents.evaluation.results import RunLock
+
+    out = tmp_path / "run"
+    out.mkdir()
+    for argv in (["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", "dreamgrasp", "--episodes", "1"],
+                 ["recon-bench", "--preset", "cgc_fast", "--scenes", "1"]):  # fmt: skip
+        with RunLock(out), pytest.raises(SystemExit, match="in use by another run"):
+            main([*argv, "--set", "seed=7", "--overwrite", "--out", str(out)])
+        assert not (out / "presets").exists(), argv
