@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             for kind in KINDS:
                 prior = dataclasses.replace(cfg.prior, symmetry=kind)
                 beliefs = silhouette_beliefs(views, ws, float(ws.lower[2]), prior)
+                beliefs = {given.source_id(i): b for i, b in beliefs.items()}  # the env's ids, as true_pts
                 per[kind] = {
                     i: (surface_scores(beliefs[i].points, p)["f_0.01"] if i in beliefs else 0.0, beliefs.get(i))
                     for i, p in true_pts.items()

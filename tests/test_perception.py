@@ -91,7 +91,8 @@ def test_recon_input_skips_a_labelled_object_hidden_in_both_views() -> None:
     obs["masks"][0, 2:4, 2:4] = 2
     info = {"labels": {1: "mug", 2: "bottle"}, "shelf": {"interior_bounds": [[0, 0, 0], [1, 1, 1]]}}
     given = recon_input(obs, info)
-    assert given.labels == {2: "bottle"} and given.hidden == [1]
+    assert given.labels == {1: "bottle"} and given.source_ids == {1: 2}  # canonical id 1 is the env's object 2
+    assert given.hidden == [1]  # the env's object 1: the observation's id (no view shows it, so no canonical one)
 
 
 class _Fixed:

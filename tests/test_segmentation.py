@@ -18,6 +18,7 @@ from agents.perception.segmentation import (
     match_instances,
     perceive_views,
 )
+from agents.perception.views import canonical_names, renamed_masks
 
 SIZE = 128
 
@@ -68,7 +69,7 @@ def test_perception_reads_neither_the_simulators_masks_nor_its_labels(touching):
     assert matched == first
     given = recon_input(rgb_only, {"shelf": info["shelf"], "labels": {1: "planted", 2: "planted"}})
     assert "planted" not in given.labels.values() and given.hidden == []
-    assert np.array_equal(given.views["masks"], seen.masks)
+    assert np.array_equal(given.views["masks"], renamed_masks(seen.masks, canonical_names(seen.masks)))
 
 
 def test_empty_shelf_is_background_and_bad_input_is_one_line(touching):

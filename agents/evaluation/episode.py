@@ -191,7 +191,8 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
         if recon_result is not None:
             log["recon"] = {"timings_s": recon_result.timings, "backend": recon_result.backend,
                             "guidance": recon_result.guidance, "gaussians": len(recon_result.model),
-                            "instances": [i.id for i in recon_result.instances if not i.lost]}  # fmt: skip
+                            "instances": [_observation_id(agent.perception, i.id) for i in recon_result.instances
+                                          if not i.lost]}  # fmt: skip
         if agent is not None:
             agent.close()
         env.close()
@@ -206,3 +207,9 @@ def _json_default(o):
     if isinstance(o, np.generic):
         return o.item()
     return str(o)
+
+
+def _observation_id(perception, instance_id: int) -> int:
+    """A reconstruction's (canonical) instance id as the observation names it, like the decisions' ids."""
+    given = getattr(perception, "last_input", None)
+    return given.source_id(instance_id) if given is not None else instance_id

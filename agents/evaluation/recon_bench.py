@@ -28,7 +28,7 @@ import json
 import math
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -241,7 +241,8 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
             elif preset == "oracle_bbox_cylinders":
                 meshes = bbox_cylinders(meshes)
             elif preset == "visual_hull":
-                meshes = visual_hull_meshes(recon_input(obs, info))
+                given = recon_input(obs, info)
+                meshes = {given.source_id(i): m for i, m in visual_hull_meshes(given).items()}
             recon_s = time.perf_counter() - t
             sources = {"mesh": mesh_predictions(meshes, cams)}
             meshes_of["mesh"] = meshes
@@ -253,6 +254,9 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
             t = time.perf_counter()
             result = reconstruct(given.views, given.labels, given.workspace, preset, progress=False)
             recon_s = time.perf_counter() - t
+            # Named as the observation names them (the env's ids with masks): pictures colour each object as the
+            # ground truth does. Scoring matches instances by overlap, so it does not depend on names.
+            result.instances = [replace(i, id=given.source_id(i.id)) for i in result.instances]
             kept = {i.id: i.mesh for i in result.instances if not i.lost}
             sources = {"gaussians": gaussian_predictions(result, cams), "mesh": mesh_predictions(kept, cams)}
             meshes_of["mesh"] = kept

@@ -23,7 +23,7 @@ class ReconInput:
     views: dict[str, np.ndarray]  # rgb [V,H,W,3] uint8, masks [V,H,W], K [V,3,3], cam2world [V,4,4]
     labels: dict[int, str]  # instance id -> text label, for every id some view shows
     workspace: tuple[np.ndarray, np.ndarray]  # (lower[3], upper[3]) world box
-    hidden: list[int]  # labelled ids that no view shows (the observation's ids)
+    hidden: list[int]  # labelled ids no view shows: the observation's ids (they get no canonical id)
     source_ids: dict[int, int] = field(default_factory=dict)  # canonical id -> the observation's id for it
 
     def source_id(self, instance_id: int) -> int:
