@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import TINY_RECON
 
 from recon.association import associate, associate_views
 from recon.config import load_preset
@@ -70,9 +71,7 @@ def test_builtin_prior_and_pipeline_are_the_same_when_one_views_ids_are_permuted
     for i in beliefs[0]:
         assert np.array_equal(beliefs[0][i].points, beliefs[1][i].points)
     # The pipeline (a few iterations of the built-in-prior preset): the same instances and geometry.
-    overrides = {"coarse": {"iterations": 4}, "refine": {"iterations": 0}, "resolution": 64,
-                 "model": {"num_gaussians": 1500}, "export": {"views": 6, "resolution": 32}}  # fmt: skip
-    runs = [reconstruct(s, LABELS, SHELF_WORKSPACE, load_preset("dreamgrasp_builtin_fast", overrides), progress=False)
+    runs = [reconstruct(s, LABELS, SHELF_WORKSPACE, load_preset("dreamgrasp_builtin_fast", TINY_RECON), progress=False)
             for s in (scene, other)]  # fmt: skip
     a, b = runs
     assert [(i.id, i.label) for i in a.instances] == [(i.id, i.label) for i in b.instances] == list(LABELS.items())

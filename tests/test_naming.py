@@ -9,6 +9,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import TINY_RECON
 
 import dreamgrasp_env  # noqa: F401
 from agents.motion import AgentMotion
@@ -18,8 +19,6 @@ from agents.planners.common import PlannerConfig
 from agents.planners.declutter import plan_declutter
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
-TINY = {"coarse": {"iterations": 6}, "refine": {"iterations": 0}, "resolution": 64, "model": {"num_gaussians": 1500},
-        "export": {"views": 6, "resolution": 32}}  # fmt: skip
 PERMUTATIONS = ({1: 3, 2: 1, 3: 2}, {1: 7, 2: 5, 3: 6})
 
 
@@ -60,16 +59,16 @@ def test_permuting_both_views_ids_changes_neither_reconstruction_nor_plan(shelf_
     runs = []
     try:
         for perm in ({1: 1, 2: 2, 3: 3}, *PERMUTATIONS):
-            perception = ReconPerception("dreamgrasp_agent_fast", TINY)
+            perception = ReconPerception("dreamgrasp_agent_fast", TINY_RECON)
             scene = perception.perceive(*renamed(obs, info, perm))
             sequence, _, why = plan_declutter(scene, geometry, motion, np.random.default_rng(0),
                                               PlannerConfig())  # fmt: skip
-            runs.append((perm, scene, sequence, why, perception.last))
+            runs.append((perm, scene, sequence, why))
     finally:
         motion.close()
-    (_, scene0, seq0, why0, _), others = runs[0], runs[1:]
+    (_, scene0, seq0, why0), others = runs[0], runs[1:]
     assert seq0, f"the control plans nothing: {why0}"
-    for perm, scene, sequence, why, _ in others:
+    for perm, scene, sequence, why in others:
         assert list(scene.instances) == [perm[i] for i in scene0.instances], "keyed by the observation's ids"
         for i, inst in scene0.instances.items():
             assert np.array_equal(scene.instances[perm[i]].mesh.vertices, inst.mesh.vertices), (perm, i)
@@ -87,7 +86,7 @@ def test_without_canonical_names_the_reconstruction_would_follow_the_naming(shel
     perm = PERMUTATIONS[0]
     views = dict(base.views, masks=renamed_masks(base.views["masks"], perm))
     labels = {perm[i]: v for i, v in base.labels.items()}
-    cfg = load_preset("dreamgrasp_agent_fast", TINY)
+    cfg = load_preset("dreamgrasp_agent_fast", TINY_RECON)
     first = reconstruct(base.views, base.labels, base.workspace, cfg, progress=False)
     second = reconstruct(views, labels, base.workspace, cfg, progress=False)
     assert not np.allclose(first.model.means.detach().numpy(), second.model.means.detach().numpy())

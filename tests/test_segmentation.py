@@ -8,6 +8,7 @@ import colorsys
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import TINY_RECON
 
 import dreamgrasp_env  # noqa: F401
 from agents.perception import ReconPerception, recon_input
@@ -88,9 +89,7 @@ def test_empty_shelf_is_background_and_bad_input_is_one_line(touching):
 
 def test_recon_perception_runs_on_rgb_alone(touching):
     obs, info = touching
-    overrides = {"coarse": {"iterations": 4}, "resolution": 64, "model": {"num_gaussians": 1500},
-                 "export": {"views": 6, "resolution": 32}}  # fmt: skip
-    perception = ReconPerception("cgc_fast", overrides)
+    perception = ReconPerception("cgc_fast", TINY_RECON)
     scene = perception.perceive({k: v for k, v in obs.items() if k != "masks"}, {"shelf": info["shelf"]})
     assert len(scene.instances) + len(scene.lost_instances) == 2
     assert perception.last_input.labels.keys() == {1, 2}
