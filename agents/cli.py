@@ -178,6 +178,7 @@ def cmd_eval(args) -> int:
 
 
 def cmd_reconstruct(args) -> int:
+    from agents import interrupt
     from recon import ReconDiverged, ReconInputError, reconstruct
     from recon.config import dump_config
     from recon.io import read_views_folder
@@ -200,8 +201,13 @@ def cmd_reconstruct(args) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "error.json").write_text(json.dumps({"error": str(error), "config": config.to_dict()}, indent=1))
         raise SystemExit(f"dreamgrasp reconstruct: {error}; nothing in {args.out} was replaced") from None
-    result.save(args.out, overwrite=args.overwrite)
-    dump_config(config, args.out / "config.yaml")
+    try:
+        with interrupt.deferred():  # the result is written whole: a stop asked for meanwhile comes after it
+            result.save(args.out, overwrite=args.overwrite)
+            dump_config(config, args.out / "config.yaml")
+    except interrupt.Interrupted as stop:
+        stop.progress = f"the reconstruction was written whole to {args.out} before stopping (no report)"
+        raise
     for inst in result.instances:
         state = "LOST" if inst.lost else f"{len(inst.mesh.vertices)} mesh vertices"
         print(f"instance {inst.id} ({inst.label}): {len(inst.gaussians)} Gaussians, {state}")
@@ -500,13 +506,36 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+# What an interrupted command says beside the signal, when the command itself did not say how far it got
+# (eval and recon-bench count their rows): {out} is its --out.
+STOP_NOTES = {
+    "reconstruct": "nothing in {out} was replaced; run the same command to start again",
+    "rollout": "the episode stopped; its pictures so far are in {out}",
+    "demo": "the episode stopped; its pictures so far are in {out}",
+    "capture": "the views in {out} may be incomplete; run the same command again",
+}
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Parse, run the subcommand, return its exit code. SIGINT and SIGTERM stop every command the same way
+    (agents.interrupt): workers ended, files whole, lock released, one line on stderr, exit 130 or 143."""
     import logging
 
-    args = build_parser().parse_args(argv)
-    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
-    return args.func(args)
+    from agents.interrupt import Interrupted, handling
+
+    with handling():
+        args = None
+        try:
+            args = build_parser().parse_args(argv)
+            level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+            logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+            return args.func(args)
+        except Interrupted as stop:
+            if stop.progress is None and args is not None and args.command in STOP_NOTES:
+                stop.progress = STOP_NOTES[args.command].format(out=args.out)
+            sys.stdout.flush()
+            print(stop.report(), file=sys.stderr, flush=True)
+            return stop.exit_code
 
 
 if __name__ == "__main__":

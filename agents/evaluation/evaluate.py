@@ -16,6 +16,7 @@ from agents.evaluation.backends import run_specs
 from agents.evaluation.episode import EpisodeSpec
 from agents.evaluation.results import RowWriter, RunLock, read_rows, repair
 from agents.evaluation.stats import summarize
+from agents.interrupt import Interrupted
 from dreamgrasp_env.objects.library import OBJECT_SPLITS
 
 IDENTITY_KEYS = ("env", "agent", "object_split", "image_size", "protocol", "obs_mode")  # a run folder holds one
@@ -162,7 +163,8 @@ def run_eval(s: EvalSettings) -> list[dict]:
     """Run (or resume) the episodes of `s` into `s.out`; returns the per-(env, object count) summary.
 
     The folder is locked while the run writes it; rows are appended whole as episodes finish, and a
-    rerun of the same command resumes, skipping the (objects, seed) pairs already done. A protocol run
+    rerun of the same command resumes, skipping the (objects, seed) pairs already done; a stop (SIGINT,
+    SIGTERM) raises `agents.interrupt.Interrupted` saying how many episodes are done. A protocol run
     first resets its first scene and raises `ProtocolError` (nothing written) when the env no longer
     gives the published instances.
     """
@@ -204,14 +206,20 @@ def run_eval(s: EvalSettings) -> list[dict]:
         if done:
             print(f"resuming: {len(done)} episodes already in {csv_path}, {len(specs)} to run")
         t = time.perf_counter()
-        with RowWriter(csv_path) as writer, tqdm(total=len(specs), desc=f"{s.env} {s.agent}",
-                                                 disable=not s.progress) as bar:  # fmt: skip
+        try:
+            with RowWriter(csv_path) as writer, tqdm(total=len(specs), desc=f"{s.env} {s.agent}",
+                                                     disable=not s.progress) as bar:  # fmt: skip
 
-            def on_row(row: dict) -> None:
-                writer.write(row)
-                bar.update(1)
+                def on_row(row: dict) -> None:
+                    writer.write(row)
+                    bar.update(1)
 
-            run_specs(specs, s.backend, s.workers, image_size, on_row, s.time_limit_s)
+                run_specs(specs, s.backend, s.workers, image_size, on_row, s.time_limit_s)
+        except Interrupted as stop:  # the rows written so far stay; the same command runs the rest
+            wanted = {(n, seed) for n in s.objects for seed in seeds}
+            got = {(int(r["objects"]), int(r["seed"])) for r in read_rows(csv_path)} & wanted
+            stop.progress = f"{len(got)} of {len(wanted)} episodes done; run the same command to resume"
+            raise
         rows = [r for r in read_rows(csv_path) if int(r["objects"]) in s.objects]
         if s.seeds is not None:  # a protocol's scenes only (an earlier --limit run into this folder included)
             rows = [r for r in rows if int(r["seed"]) in set(seeds)]

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents import interrupt
 from recon.metrics import (
     CHAMFER_CAP_M,
     SURFACE_THRESHOLDS,
@@ -511,11 +512,18 @@ def _run_locked(preset: str, object_counts: list[int], scenes: int, out: Path, s
     seeds = range(settings.seed0, settings.seed0 + scenes)
     todo = [(sp, n, s) for s in seeds for sp in settings.scene_splits for n in object_counts
             if (preset, sp, n, s) not in done]  # fmt: skip
-    for sp, n, s in tqdm(todo, desc=f"recon-bench {preset}", disable=not progress):
-        pics = out / "pictures" if s < settings.seed0 + pictures_per_count else None
-        new = run_scene(preset, n, s, settings, pics, sp)
-        write_rows(out / "scenes.csv", new)
-        rows += new
+    try:
+        for sp, n, s in tqdm(todo, desc=f"recon-bench {preset}", disable=not progress):
+            pics = out / "pictures" if s < settings.seed0 + pictures_per_count else None
+            new = run_scene(preset, n, s, settings, pics, sp)
+            with interrupt.deferred():  # a scene's rows (one per source) are written together or not at all
+                write_rows(out / "scenes.csv", new)
+            rows += new
+    except interrupt.Interrupted as stop:  # the scenes written so far stay; the same command runs the rest
+        wanted = {(preset, sp, n, s) for s in seeds for sp in settings.scene_splits for n in object_counts}
+        got = {(r["preset"], _split(r), int(r["objects"]), int(r["seed"])) for r in read_rows(out / "scenes.csv")}
+        stop.progress = f"{len(got & wanted)} of {len(wanted)} scenes done; run the same command to resume"
+        raise
     table, data = summarize(read_rows(out / "scenes.csv"))
     table += pictures_section(out)
     data["obs_mode"] = settings.obs_mode
