@@ -14,6 +14,7 @@ import fcl
 import numpy as np
 import trimesh
 
+from agents import interrupt
 from agents.gripper import MAX_OPENING, MESH_DIR, gripper_pieces
 from dreamgrasp_env.sim.motion import LIFT, approach_distance
 from dreamgrasp_env.sim.shelf import ShelfGeometry
@@ -139,7 +140,8 @@ class CollisionWorld:
                 o.setTransform(tf)
             m.manager.update()
             cdata = fcl.CollisionData(request=fcl.CollisionRequest(num_max_contacts=256, enable_contact=True))
-            self.world.manager.collide(m.manager, cdata, fcl.defaultCollisionCallback)
+            with interrupt.deferred():  # a stop raised inside fcl's callback would be swallowed
+                self.world.manager.collide(m.manager, cdata, fcl.defaultCollisionCallback)
             self.checks += 1
             for c in cdata.result.contacts:
                 for g in (c.o1, c.o2):
@@ -164,7 +166,8 @@ class CollisionWorld:
                 )
             self._arm.manager.update()
             cdata = fcl.CollisionData(request=fcl.CollisionRequest(num_max_contacts=64, enable_contact=True))
-            self.world.manager.collide(self._arm.manager, cdata, fcl.defaultCollisionCallback)
+            with interrupt.deferred():  # a stop raised inside fcl's callback would be swallowed
+                self.world.manager.collide(self._arm.manager, cdata, fcl.defaultCollisionCallback)
             self.checks += 1
             for c in cdata.result.contacts:
                 for g in (c.o1, c.o2):

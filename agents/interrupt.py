@@ -9,13 +9,16 @@ at worst, a torn last line that a resume drops.
 
 Inside `deferred()` a signal is only recorded, and raised when the block ends (or at a `check()`), so a
 row is never half-written and a process pool is never left between two of its own statements; the process
-and Ray backends run their whole loop deferred and `check()` between waits. Worker processes ignore SIGINT
-(`ignore_sigint_in_worker`): a terminal's Ctrl-C reaches its whole process group, and only the main process
-decides what stops.
+and Ray backends run their whole loop deferred and `check()` between waits. Once asked, a stop stays asked:
+every later `check()` and deferred block raises it again, and one that C code swallowed (raised inside a
+callback that cannot pass it on) is raised again as soon as the main thread is back in Python. Worker
+processes ignore SIGINT (`ignore_sigint_in_worker`): a terminal's Ctrl-C reaches its whole process group, and
+only the main process decides what stops.
 """
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import os
 import signal
@@ -25,6 +28,7 @@ from collections.abc import Iterator
 from types import FrameType, TracebackType
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+AGAIN_S = 0.05  # a swallowed Interrupted is raised again this much later
 
 
 class Interrupted(KeyboardInterrupt):
@@ -48,9 +52,10 @@ class Interrupted(KeyboardInterrupt):
 
 
 _received: int | None = None  # the first signal's number, once one came
-_raised = False  # Interrupted has been raised for it
+_again = False  # the next call of the handler is our own re-raise (see _unraisable), not a second signal
 _defer = 0  # depth of deferred() blocks
 _installed: dict[int, object] = {}  # the handlers ours replaced, while handling() is active
+_hook: list = []  # the sys.unraisablehook ours replaced
 
 
 def requested() -> int | None:
@@ -60,20 +65,39 @@ def requested() -> int | None:
 
 def check() -> None:
     """Raise Interrupted if a stop was asked for (a cancellation point inside `deferred()`)."""
-    global _raised
     if _received is not None:
-        _raised = True
         raise Interrupted(_received)
 
 
 def _on_signal(signum: int, frame: FrameType | None) -> None:
-    global _received, _raised
-    if _received is not None:  # a second signal while the first one's shutdown runs
+    global _received, _again
+    if _again:  # not a signal: the Interrupted raised for the first one was swallowed, raise it again
+        _again = False
+    elif _received is not None:  # a second signal while the first one's shutdown runs
         _exit_now(signum)
-    _received = signum
+    else:
+        _received = signum
     if _defer == 0:
-        _raised = True
-        raise Interrupted(signum)
+        raise Interrupted(_received)
+
+
+def _unraisable(info) -> None:  # noqa: ANN001 - sys.UnraisableHookArgs
+    """An Interrupted that C code swallowed: the handler ran inside a callback that cannot raise (python-fcl's
+    collision callbacks print "Exception ignored in ..." and go on). Nothing is printed, and it is raised again
+    AGAIN_S later, as if the signal came again then (and again, should that land in a callback too). Any other
+    unraisable exception goes to the previous hook."""
+    if isinstance(info.exc_value, Interrupted) and _received is not None:
+        timer = threading.Timer(AGAIN_S, _raise_again, (_received,))
+        timer.daemon = True
+        timer.start()
+    elif _hook:
+        _hook[0](info)
+
+
+def _raise_again(signum: int) -> None:
+    global _again
+    _again = True
+    _thread.interrupt_main(signum)  # the main thread runs _on_signal at its next bytecode
 
 
 def _exit_now(signum: int) -> None:
@@ -92,6 +116,9 @@ def _install() -> None:
     for s in SIGNALS:
         previous = signal.signal(s, _on_signal)
         _installed.setdefault(s, previous)
+    if not _hook:
+        _hook.append(sys.unraisablehook)
+        sys.unraisablehook = _unraisable
 
 
 def rearm() -> None:
@@ -117,6 +144,7 @@ def handling() -> Iterator[None]:
             for s, previous in _installed.items():
                 signal.signal(s, previous)  # type: ignore[arg-type]
             _installed.clear()
+            sys.unraisablehook = _hook.pop()
 
 
 class deferred:  # noqa: N801 - used like a function: `with deferred():`
@@ -131,7 +159,7 @@ class deferred:  # noqa: N801 - used like a function: `with deferred():`
     def __exit__(self, kind: type[BaseException] | None, error: BaseException | None, tb: TracebackType | None) -> None:
         global _defer
         _defer -= 1
-        if kind is None and _defer == 0 and _received is not None and not _raised:
+        if kind is None and _defer == 0:
             check()
 
 

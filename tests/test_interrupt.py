@@ -254,3 +254,31 @@ def test_a_signal_inside_a_deferred_block_is_raised_when_it_ends() -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=ENV)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split("\n")[:2] == ["block finished", "raised 143 True"]
+
+
+def test_a_stop_that_c_code_swallowed_is_raised_again_without_a_traceback() -> None:
+    """A signal whose Interrupted is raised where Python cannot pass it on (here a finalizer; python-fcl's collision
+    callbacks are another) is not lost: it comes again a moment later, and nothing is printed for the first."""
+    code = (
+        "import gc, os, signal, time\n"
+        "from agents import interrupt\n"
+        "class Swallows:\n"
+        "    def __del__(self):\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "        time.sleep(0.01)\n"
+        "with interrupt.handling():\n"
+        "    try:\n"
+        "        Swallows()\n"
+        "        print('went on', flush=True)\n"
+        "        t = time.monotonic()\n"
+        "        while time.monotonic() - t < 5:\n"
+        "            time.sleep(0.01)\n"
+        "        print('not stopped', flush=True)\n"
+        "    except interrupt.Interrupted as stop:\n"
+        "        print('raised', stop.exit_code, f'{time.monotonic() - t:.1f}', flush=True)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=ENV)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.split("\n")
+    assert lines[0] == "went on" and lines[1].startswith("raised 130 ") and float(lines[1].split()[-1]) < 1.0, r.stdout
+    assert not r.stderr, r.stderr
