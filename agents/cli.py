@@ -205,18 +205,18 @@ def cmd_reconstruct(args) -> int:
         with interrupt.deferred():  # the result is written whole: a stop asked for meanwhile comes after it
             result.save(args.out, overwrite=args.overwrite)
             dump_config(config, args.out / "config.yaml")
+        for inst in result.instances:
+            state = "LOST" if inst.lost else f"{len(inst.mesh.vertices)} mesh vertices"
+            print(f"instance {inst.id} ({inst.label}): {len(inst.gaussians)} Gaussians, {state}")
+        t = result.timings
+        print(f"backend {result.backend} on {result.device}, guidance {result.guidance}; "
+              f"coarse {t['coarse']:.1f} s, total {t['total']:.1f} s")  # fmt: skip
+        print(f"wrote {args.out.resolve()} (gaussians.ply, instances/, scene.obj, summary.json, config.yaml, "
+              "views.png, index.html, scene.glb)")  # fmt: skip
+        _write_report("recon", args.out)
     except interrupt.Interrupted as stop:
-        stop.progress = f"the reconstruction was written whole to {args.out} before stopping (no report)"
+        stop.progress = f"the reconstruction was written whole to {args.out} before it stopped (its report may not be)"
         raise
-    for inst in result.instances:
-        state = "LOST" if inst.lost else f"{len(inst.mesh.vertices)} mesh vertices"
-        print(f"instance {inst.id} ({inst.label}): {len(inst.gaussians)} Gaussians, {state}")
-    t = result.timings
-    print(f"backend {result.backend} on {result.device}, guidance {result.guidance}; "
-          f"coarse {t['coarse']:.1f} s, total {t['total']:.1f} s")  # fmt: skip
-    print(f"wrote {args.out.resolve()} (gaussians.ply, instances/, scene.obj, summary.json, config.yaml, views.png, "
-          "index.html, scene.glb)")  # fmt: skip
-    _write_report("recon", args.out)
     return 0
 
 
