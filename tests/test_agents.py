@@ -112,6 +112,7 @@ def declutter_env():
     env.close()
 
 
+@pytest.mark.numerics
 def test_planned_grasp_removes_a_free_standing_object() -> None:
     env = gym.make(ENV_IDS[0], num_objects=1, object_split="train", image_size=32)
     for seed in range(5):
@@ -133,6 +134,7 @@ def test_planned_grasp_removes_a_free_standing_object() -> None:
     env.close()
 
 
+@pytest.mark.numerics
 def test_oracle_declutter_of_a_seeded_scene_succeeds(tmp_path) -> None:
     row = run_episode(EpisodeSpec(ENV_IDS[0], "oracle", 2, 1), tmp_path, image_size=64)
     assert row["success"] and row["steps"] == 2 and row["collisions"] == 0, row

@@ -14,6 +14,8 @@ from recon.priors.shelf import silhouette_beliefs
 from recon.synthetic import SHELF_WORKSPACE, demo_primitives, front_views
 from recon.views import Workspace, make_views
 
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
+
 LABELS = {1: "ball", 2: "box", 3: "can"}
 
 

@@ -10,6 +10,8 @@ from conftest import find_front_grasp, grasp_pose
 from dreamgrasp_env import ENV_IDS
 from dreamgrasp_env.utils.transforms import vector_to_pose
 
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
+
 
 def test_grasp_from_ground_truth_removes_a_free_standing_object() -> None:
     env = gym.make(ENV_IDS[0], image_size=32, num_objects=1)

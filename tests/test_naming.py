@@ -19,6 +19,8 @@ from agents.planners.common import PlannerConfig
 from agents.planners.declutter import plan_declutter
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
+
 PERMUTATIONS = ({1: 3, 2: 1, 3: 2}, {1: 7, 2: 5, 3: 6})
 
 

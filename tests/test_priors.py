@@ -19,7 +19,8 @@ pytest.importorskip("transformers")
 LABELS = {1: "sphere", 2: "box", 3: "cylinder"}
 
 
-pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
+# numerics: outcome-sensitive, run again under a second CPU variant (.ci/run); one_thread: conftest.py
+pytestmark = [pytest.mark.numerics, pytest.mark.usefixtures("one_thread")]
 
 
 @pytest.fixture(scope="module")
@@ -40,12 +41,25 @@ def views():
     return v
 
 
-def _check_sds(result, latents_fn, image, expected_eps_hat):
-    """dL/dimage == VJP of the encoder with w(t) (eps_hat - eps) / B, and eps_hat as recomputed."""
+# The guidance runs the CFG branches as one batch, the tests one at a time: float32 GEMMs and convolutions
+# blocked for another batch size (or another CPU's kernels) round apart by a few ulps of each branch's largest
+# output; 64 leaves a margin of ten over the worst seen (AVX2, AVX-512 and the default kernels).
+UNET_ULPS = 64
+
+
+def _cfg_atol(branch_max: float, scale: float) -> float:
+    """Absolute tolerance of eps_hat = uncond + scale (cond - uncond) recomputed with another batch layout:
+    each branch's rounding is amplified by up to 1 + 2 scale. A wrong recipe is off by O(branch_max)."""
+    return (1 + 2 * scale) * UNET_ULPS * torch.finfo(torch.float32).eps * branch_max
+
+
+def _check_sds(result, latents_fn, image, expected_eps_hat, atol: float):
+    """dL/dimage == VJP of the encoder with w(t) (eps_hat - eps) / B, and eps_hat as recomputed (to `atol`)."""
     assert torch.isfinite(image.grad).all() and image.grad.abs().sum() > 0
-    torch.testing.assert_close(result.eps_hat, expected_eps_hat, rtol=1e-4, atol=1e-5)
+    assert atol < 0.01 * float(expected_eps_hat.abs().max()), "the tolerance must stay far below the signal"
+    torch.testing.assert_close(result.eps_hat, expected_eps_hat, rtol=0, atol=atol)
     grad = result.weight * (expected_eps_hat - result.noise)
-    torch.testing.assert_close(result.grad, grad, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(result.grad, grad, rtol=0, atol=float(result.weight) * atol)
     x = image.detach().clone().requires_grad_(True)
     (vjp,) = torch.autograd.grad(latents_fn(x), x, grad_outputs=grad / x.shape[0])
     torch.testing.assert_close(image.grad, vjp, rtol=1e-3, atol=1e-4 * float(vjp.abs().max()))
@@ -69,7 +83,7 @@ def test_zero123_sds_gradient_is_the_weighted_noise_residual_through_the_encoder
     z_t = d.alphas_cumprod[result.t].sqrt() * latents.detach() + (1 - d.alphas_cumprod[result.t]).sqrt() * noise
     w = reference_weights(direction, np.stack([r.direction for r in g.references]))
     assert np.isclose(np.linalg.norm(w), 1.0)
-    total = torch.zeros_like(noise)
+    total, branch_max = torch.zeros_like(noise), 0.0
     for w_j, ref in zip(w, g.references, strict=True):
         T = camera_embedding(novel, ref.camera, "zero123")[None]
         token = g.projection(torch.cat([ref.embedding, T], -1))[:, None]
@@ -79,10 +93,11 @@ def test_zero123_sds_gradient_is_the_weighted_noise_residual_through_the_encoder
             uncond = d.unet(torch.cat([z_t, torch.zeros_like(ref.latent)], 1), ts,
                             encoder_hidden_states=torch.zeros_like(token)).sample  # fmt: skip
         total += float(w_j) * (uncond + 3.0 * (cond - uncond))
+        branch_max = max(branch_max, float(w_j) * float(torch.maximum(cond.abs(), uncond.abs()).max()))
     # the summed gradient is sum_j w_j w(t) (eps_hat_j - eps): compare per unit of reference weight
     result.eps_hat, result.grad = total / w.sum(), result.grad / w.sum()
     image.grad /= w.sum()
-    _check_sds(result, d.encode, image, total / w.sum())
+    _check_sds(result, d.encode, image, total / w.sum(), len(w) * _cfg_atol(branch_max, 3.0) / float(w.sum()))
 
 
 def test_stable_zero123_camera_puts_the_reference_polar_fourth():
@@ -122,7 +137,8 @@ def test_text_sds_gradient_and_offline_tokenizer(weights):
         ts = torch.tensor([result.t] * 2)
         cond = d.unet(z_t, ts, encoder_hidden_states=hidden[:1].expand(2, -1, -1)).sample
         uncond = d.unet(z_t, ts, encoder_hidden_states=hidden[1:].expand(2, -1, -1)).sample
-    _check_sds(result, d.encode, image, uncond + 10.0 * (cond - uncond))
+    branch_max = float(torch.maximum(cond.abs(), uncond.abs()).max())
+    _check_sds(result, d.encode, image, uncond + 10.0 * (cond - uncond), _cfg_atol(branch_max, 10.0))
 
 
 def test_presets_that_need_weights_name_the_missing_folder(views, tmp_path, monkeypatch):

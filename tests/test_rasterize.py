@@ -7,6 +7,8 @@ import torch
 
 from recon.rasterize import _cpp, rasterize, torch_backend
 
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
+
 BACKENDS = ["torch"] + (["cpp"] if _cpp.load() is not None else [])
 PARAM_NAMES = ("means", "quats", "scales", "opacities", "colors", "features")
 

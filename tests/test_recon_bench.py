@@ -10,6 +10,8 @@ import pytest
 
 from recon.metrics import depth_accuracy, instance_ious, match_instances
 
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
+
 
 def test_depth_accuracy_on_hand_made_maps():
     gt = np.zeros((4, 4))

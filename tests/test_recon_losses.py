@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 import torch.nn.functional as F
 
 from recon.losses import contrastive_loss, inverse_covariances, sifr
+
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
 
 
 def _fields(x, means, inv_cov, opac, feats):

@@ -20,6 +20,8 @@ from recon.synthetic import SHELF_WORKSPACE, demo_primitives, front_views
 from recon.training import ReconDiverged
 from recon.views import ReconInputError, Views
 
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
+
 LABELS = {1: "ball", 2: "box", 3: "can"}
 
 

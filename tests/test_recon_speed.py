@@ -23,7 +23,8 @@ from recon.views import Workspace, make_views
 LABELS = {1: "ball", 2: "box", 3: "can"}
 
 
-pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
+# numerics: outcome-sensitive, run again under a second CPU variant (.ci/run); one_thread: conftest.py
+pytestmark = [pytest.mark.numerics, pytest.mark.usefixtures("one_thread")]
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +104,10 @@ def test_adam_follows_torch_adam_and_keeps_its_state_layout():
             (x**3).sin().sum().backward()
             opt.step()
             opt.zero_grad()
-    torch.testing.assert_close(a, b, rtol=0, atol=1e-7)
+    # Same update rule, another order of float32 operations (and another CPU's vector kernels): each of the 30
+    # steps may round the parameter apart by about an ulp of |a| <= 3, and the sin(x^3) gradient feeds it
+    # back; 30 steps x 4 ulps bounds it. A wrong rule (bias correction, eps placement) is off by ~lr = 1e-2.
+    torch.testing.assert_close(a, b, rtol=0, atol=30 * 4 * torch.finfo(torch.float32).eps * 3)
     assert set(ours.state[a]) >= {"exp_avg", "exp_avg_sq"} and ours.param_groups[0]["name"] == "means"
 
 

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 from dreamgrasp_env import ENV_IDS
 from dreamgrasp_env.envs.blocking import blocked_fraction, is_retrieval_scene
+
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
 
 
 def test_target_blocked_then_free() -> None:

@@ -23,6 +23,8 @@ from dreamgrasp_env.utils.transforms import (
     vector_to_pose,
 )
 
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
+
 
 def test_pose_round_trip() -> None:
     rng = np.random.default_rng(0)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from recon.synthetic import Primitive, render_primitives
 from recon.tsdf import tsdf_fuse, views_around_box
+
+pytestmark = pytest.mark.numerics  # outcome-sensitive: .ci/run runs these again under a second CPU variant
 
 
 def test_tsdf_of_sphere_depths_is_within_millimetres():

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import platform
+import time
 import warnings
 from functools import lru_cache
 from pathlib import Path
 from types import ModuleType
 
 SOURCE = Path(__file__).parent / "csrc" / "gaussian_raster.cpp"
+NAME = "dreamgrasp_gaussian_raster"
+log = logging.getLogger(__name__)
 
 
 def build_directory() -> Path:
@@ -49,14 +53,21 @@ def load() -> ModuleType | None:
 
         directory = build_directory()
         directory.mkdir(parents=True, exist_ok=True)
-        return cpp_extension.load(
-            name="dreamgrasp_gaussian_raster",
+        fresh = not (directory / f"{NAME}.so").exists()
+        if fresh:  # a first use compiles for 30-60 s: say so, or the first reconstruction looks hung
+            log.warning("building the CPU rasterizer (once, 30-60 s; cached in %s)", directory)
+        start = time.perf_counter()
+        module = cpp_extension.load(
+            name=NAME,
             sources=[str(SOURCE)],
             extra_cflags=["-O3", "-fopenmp", "-march=native", "-fno-math-errno", "-fno-trapping-math"],
             extra_ldflags=["-fopenmp"],
             build_directory=str(directory),
             verbose=False,
         )
+        if fresh:
+            log.warning("built the CPU rasterizer in %.0f s", time.perf_counter() - start)
+        return module
     except Exception as error:  # noqa: BLE001 - any build failure means: fall back, and say so
         warnings.warn(
             f"could not build the C++ rasterizer ({type(error).__name__}): {_summary(error)}; "
