@@ -1,6 +1,6 @@
 """The package structure: no import circle between modules, and no import against the layering.
 
-Layering (DESIGN.md): `recon` imports neither `dreamgrasp_env` nor `agents`; `dreamgrasp_env` imports
+Layering (docs/design.md): `recon` imports neither `dreamgrasp_env` nor `agents`; `dreamgrasp_env` imports
 neither `agents` nor `recon`. Every import counts, module-level or inside a function.
 """
 

@@ -21,7 +21,7 @@ class ShelfConfig:
     inner_width: float = 0.77
     inner_depth: float = 0.37
     inner_height: float = 0.38
-    front_x: float = 0.48  # open front 0.48 m from the base (see README: Panda reach)
+    front_x: float = 0.48  # open front 0.48 m from the base (docs/envs.md: the shelf, Panda reach)
     center_y: float = 0.0
     board_z: float = 0.16  # top surface of the board the objects stand on
     thickness: float = 0.02
