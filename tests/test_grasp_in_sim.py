@@ -56,4 +56,9 @@ def test_grasp_into_the_board_collides() -> None:
     assert info["collision"] and term and not info["is_success"], info
     assert any(a.startswith("robot/") and b == "shelf/board" for a, b in info["collision_bodies"])
     assert info["reason"] == "collision" and "approach" in info["detail"]
+    # the same outcome as data: the phase, and each contact's bodies (kind, id, label, link) and phase
+    assert info["phase"] == "approach" and info["contacts"]
+    board = [c for c in info["contacts"] if c["b"]["label"] == "shelf/board"]
+    assert board and all(c["a"]["kind"] == "robot" and c["a"]["link"] and c["b"]["kind"] == "shelf" for c in board)
+    assert all(c["phase"] == "approach" for c in board)
     env.close()

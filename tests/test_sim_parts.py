@@ -161,16 +161,17 @@ def _contact_scene():
     c = sim.client
     robot = Panda(sim)
 
-    def box(name, kind, centre, half, mass=0.0):
+    def box(name, kind, centre, half, mass=0.0, instance=None):
         col = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(half))
-        return sim.register(name, c.createMultiBody(mass, col, -1, basePosition=list(centre)), kind)
+        body = c.createMultiBody(mass, col, -1, basePosition=list(centre))
+        return sim.register(name, body, kind, instance, "box" if instance else None)
 
     hand = np.array(c.getLinkState(robot.body, HAND_LINK)[4])
     finger = np.array(c.getLinkState(robot.body, FINGER_LINKS[0])[0])  # its centre of mass, inside it
     bodies = {
         "shelf": box("shelf/board", BodyKind.SHELF, hand, (0.02, 0.02, 0.02)),
-        "touched": box("object 1 (box)", BodyKind.OBJECT, finger, (0.01, 0.01, 0.01), mass=0.1),
-        "grasped": box("object 2 (box)", BodyKind.OBJECT, (2.0, 2.0, 0.5), (0.03, 0.03, 0.03), mass=0.1),
+        "touched": box("object 1 (box)", BodyKind.OBJECT, finger, (0.01, 0.01, 0.01), mass=0.1, instance=1),
+        "grasped": box("object 2 (box)", BodyKind.OBJECT, (2.0, 2.0, 0.5), (0.03, 0.03, 0.03), mass=0.1, instance=2),
         "support": box("shelf/top", BodyKind.SHELF, (2.0, 2.0, 0.46), (0.05, 0.05, 0.015)),
     }
     c.performCollisionDetection()
@@ -196,10 +197,13 @@ def test_contact_monitor_rules() -> None:
         monitor.phase = "approach"
         monitor.check()
         link, phase = monitor.touched[b["touched"]]
-        assert link.startswith("robot/") and phase == "approach"
+        assert link.kind == "robot" and link.name.startswith("robot/") and phase == "approach"
         # ... and becomes a collision once the fingers turn out to hold another object.
-        with pytest.raises(Collision, match=r"during approach\) - object 1"):
+        with pytest.raises(Collision, match=r"during approach\) - object 1") as err:
             monitor.grasp(b["grasped"])
+        (touch,) = err.value.contacts  # the same contact as data: the link, the object (id, label), the phase
+        assert (touch.a.kind, touch.b.kind, touch.b.id, touch.b.name, touch.phase) == ("robot", "object", 1, "box",
+                                                                                      "approach")  # fmt: skip
 
         # Carrying: the grasped object on the support is ignored while the support is allowed (lift) ...
         monitor = ContactMonitor(sim, robot.body, robot.link_names, {b["grasped"]})

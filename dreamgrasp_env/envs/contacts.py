@@ -10,15 +10,53 @@ fixtures or other objects are collisions, except with the bodies allowed for the
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 from dreamgrasp_env.sim.bullet import BodyKind, BulletSim
 
 
-class Collision(Exception):
-    """A forbidden contact; `pairs` names the two sides of each (sorted, unique)."""
+@dataclass(frozen=True)
+class BodyRef:
+    """One side of a contact as data: the body's kind (a `BodyKind` value), its instance id (objects; None
+    otherwise), its label (an object's label, else the registry name, "robot" for the arm) and the robot link."""
 
-    def __init__(self, pairs: list[tuple[str, str]]):
-        super().__init__(", ".join(f"{a} - {b}" for a, b in pairs))
-        self.pairs = pairs
+    kind: str
+    id: int | None = None
+    label: str | None = None
+    link: str | None = None
+
+    @property
+    def name(self) -> str:
+        """The body without its instance id, as failure tables group it: "beer bottle", "shelf/board",
+        "robot/panda_leftfinger"."""
+        return f"{self.label}/{self.link}" if self.link else str(self.label)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A forbidden contact between `a` (a robot link or the carried object) and `b`, and the phase it happened
+    in (for a touch before the grasp: the phase of the touch, not the phase the grasp was found in)."""
+
+    a: BodyRef
+    b: BodyRef
+    phase: str
+    early: bool = False  # a robot link touched an object before the grasp (a collision once the grasp is known)
+
+    def as_dict(self) -> dict:
+        return {"a": self.a.as_dict(), "b": self.b.as_dict(), "phase": self.phase}
+
+
+class Collision(Exception):
+    """Forbidden contacts; `contacts` holds them as data, `pairs` the two sides' readable names (sorted,
+    unique), and the message is made from those names."""
+
+    def __init__(self, contacts: list[Contact], names: list[tuple[str, str]]):
+        super().__init__(", ".join(f"{a} - {b}" for a, b in names))
+        self.contacts = contacts
+        self.pairs = names
 
 
 class ContactMonitor:
@@ -35,22 +73,36 @@ class ContactMonitor:
         self.grasped: int | None = None
         self.allowed: set[int] = set()  # bodies the carried object may touch in this phase
         self.carry = False  # the grasped object's own contacts are monitored
-        self.touched: dict[int, tuple[str, str]] = {}  # object -> (robot link, phase) of its first touch
+        self.touched: dict[int, tuple[BodyRef, str]] = {}  # object -> (robot link, phase) of its first touch
 
     def _name(self, body: int) -> str:
         return self.sim.name_of(body)
 
+    def _ref(self, body: int) -> BodyRef:
+        entry = self.sim.body(body)
+        return BodyRef(entry.kind.value, entry.instance_id, entry.label or entry.name)
+
+    def _link(self, link: int) -> BodyRef:
+        return BodyRef(BodyKind.ROBOT.value, None, "robot", self.link_names[link])
+
+    @staticmethod
+    def _raise(found: dict[tuple[str, str], Contact]) -> None:
+        names = sorted(found)
+        raise Collision([found[n] for n in names], names)
+
     def check(self) -> None:
-        pairs = []
+        found: dict[tuple[str, str], Contact] = {}  # readable names -> the contact (first one per pair)
         for p in self.client.getContactPoints(bodyA=self.robot):
-            other, link = p[2], f"robot/{self.link_names[p[3]]}"
+            other, link = p[2], p[3]
             if other in self.static:
-                pairs.append((link, self._name(other)))
+                found.setdefault((f"robot/{self.link_names[link]}", self._name(other)),
+                                 Contact(self._link(link), self._ref(other), self.phase))  # fmt: skip
             elif other in self.objects:
                 if self.grasped is None:
-                    self.touched.setdefault(other, (link, self.phase))  # first touch
+                    self.touched.setdefault(other, (self._link(link), self.phase))  # first touch
                 elif other != self.grasped:
-                    pairs.append((link, self._name(other)))
+                    found.setdefault((f"robot/{self.link_names[link]}", self._name(other)),
+                                     Contact(self._link(link), self._ref(other), self.phase))  # fmt: skip
         g = self.grasped
         if g is not None and self.carry:
             for p in self.client.getContactPoints(bodyA=g):
@@ -58,9 +110,10 @@ class ContactMonitor:
                 if other == self.robot or other in self.allowed:
                     continue
                 if other in self.static or other in self.objects:
-                    pairs.append((self._name(g), self._name(other)))
-        if pairs:
-            raise Collision(sorted(set(pairs)))
+                    found.setdefault((self._name(g), self._name(other)),
+                                     Contact(self._ref(g), self._ref(other), self.phase))  # fmt: skip
+        if found:
+            self._raise(found)
 
     def grasp(self, body: int) -> None:
         """The fingers hold `body`: earlier touches of other objects become a collision; the lift may
@@ -68,6 +121,8 @@ class ContactMonitor:
         self.grasped = body
         late = {b: t for b, t in self.touched.items() if b != body}
         if late:  # touched on the way in, before the grasp: which link, and when
-            raise Collision([(f"{link} (during {phase})", self._name(b)) for b, (link, phase) in late.items()])
+            self._raise({(f"{link.name} (during {phase})", self._name(b)):
+                         Contact(link, self._ref(b), phase, early=True)
+                         for b, (link, phase) in late.items()})  # fmt: skip
         self.allowed = {p[2] for p in self.client.getContactPoints(bodyA=body)} | {self.sim.body_id("shelf/board")}
         self.carry = True

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dreamgrasp_env.envs.contacts import Collision, ContactMonitor
+from dreamgrasp_env.envs.contacts import Collision, Contact, ContactMonitor
 from dreamgrasp_env.protocol import StepReason
 from dreamgrasp_env.sim.bullet import BulletSim
 from dreamgrasp_env.sim.kinematics import PandaKinematics
@@ -31,12 +31,15 @@ BIN_Q = HOME_Q
 
 @dataclass
 class StepOutcome:
-    """What the primitive did; the env turns it into reward, termination and `info`."""
+    """What the primitive did, as data; the env turns it into reward, termination and `info`. `detail` is the
+    sentence for people, made from the fields (never parsed back)."""
 
     reason: StepReason | None = None  # None on a clean run
     grasped: int | None = None  # body id
     collision: bool = False
-    collision_bodies: list[tuple[str, str]] = field(default_factory=list)
+    collision_bodies: list[tuple[str, str]] = field(default_factory=list)  # readable names (with instance ids)
+    contacts: list[Contact] = field(default_factory=list)  # the forbidden contacts: bodies as data, phase of each
+    phase: str = ""  # the phase the primitive was in when it stopped ("" when it did not move)
     released_in_bin: bool = False
     sim_time: float = 0.0
     detail: str = ""
@@ -119,7 +122,9 @@ class PickPlaceExecutor:
             self._move(HOME_Q, monitor)
         except Collision as col:
             out.collision, out.reason, out.collision_bodies = True, StepReason.COLLISION, col.pairs
+            out.contacts = col.contacts
             out.detail = f"contact {col} during {monitor.phase}"
+        out.phase = monitor.phase
         out.sim_time = self.sim_time - start_time
         return out
 

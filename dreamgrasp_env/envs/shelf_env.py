@@ -76,8 +76,10 @@ class ShelfEnv(gym.Env):
     step (`info["reason"] == "unreachable"`) and the robot stays put.
 
     `info` after a step: `is_success`, `collision` (bool), `collision_bodies` (pairs of names),
-    `grasped` (instance id or None), `removed` (instance ids out of the compartment), `reason`
-    (a `StepReason` value or None on a clean step), `detail` (words), `sim_time` (s), `steps`.
+    `contacts` (the same as data: a list of {"a", "b", "phase"}, each side {"kind", "id", "label", "link"}),
+    `phase` (the primitive's phase when it stopped, "" when nothing moved), `grasped` (instance id or None),
+    `removed` (instance ids out of the compartment), `reason` (a `StepReason` value or None on a clean
+    step), `detail` (words made from those fields), `sim_time` (s), `steps`.
 
     A malformed action (not a dict, a missing or unknown key, a wrong shape, NaN or inf, a bad
     mode) raises `ValueError`; a quaternion far from unit norm is a failed step with reason
@@ -238,7 +240,7 @@ class ShelfEnv(gym.Env):
         self.lighting = random_lighting(rng) if self.hard else DEFAULT_LIGHTING
         self.objects = {o.instance_id: o for o in objects}
         for o in objects:
-            self.sim.register(f"object {o.instance_id} ({o.label})", o.body, BodyKind.OBJECT)
+            self.sim.register(f"object {o.instance_id} ({o.label})", o.body, BodyKind.OBJECT, o.instance_id, o.label)
         self.removed = []
         self.steps = 0
         self.substep_frames = []
@@ -447,6 +449,8 @@ class ShelfEnv(gym.Env):
             "is_success": success,
             "collision": outcome.collision,
             "collision_bodies": outcome.collision_bodies,
+            "contacts": [c.as_dict() for c in outcome.contacts],
+            "phase": outcome.phase,
             "grasped": self._instance_of(outcome.grasped),
             "removed": list(self.removed),
             "reason": None if outcome.reason is None else outcome.reason.value,

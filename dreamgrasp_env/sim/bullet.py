@@ -228,6 +228,8 @@ class Body:
     name: str
     id: int
     kind: BodyKind
+    instance_id: int | None = None  # objects: the scene's instance id (the masks' id)
+    label: str | None = None  # objects: the text label
 
 
 class BulletSim:
@@ -259,11 +261,14 @@ class BulletSim:
             c.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
 
     # ---------------------------------------------------------------- body registry
-    def register(self, name: str, body_id: int, kind: BodyKind) -> int:
-        """Record a created body under a unique readable name ("shelf/board", "object 2 (mug)")."""
+    def register(
+        self, name: str, body_id: int, kind: BodyKind, instance_id: int | None = None, label: str | None = None
+    ) -> int:
+        """Record a created body under a unique readable name ("shelf/board", "object 2 (mug)"); objects also
+        under their instance id and label, so that outcomes can name them as data."""
         if name in self._bodies:
             raise ValueError(f"a body named {name!r} is registered already")
-        entry = Body(name, int(body_id), kind)
+        entry = Body(name, int(body_id), kind, instance_id, label)
         self._bodies[name] = entry
         self._by_id[entry.id] = entry
         return entry.id
@@ -273,6 +278,10 @@ class BulletSim:
 
     def name_of(self, body_id: int) -> str:
         return self._by_id[body_id].name
+
+    def body(self, body_id: int) -> Body:
+        """The registry entry of a body id."""
+        return self._by_id[body_id]
 
     def kind_of(self, body_id: int) -> BodyKind | None:
         """The kind of a registered body; None for a body nobody registered."""
