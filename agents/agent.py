@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 
 
 @dataclass
@@ -26,8 +28,56 @@ class Decision:
         return asdict(self)
 
 
+class NoPlanStage(StrEnum):
+    """Where a planner gave up; the values are the failure table's rows (and begin the sentence for people)."""
+
+    NO_GRASP = "no executable grasp"
+    NO_OBSTACLE_MOVE = "no executable pick-and-place for any obstacle"
+    NO_TARGET_TRAJECTORY = "no IK-feasible grasp trajectory for the target"
+    TARGET_LOST = "perception lost the target"
+    TARGET_GONE = "the target is no longer perceived"
+    NO_INSTANCES = "perception returned no instances"
+    SEQUENCE_DONE = "the planned sequence is done"
+    STEP_FAILED = "the last step failed"  # and re-planning did not help, `max_replans` times
+
+
+@dataclass(frozen=True)
+class Lost:
+    """An instance perception lost, as a stop reason carries it: its id, the kind of loss ("flat", "empty mesh")
+    and the words for people."""
+
+    instance_id: int
+    kind: str
+    reason: str = ""
+
+
 class NoPlan(RuntimeError):
-    """The planner found no executable action; the rollout records why and ends the episode."""
+    """The planner found no executable action; the rollout records why and ends the episode.
+
+    `stage` is a `NoPlanStage` (an agent of yours may pass its own words instead: they become the stage),
+    `detail` the rest of the sentence (" for 3 (beer bottle)"), `lost` what perception lost. `str(err)` is
+    the sentence for people, made from the fields.
+    """
+
+    def __init__(self, stage: NoPlanStage | str, detail: str = "", lost: Iterable[Lost] = ()) -> None:
+        self.stage = stage if isinstance(stage, NoPlanStage) else _stage_of(stage)
+        self.detail = detail
+        self.lost = tuple(lost)
+        note = "; perception lost " + ", ".join(f"{x.instance_id} ({x.reason or x.kind})" for x in self.lost)
+        super().__init__(f"{self.stage}{detail}" + (note if self.lost else ""))
+
+    @property
+    def lost_kinds(self) -> list[str]:
+        """The kinds of loss, sorted and unique (a failure table's words)."""
+        return sorted({x.kind for x in self.lost})
+
+
+def _stage_of(words: str) -> NoPlanStage | str:
+    """A stage given in words: the enum member when the words are one, else the words themselves."""
+    try:
+        return NoPlanStage(words)
+    except ValueError:
+        return words
 
 
 class Agent:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from agents.agent import NoPlan
+from agents.agent import NoPlan, NoPlanStage
 from agents.collision import CollisionWorld, GripperBody
 from agents.evaluation import EpisodeSpec, run_episode, run_specs, summarize, wilson
 from agents.grasps import GraspConfig
@@ -153,8 +153,9 @@ def test_perception_with_no_instances_is_a_recorded_failure() -> None:
     env = gym.make(ENV_IDS[0], num_objects=2, image_size=32)
     obs, info = env.reset(seed=0)
     agent = DeclutterAgent(Empty())
-    with pytest.raises(NoPlan, match="no instances"):
+    with pytest.raises(NoPlan, match="no instances") as err:
         agent.reset(obs, info)
+    assert err.value.stage == NoPlanStage.NO_INSTANCES and err.value.lost == ()  # the stage as data
     env.close()
 
 

@@ -147,6 +147,7 @@ def test_planners_record_a_reason_for_degenerate_instances_instead_of_raising() 
         assert agent.stop_reason.count("perception lost") == 1
         for i in (3, 4, 5, 6):
             assert f"{i} (" in agent.stop_reason
+        assert {3, 4, 5, 6} <= {x.instance_id for x in agent.stop.lost} and all(agent.stop.lost_kinds)  # as data
         planned = {g.instance_id for g in agent.sequence}
         assert planned <= {1, 2, 7}
         with pytest.raises(NoPlan, match="perception lost 3"):

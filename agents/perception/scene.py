@@ -40,6 +40,11 @@ class LostInstance:
     reason: str
     region: trimesh.Trimesh | None = None  # a box where it may be: the planners keep out of it
 
+    @property
+    def kind(self) -> str:
+        """The kind of loss: the reason's words before a colon ("flat" of "flat: extents [0.1, 0.0] m")."""
+        return self.reason.partition(":")[0].strip()
+
 
 @dataclass
 class SceneEstimate:

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from agents.agent import Lost
 from agents.collision import CollisionWorld, GripperBody, TrajectoryCheck, check_grasp_trajectory
 from agents.grasps import FingerClearance, Grasp, GraspConfig, sample_antipodal
 from agents.gripper import MAX_OPENING
@@ -27,11 +28,9 @@ def perceive_checked(perception, obs: dict, info: dict) -> SceneEstimate:
     return perception.perceive(obs, info).checked()
 
 
-def lost_note(scene: SceneEstimate) -> str:
-    """What perception lost, for a stop reason ('' when nothing)."""
-    if not scene.lost_instances:
-        return ""
-    return "; perception lost " + ", ".join(f"{i} ({v.reason})" for i, v in sorted(scene.lost_instances.items()))
+def lost_of(scene: SceneEstimate) -> list[Lost]:
+    """What perception lost, as a stop reason carries it (by id)."""
+    return [Lost(i, v.kind, v.reason) for i, v in sorted(scene.lost_instances.items())]
 
 
 @dataclass

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from agents.agent import Agent, Decision, NoPlan
+from agents.agent import Agent, Decision, NoPlan, NoPlanStage
 from agents.grasps import Grasp
 from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
@@ -22,7 +22,7 @@ from agents.planners.common import (
     candidate_grasps,
     carry_clear,
     check,
-    lost_note,
+    lost_of,
     obstacle_name,
     perceive_checked,
     world_of,
@@ -36,8 +36,8 @@ def plan_declutter(
     motion: AgentMotion,
     rng: np.random.Generator,
     cfg: PlannerConfig,
-) -> tuple[list[Grasp], list[Decision], str]:
-    """The pick sequence, one Decision per pick, and why it stopped early ('' when complete)."""
+) -> tuple[list[Grasp], list[Decision], NoPlan | None]:
+    """The pick sequence, one Decision per pick, and why it stopped early (None when complete)."""
     t0 = time.perf_counter()
     cands = candidate_grasps(scene, rng, cfg.grasp)
     # IK and the carry past the shelf depend on the shelf only, so they carry over between picks:
@@ -91,11 +91,11 @@ def plan_declutter(
         )
         if chosen is None:
             left = ", ".join(f"{i} ({remaining.instances[i].label})" for i in sorted(remaining.instances))
-            return sequence, decisions, f"no executable grasp for {left}"
+            return sequence, decisions, NoPlan(NoPlanStage.NO_GRASP, f" for {left}")
         sequence.append(chosen)
         gone.add(obstacle_name(chosen.instance_id))
         remaining = remaining.without(chosen.instance_id)
-    return sequence, decisions, ""
+    return sequence, decisions, None
 
 
 class DeclutterAgent(Agent):
@@ -113,7 +113,7 @@ class DeclutterAgent(Agent):
         super().__init__(perception, seed)
         self.config = config or PlannerConfig()
         self.sequence: list[Grasp] = []
-        self.stop_reason = ""
+        self.stop: NoPlan | None = None  # why the planned sequence ends early (None: it clears the shelf)
         self.replans = 0
 
     def reset(self, obs: dict, info: dict) -> None:
@@ -127,30 +127,35 @@ class DeclutterAgent(Agent):
     def _plan(self, obs: dict, info: dict) -> None:
         scene = perceive_checked(self.perception, obs, info)
         if not scene.instances:
-            raise NoPlan("perception returned no instances" + lost_note(scene))
+            raise NoPlan(NoPlanStage.NO_INSTANCES, lost=lost_of(scene))
         done = list(self.decisions)
-        self.sequence, decisions, self.stop_reason = plan_declutter(
-            scene, self.shelf, self.motion, self.rng, self.config
-        )
+        self.sequence, decisions, self.stop = plan_declutter(scene, self.shelf, self.motion, self.rng, self.config)
         for d in decisions:  # number them after the decisions already executed
             d.step += len(done)
         self.decisions = done + decisions
         if scene.lost_instances:  # they stay in the shelf: the sequence cannot clear it
-            self.stop_reason = (self.stop_reason or "the planned sequence is done") + lost_note(scene)
+            stage, detail = (self.stop.stage, self.stop.detail) if self.stop else (NoPlanStage.SEQUENCE_DONE, "")
+            self.stop = NoPlan(stage, detail, lost_of(scene))
         self._next = 0
+
+    @property
+    def stop_reason(self) -> str:
+        """Why the planned sequence ends early, in words ('' when it clears the shelf)."""
+        return str(self.stop) if self.stop else ""
 
     def act(self, obs: dict, info: dict | None = None) -> dict:
         reason = (info or {}).get("reason")
         if self._next > 0 and reason is not None and reason != "collision":
             if self.replans >= self.max_replans:
-                raise NoPlan(f"the last step failed ({reason}) after {self.replans} re-plans")
+                raise NoPlan(NoPlanStage.STEP_FAILED, f" ({reason}) after {self.replans} re-plans")
             self.replans += 1
             first_new = len(self.decisions)
             self._plan(obs, info)
             if len(self.decisions) > first_new:
                 self.decisions[first_new].note += f"re-planned from a new perception after a failed step ({reason})"
         if self._next >= len(self.sequence):
-            raise NoPlan(self.stop_reason or "the planned sequence is done")
+            stop = self.stop or NoPlan(NoPlanStage.SEQUENCE_DONE)
+            raise NoPlan(stop.stage, stop.detail, stop.lost)
         g = self.sequence[self._next]
         self._next += 1
         return {"grasp": g.action().astype(np.float32)}  # declutter always carries the object out

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from agents.agent import Agent, Decision, NoPlan
+from agents.agent import Agent, Decision, NoPlan, NoPlanStage
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
 from agents.perception.consistency import contradicted
@@ -33,7 +33,7 @@ from agents.planners.common import (
     carry_clear,
     carry_hits,
     check,
-    lost_note,
+    lost_of,
     obstacle_name,
     perceive_checked,
     place_check,
@@ -132,7 +132,7 @@ class RetrievalAgent(Agent):
         scene = perceive_checked(self.perception, obs, info)
         self.perceptions += 1
         if self.target not in scene.instances:
-            raise NoPlan(f"perception lost the target (instance {self.target})" + lost_note(scene))
+            raise NoPlan(NoPlanStage.TARGET_LOST, f" (instance {self.target})", lost_of(scene))
         unmoved = self._unmoved(scene) - stale
         others = scene.without(self.target)
         kept = {j: self.obstacle_grasps[j] for j in others.instances if j in unmoved}
@@ -163,7 +163,7 @@ class RetrievalAgent(Agent):
                 self.target_arm.append(self.motion.arm_link_poses(paths))
                 self.target_paths.append(paths)
         if not self.target_set:
-            raise NoPlan("no IK-feasible grasp trajectory for the target even in an empty shelf")
+            raise NoPlan(NoPlanStage.NO_TARGET_TRAJECTORY, " even in an empty shelf")
         return scene
 
     def _unmoved(self, scene: SceneEstimate, tol: float = 0.004) -> set[int]:
@@ -385,7 +385,7 @@ class RetrievalAgent(Agent):
         budget = [self.config.planner.max_ik_checks]
         actions = self._obstacle_actions(scene, budget)
         if not actions:
-            raise NoPlan("no executable pick-and-place for any obstacle, and the target is blocked")
+            raise NoPlan(NoPlanStage.NO_OBSTACLE_MOVE, ", and the target is blocked")
         flat = [a for acts in actions.values() for a in acts]
         best = None
         for _ in range(self.config.samples):
