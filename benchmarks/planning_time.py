@@ -20,6 +20,7 @@ import numpy as np
 
 from agents.evaluation.episode import EpisodeSpec, run_episode
 from agents.evaluation.protocols import get_protocol
+from agents.evaluation.results import decision_seconds
 
 BARS = {"ShelfDeclutter-v0": 2.0, "TargetRetrieval-v0": 5.0}
 
@@ -38,7 +39,7 @@ def main() -> None:
         outcomes = []
         for seed in p.seeds[: args.scenes]:
             row = run_episode(EpisodeSpec(p.env, args.agent, p.objects, seed, p.split), None, image_size=64)
-            times += [float(x) for x in str(row["decision_s"]).split()]
+            times += decision_seconds(row)
             outcomes.append(bool(row["success"]))
         short = p.env.split("/")[-1]
         med, p90 = (float(np.median(times)), float(np.percentile(times, 90))) if times else (np.nan, np.nan)

@@ -233,6 +233,52 @@ def test_episode_spec_rows_name_the_failure_kind() -> None:
 
     row = failed_row(EpisodeSpec(DECLUTTER, "oracle", 2, 5), Failure.ERROR, "error: the worker died 3 times")
     assert set(row) == set(ROW_FIELDS) and row["failure"] == "error" and row["success"] is False
+    # a caller with words only (the backends) gets the columns an old row with them migrates to ...
+    row = failed_row(EpisodeSpec(DECLUTTER, "oracle", 2, 5), Failure.ERROR, "error: RayTaskError: boom")
+    assert row["error_type"] == "RayTaskError"
+    # ... and one with the type gives it
+    row = failed_row(EpisodeSpec(DECLUTTER, "oracle", 2, 5), Failure.ERROR, "error: the worker died", "WorkerDied")
+    assert row["error_type"] == "WorkerDied"
+
+
+def test_outcome_columns_are_json_cells_that_survive_the_csv(tmp_path) -> None:
+    """A row is one CSV line: the JSON cells (commas, quotes, brackets) are quoted by the csv module and read
+    back as they were; a row torn inside a JSON cell is dropped."""
+    from agents.evaluation.results import RowWriter, decision_seconds, json_list
+
+    pairs = [["robot/panda_leftfinger", 'a "quoted", label', "approach"], ["mug", "shelf/board", "close"]]
+    row = _row(0, success=False) | {"failure": "collision", "decision_s": json.dumps([3.4, 0.2]),
+                                    "pairs": json.dumps(pairs), "lost": "[]", "phase": "close"}  # fmt: skip
+    path = tmp_path / "episodes.csv"
+    with RowWriter(path) as w:
+        w.write(row)
+        w.write(_row(1))
+    back = read_rows(path)
+    assert path.read_text().count("\n") == 3  # the header and one line per row
+    assert json_list(back[0]["pairs"]) == pairs and decision_seconds(back[0]) == [3.4, 0.2]
+    assert back[0]["phase"] == "close" and json_list(back[1]["pairs"]) == []
+    text = path.read_text()
+    path.write_text(text[: text.index('"[[') + 12])  # cut inside the pairs cell of the first row
+    assert repair(path) == []
+
+
+def test_old_rows_are_migrated_on_read(tmp_path) -> None:
+    """An episodes CSV of the previous release (no outcome columns, `decision_s` space-joined) reads with
+    today's columns, and repair rewrites it with today's header."""
+    path = tmp_path / "episodes.csv"
+    old_fields = ROW_FIELDS[: ROW_FIELDS.index("decision_s") + 1]
+    collided = {"failure": "collision", "decision_s": "0.500",
+                "reason": "collision: contact object 2 (mug) - side_table during carry"}  # fmt: skip
+    rows = [_row(0) | {"decision_s": "0.500 0.500"}, _row(1, success=False) | collided]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=old_fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    ok, collided = read_rows(path)
+    assert json.loads(ok["decision_s"]) == [0.5, 0.5] and ok["pairs"] == "[]" and ok["stage"] == ""
+    assert json.loads(collided["pairs"]) == [["mug", "side_table", "carry"]] and collided["phase"] == "carry"
+    assert [r["reason"] for r in repair(path)] == ["", rows[1]["reason"]]  # the words stay as they were
+    assert next(csv.reader(path.open())) == ROW_FIELDS and read_rows(path) == [ok, collided]
 
 
 def test_process_backend_recycles_workers_without_hanging(monkeypatch) -> None:

@@ -140,6 +140,59 @@ def test_failure_causes_drop_ids_and_keep_labels_stages_and_phases() -> None:
     assert failure_cause(old) == ("collision", "cup - shelf/left_wall", "lift")
 
 
+# The same failures as rows with outcome columns (what `run_episode` writes today): the reason is words for
+# people only, and the table reads the columns. The reasons here say nothing the table could parse.
+def _new(seed: int, failure: str, **outcome) -> dict:
+    cols = {"stage": "", "phase": "", "pairs": "[]", "lost": "[]", "error_type": "", "last_step": ""}
+    cols |= {k: json.dumps(v) if isinstance(v, list) else v for k, v in outcome.items()}
+    return _row(seed, failure, reason="(words for people)") | cols
+
+
+NEW = [
+    _new(0, "no plan", stage="no executable grasp"),
+    _new(1, "no plan", stage="no executable grasp"),
+    _new(2, "no plan", stage="no executable grasp"),
+    _new(3, "collision", phase="carry", pairs=[["bottle", "side_table", "carry"]], last_step="collision"),
+    _new(4, "collision", phase="carry", pairs=[["bottle", "side_table", "carry"]], last_step="collision"),
+    _new(5, "collision", phase="carry", pairs=[["mug", "side_table", "carry"]], last_step="collision"),
+    _new(6, "collision", phase="release", pairs=[["bottle", "side_table", "release"]], last_step="collision"),
+    _new(7, "no plan", stage="no executable pick-and-place for any obstacle"),
+    _new(8, "no plan", stage="no IK-feasible grasp trajectory for the target"),
+    _new(9, "no plan", stage="perception lost the target", lost=["flat"]),
+    _new(10, "step limit", last_step="unreachable"),
+    _new(11, "time limit"),
+    _new(12, "error", error_type="RTreeError"),
+]
+
+
+def test_failure_causes_come_from_the_outcome_columns_and_match_old_rows() -> None:
+    old = [failure_cause(_row(i, k, r)) for i, (k, r) in enumerate(FAILED)]
+    assert [failure_cause(r) for r in NEW] == old
+    late = _new(0, "collision", phase="close", pairs=[["robot/panda_leftfinger", "beer bottle", "approach"]])
+    assert failure_cause(late) == ("collision", "robot/panda_leftfinger - beer bottle", "approach")
+    failed_step = _new(0, "no plan", stage="the last step failed", last_step="empty_grasp", lost=["empty mesh", "flat"])
+    assert failure_cause(failed_step) == ("no plan", "the last step failed (empty_grasp); perception lost: empty mesh, "
+                                          "flat", "")  # fmt: skip
+    old_failed_step = _row(0, "no plan", "no plan: the last step failed (empty_grasp) after 2 re-plans")
+    assert failure_cause(old_failed_step)[1] == "the last step failed (empty_grasp)"
+    assert failure_table(NEW) == failure_table([_row(i, k, r) for i, (k, r) in enumerate(FAILED)])
+
+
+def test_old_rows_are_migrated_to_outcome_columns() -> None:
+    from agents.evaluation.results import upgraded
+
+    row = upgraded(_row(0, "collision", "collision: contact robot/panda_hand - shelf/board, object 2 (mug) - "
+                                        "side_table during lift") | {"decision_s": "3.400 0.200"})  # fmt: skip
+    assert json.loads(row["pairs"]) == [["mug", "side_table", "lift"], ["robot/panda_hand", "shelf/board", "lift"]]
+    assert (row["phase"], row["last_step"], json.loads(row["decision_s"])) == ("lift", "collision", [3.4, 0.2])
+    lost = upgraded(_row(0, "no plan", "no plan: perception returned no instances; perception lost 2 (flat: "
+                                       "extents [0.1, 0.0] m), 4 (empty mesh)"))  # fmt: skip
+    assert (lost["stage"], json.loads(lost["lost"])) == ("perception returned no instances", ["empty mesh", "flat"])
+    error = upgraded(_row(0, "error", "error: ValueError: bad (3, 4)"))
+    assert error["error_type"] == "ValueError" and error["stage"] == "" and error["reason"].endswith("(3, 4)")
+    assert upgraded(NEW[3]) is NEW[3]  # a row with today's columns is left as it is
+
+
 def test_the_failure_table_groups_counts_and_sorts_largest_first() -> None:
     rows = [_row(i, k, r) for i, (k, r) in enumerate(FAILED)] + [_row(100 + i) for i in range(7)]
     table = failure_table(rows)
@@ -176,7 +229,9 @@ def test_planning_seconds_per_decision_median_and_p90() -> None:
     # Rows with each decision's time count every decision, not the episode's mean: one slow first
     # decision (the whole declutter plan) and three cheap ones give a median of the cheap ones.
     timed = [_row(i, mean_plan_s=1.0, decisions=4) | {"decision_s": "3.400 0.200 0.200 0.200"} for i in range(3)]
-    assert plan_s_quantiles(timed) == pytest.approx((0.2, 3.4))
+    assert plan_s_quantiles(timed) == pytest.approx((0.2, 3.4))  # old rows: space-joined seconds
+    as_json = [t | {"decision_s": "[3.4, 0.2, 0.2, 0.2]"} for t in timed]  # today: a JSON list
+    assert plan_s_quantiles(as_json) == pytest.approx((0.2, 3.4))
     (s,) = summarize(rows)
     assert (s["plan_s_per_decision_median"], s["plan_s_per_decision_p90"]) == pytest.approx((0.55, 0.91))
     (s,) = summarize([_row(0, "error", "error: X: y", decisions=0)])

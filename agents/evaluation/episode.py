@@ -34,8 +34,17 @@ ROW_FIELDS = [
     "decisions",
     "failure",
     "decision_s",
+    # the outcome as data (the `reason` sentence is made from these, never parsed back):
+    "stage",  # no plan: where the planner gave up (a NoPlanStage value, or a user agent's own words)
+    "phase",  # collision: the primitive's phase when it stopped
+    "pairs",  # collision: JSON list of [body, body, phase of the contact]; bodies without instance ids
+    "lost",  # no plan: JSON list of the kinds of loss of what perception lost ("flat", "empty mesh")
+    "error_type",  # error: the exception's type name
+    "last_step",  # the last step's reason (a StepReason value; "" when it ran clean)
 ]
 TIMING_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s", "decision_s")
+OUTCOME_FIELDS = ("stage", "phase", "pairs", "lost", "error_type", "last_step")
+JSON_FIELDS = ("decision_s", "pairs", "lost")  # cells holding a JSON list
 
 
 class Failure(StrEnum):
@@ -79,14 +88,36 @@ class EpisodeSpec:
 
 
 def empty_row(spec: EpisodeSpec) -> dict:
+    """A row with every column; list cells hold JSON text already, so a row is the same in memory and on disk."""
     return {"env": spec.env_id, "agent": spec.agent, "objects": spec.objects, "seed": spec.seed, "success": False,
             "steps": 0, "collisions": 0, "reason": "", "planning_s": 0.0, "mean_plan_s": 0.0, "execution_s": 0.0,
-            "sim_s": 0.0, "decisions": 0, "failure": "", "decision_s": ""}  # fmt: skip
+            "sim_s": 0.0, "decisions": 0, "failure": "", "decision_s": "[]", **clean_outcome()}  # fmt: skip
 
 
-def failed_row(spec: EpisodeSpec, failure: Failure, reason: str) -> dict:
-    """The row of an episode that produced none itself (its worker died, say)."""
-    return empty_row(spec) | {"failure": failure.value, "reason": reason}
+def clean_outcome() -> dict:
+    """The outcome columns of an episode that did not fail."""
+    return {"stage": "", "phase": "", "pairs": "[]", "lost": "[]", "error_type": "", "last_step": ""}
+
+
+def failed_row(spec: EpisodeSpec, failure: Failure, reason: str, error_type: str | None = None) -> dict:
+    """The row of an episode that produced none itself (its worker died, say). Without `error_type`, the
+    outcome columns are those an old row with this `reason` migrates to (callers that only have words)."""
+    from agents.evaluation.results import outcome_from_text
+
+    row = empty_row(spec) | {"failure": failure.value, "reason": reason}
+    if error_type is None:
+        return row | outcome_from_text(failure.value, reason)
+    return row | {"error_type": error_type}
+
+
+def collision_pairs(contacts: list[dict]) -> list[list[str]]:
+    """`info["contacts"]` as the row's pairs: [body, body, phase], bodies named without instance ids (an object
+    by its label) so that episodes that failed the same way group; sorted, unique."""
+
+    def name(body: dict) -> str:
+        return f"{body['label']}/{body['link']}" if body.get("link") else str(body["label"])
+
+    return sorted({(name(c["a"]), name(c["b"]), c["phase"]) for c in contacts})  # type: ignore[return-value]
 
 
 def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 256, progress: bool = False,
@@ -151,40 +182,43 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
                 row["steps"] += 1
                 row["collisions"] += int(step_info["collision"])
                 row["success"] = bool(step_info["is_success"])
-                row["reason"] = step_info["reason"] or ""
-                row["failure"] = ""
+                row.update(clean_outcome(), failure="", last_step=step_info["reason"] or "")
+                row["reason"] = row["last_step"]
                 if step_info["collision"]:
-                    row["reason"] = f"collision: {step_info['detail']}"
-                    row["failure"] = Failure.COLLISION.value
+                    pairs = [list(p) for p in collision_pairs(step_info["contacts"])]
+                    row.update(failure=Failure.COLLISION.value, phase=step_info["phase"], pairs=json.dumps(pairs))
+                    row["reason"] = f"collision: {step_info['detail']}"  # the executor's words, from its contacts
                 if truncated and not terminated:
-                    row["reason"] = f"step limit ({row['reason'] or 'ok'})"
                     row["failure"] = Failure.STEP_LIMIT.value
+                    row["reason"] = f"step limit ({row['last_step'] or 'ok'})"
+                logged = ("reason", "detail", "grasped", "removed", "collision_bodies", "phase", "contacts")
                 log["steps"].append(
-                    {k: step_info[k] for k in ("reason", "detail", "grasped", "removed", "collision_bodies")}
+                    {k: step_info[k] for k in logged}
                     | {"action": {k: np.asarray(v).round(5).tolist() for k, v in action.items()}}
                 )
                 if out:
                     save_step(out, row["steps"], obs, env.render(), action["grasp"])
                 done = terminated or truncated
         except NoPlan as err:
-            row["reason"] = f"no plan: {err}"
-            row["failure"] = Failure.NO_PLAN.value
+            row.update(failure=Failure.NO_PLAN.value, stage=str(err.stage), lost=json.dumps(err.lost_kinds))
+            row["reason"] = f"no plan: {err}"  # NoPlan's sentence, made from its stage, detail and lost instances
         if row["success"]:
-            row["reason"] = row["failure"] = ""
+            row.update(clean_outcome(), reason="", failure="")
         elif not row["failure"]:
             row["failure"] = Failure.UNKNOWN.value
     except EpisodeTimeout as err:
-        row["reason"], row["failure"] = f"time limit: {err}", Failure.TIME_LIMIT.value
-        row["success"] = False
+        row.update(clean_outcome(), failure=Failure.TIME_LIMIT.value, success=False, last_step=row["last_step"])
+        row["reason"] = f"time limit: {err}"
     except Exception as err:  # recorded, not lost: the evaluation goes on
-        row["reason"] = f"error: {type(err).__name__}: {err}"
-        row["failure"] = Failure.ERROR.value
+        row.update(clean_outcome(), failure=Failure.ERROR.value, last_step=row["last_step"])
+        row["error_type"] = type(err).__name__
+        row["reason"] = f"error: {row['error_type']}: {err}"
         log["traceback"] = traceback.format_exc()
     finally:
         decisions = [d.as_dict() for d in agent.decisions] if agent is not None else []
         row["decisions"] = len(decisions)
         row["mean_plan_s"] = float(np.mean([d["planning_time"] for d in decisions])) if decisions else 0.0
-        row["decision_s"] = " ".join(f"{d['planning_time']:.3f}" for d in decisions)  # each decision's seconds
+        row["decision_s"] = json.dumps([round(d["planning_time"], 3) for d in decisions])  # each decision's seconds
         log["decisions"] = decisions
         log["row"] = row
         recon_result = getattr(agent.perception, "last", None) if agent is not None else None

@@ -4,13 +4,15 @@ decision (median, 90th percentile) and a table of why episodes failed (`failure_
 from __future__ import annotations
 
 import math
-import re
 
 import numpy as np
 
+from agents.agent import NoPlanStage
 from agents.evaluation.episode import Failure
+from agents.evaluation.results import TRUE_STRINGS, decision_seconds, is_success, json_list, upgraded
 
-TRUE_STRINGS = ("True", "true", "1")
+__all__ = ["NO_PLAN_STAGES", "TRUE_STRINGS", "dedupe", "failure_cause", "failure_of", "failure_table", "is_success",
+           "plan_s_quantiles", "summarize", "wilson"]  # fmt: skip
 
 
 def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -31,121 +33,47 @@ def dedupe(rows: list[dict]) -> list[dict]:
     return [last[k] for k in sorted(last)]
 
 
-def is_success(row: dict) -> bool:
-    return str(row["success"]) in TRUE_STRINGS
-
-
 def failure_of(row: dict) -> str:
-    """The failure kind of a failed row: its `failure` column, or (rows written before it existed) the
-    word before the first colon of its reason."""
-    kind = row.get("failure") or ""
-    if kind:
-        return kind
-    reason = row.get("reason") or ""
-    for f in Failure:
-        if reason.startswith(f.value):
-            return f.value
-    return reason.split(":")[0] or Failure.UNKNOWN.value
+    """The failure kind of a failed row (its `failure` column; rows written before it are migrated)."""
+    return upgraded(row)["failure"] or Failure.UNKNOWN.value
 
 
 # ---------------------------------------------------------------------------- why episodes failed
-# The stages a planner gives up at (the text after "no plan: "), as rows of the failure table; the ids and
-# labels after them ("for 3 (beer bottle), 4 (mug)") are dropped so that episodes group.
-NO_PLAN_STAGES = (
-    "no executable grasp",
-    "no executable pick-and-place for any obstacle",
-    "no IK-feasible grasp trajectory for the target",
-    "perception lost the target",
-    "the target is no longer perceived",
-    "perception returned no instances",
-    "the planned sequence is done",
-)
-LOST_NOTE = "; perception lost "
-_OBJECT = re.compile(r"^(?:object|obstacle) \d+ \((.*)\)$")  # an env body name: "object 3 (beer bottle)"
-_INSTANCES = re.compile(r"\d+ \([^()]*(?:\([^()]*\)[^()]*)*\)(?:, \d+ \([^()]*(?:\([^()]*\)[^()]*)*\))*")
-_COLLISION = re.compile(r"^collision: contact (?P<pairs>.*) during (?P<phase>[^()]*)$")
-_ERROR = re.compile(r"^error: (?P<type>[A-Za-z_][\w.]*): ")
+# The stages a planner gives up at, as rows of the failure table (`NoPlanStage`'s values).
+NO_PLAN_STAGES = tuple(s.value for s in NoPlanStage)
 
 
-def _split_top(text: str, sep: str) -> list[str]:
-    """`text` split at `sep` outside parentheses and brackets."""
-    parts, depth, start, i = [], 0, 0, 0
-    while i < len(text):
-        if text[i] in "([":
-            depth += 1
-        elif text[i] in ")]":
-            depth -= 1
-        if depth == 0 and text.startswith(sep, i):
-            parts.append(text[start:i])
-            i = start = i + len(sep)
-            continue
-        i += 1
-    return parts + [text[start:]]
+def _no_plan_detail(row: dict) -> str:
+    stage = row["stage"]
+    if stage == NoPlanStage.STEP_FAILED:
+        stage = f"{stage} ({row['last_step']})"
+    lost = json_list(row["lost"])
+    return stage + (f"; perception lost: {', '.join(lost)}" if lost else "")
 
 
-def _generic(text: str) -> str:
-    """Free text with instance lists and numbers replaced, so that rows differing only in them group."""
-    text = _INSTANCES.sub("…", text)
-    return re.sub(r"\d+(?:\.\d+)?", "N", text).strip()
-
-
-def _lost_kinds(note: str) -> list[str]:
-    """The kinds of loss in a perception note "2 (flat: extents [...] m), 4 (empty mesh)": ["empty mesh", "flat"]."""
-    kinds = set()
-    for entry in _split_top(note, ", "):
-        m = re.match(r"^\d+ \((.*)\)$", entry.strip())
-        kinds.add(_generic((m.group(1) if m else entry).split(":")[0]))
-    return sorted(kinds)
-
-
-def _no_plan_stage(detail: str) -> str:
-    main, _, lost = detail.partition(LOST_NOTE)
-    stage = next((s for s in NO_PLAN_STAGES if main.startswith(s)), None) or _generic(main)
-    return stage + (f"; perception lost: {', '.join(_lost_kinds(lost))}" if lost else "")
-
-
-def _body(name: str) -> tuple[str, str | None]:
-    """A body of a collision pair without its instance id (an object keeps its label), and the phase written
-    beside a robot link that touched an object before the grasp ("robot/panda_leftfinger (during approach)")."""
-    name = name.strip()
-    m = re.match(r"^(.*) \(during ([^()]*)\)$", name)
-    if m:
-        return _body(m.group(1))[0], m.group(2)
-    m = _OBJECT.match(name)
-    return (m.group(1) if m else name), None
-
-
-def _collision(reason: str) -> tuple[str, str]:
-    m = _COLLISION.match(reason)
-    if not m:
-        return _generic(reason.removeprefix("collision:")), ""
-    pairs, phases = set(), set()
-    for pair in _split_top(m.group("pairs"), ", "):
-        sides = _split_top(pair, " - ")
-        bodies = [_body(s) for s in sides]
-        pairs.add(" - ".join(b for b, _ in bodies))
-        phases.add(next((ph for _, ph in bodies if ph), m.group("phase")))
-    return ", ".join(sorted(pairs)), ", ".join(sorted(phases))
+def _collision_detail(row: dict) -> tuple[str, str]:
+    pairs = json_list(row["pairs"])
+    return ", ".join(sorted({f"{a} - {b}" for a, b, _ in pairs})), ", ".join(sorted({ph for _, _, ph in pairs}))
 
 
 def failure_cause(row: dict) -> tuple[str, str, str]:
-    """(kind, detail, phase) of a failed row, free of instance ids, so that episodes that failed the same way
-    group: ("no plan", "no executable grasp", ""), ("collision", "bottle - side_table", "carry"),
-    ("step limit", "last step: unreachable", ""), ("error", "RTreeError", "")."""
-    kind, reason = failure_of(row), (row.get("reason") or "").strip()
+    """(kind, detail, phase) of a failed row from its outcome columns (ids are not in them), so that episodes
+    that failed the same way group: ("no plan", "no executable grasp", ""), ("collision", "bottle - side_table",
+    "carry"), ("step limit", "last step: unreachable", ""), ("error", "RTreeError", "")."""
+    row = upgraded(row)
+    kind = row["failure"] or Failure.UNKNOWN.value
     if kind == Failure.NO_PLAN:
-        return kind, _no_plan_stage(reason.removeprefix("no plan:").strip()), ""
+        return kind, _no_plan_detail(row), ""
     if kind == Failure.COLLISION:
-        return (kind, *_collision(reason))
+        return (kind, *_collision_detail(row))
     if kind == Failure.STEP_LIMIT:
-        m = re.match(r"^step limit \((.*)\)$", reason)
-        return kind, f"last step: {_generic(m.group(1))}" if m else "", ""
+        return kind, f"last step: {row['last_step'] or 'ok'}", ""
     if kind == Failure.TIME_LIMIT:
         return kind, "", ""
-    if kind == Failure.ERROR:
-        m = _ERROR.match(reason)
-        return kind, m.group("type") if m else _generic(reason.removeprefix("error:")), ""
-    return kind, _generic(reason), ""
+    reason = (row.get("reason") or "").strip()
+    if kind == Failure.ERROR:  # an error recorded without its type (a worker's death): the words
+        return kind, row["error_type"] or reason.removeprefix("error:").strip(), ""
+    return kind, reason, ""
 
 
 def failure_table(rows: list[dict]) -> list[dict]:
@@ -166,8 +94,8 @@ def plan_s_quantiles(rows: list[dict]) -> tuple[float, float]:
     nan when no episode decided anything."""
     times: list[float] = []
     for r in rows:
-        if r.get("decision_s"):
-            times += [float(x) for x in str(r["decision_s"]).split()]
+        if decision_seconds(r):
+            times += decision_seconds(r)
         elif r.get("decisions") in (None, "") or int(r["decisions"]) > 0:
             times.append(float(r["mean_plan_s"]))
     if not times:
