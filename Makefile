@@ -26,11 +26,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check dreamgrasp_env agents recon tests benchmarks examples
-	OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -q -n $(TEST_JOBS)
+	OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal
 
 # The outcome-sensitive tests alone; .ci/run runs them again under a second CPU variant.
 test-numerics: $(STAMP)
-	OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -q -n $(TEST_JOBS) -m numerics
+	OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal -m numerics
 
 # Rebuild the first-use caches (after clearing ~/.cache/dreamgrasp, or for another $$DREAMGRASP_CACHE).
 warm: $(STAMP)
