@@ -4,7 +4,8 @@ The public surface, imported lazily (so `dreamgrasp --help` does not load PyBull
 
     from agents import make_agent, run_episode, EpisodeSpec, SceneEstimate, OraclePerception
 
-- the agent interface: `Agent` (`reset(obs, info)`, `act(obs, info) -> action`), `Decision`, `NoPlan`
+- the agent interface: `Agent` (`reset(obs, info)`, `act(obs, info) -> action`), `Decision`, `NoPlan` (with its
+  `NoPlanStage` and the `Lost` instances it carries)
 - agents by name: `make_agent(name, env, seed)`, `AGENTS`, `check_agent_name`
 - perception: `SceneEstimate`, `InstanceEstimate`, `OraclePerception`, `ReconPerception`, `recon_input`
 - planners: `DeclutterAgent`, `RetrievalAgent`, `PlannerConfig`, `RetrievalConfig`
@@ -18,7 +19,9 @@ import importlib
 _EXPORTS = {
     "Agent": "agents.agent",
     "Decision": "agents.agent",
+    "Lost": "agents.agent",
     "NoPlan": "agents.agent",
+    "NoPlanStage": "agents.agent",
     "AGENTS": "agents.registry",
     "check_agent_name": "agents.registry",
     "make_agent": "agents.registry",
