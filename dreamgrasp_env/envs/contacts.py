@@ -46,7 +46,7 @@ class Contact:
     early: bool = False  # a robot link touched an object before the grasp (a collision once the grasp is known)
 
     def as_dict(self) -> dict:
-        return {"a": self.a.as_dict(), "b": self.b.as_dict(), "phase": self.phase}
+        return {"a": self.a.as_dict(), "b": self.b.as_dict(), "phase": self.phase, "early": self.early}
 
 
 class Collision(Exception):
@@ -86,8 +86,9 @@ class ContactMonitor:
         return BodyRef(BodyKind.ROBOT.value, None, "robot", self.link_names[link])
 
     @staticmethod
-    def _raise(found: dict[tuple[str, str], Contact]) -> None:
-        names = sorted(found)
+    def _raise(found: dict[tuple[str, str], Contact], in_order: bool = False) -> None:
+        """Raise `Collision` for `found` (readable names -> contact), sorted by name unless `in_order`."""
+        names = list(found) if in_order else sorted(found)
         raise Collision([found[n] for n in names], names)
 
     def check(self) -> None:
@@ -123,6 +124,6 @@ class ContactMonitor:
         if late:  # touched on the way in, before the grasp: which link, and when
             self._raise({(f"{link.name} (during {phase})", self._name(b)):
                          Contact(link, self._ref(b), phase, early=True)
-                         for b, (link, phase) in late.items()})  # fmt: skip
+                         for b, (link, phase) in late.items()}, in_order=True)  # fmt: skip
         self.allowed = {p[2] for p in self.client.getContactPoints(bodyA=body)} | {self.sim.body_id("shelf/board")}
         self.carry = True

@@ -76,7 +76,7 @@ class ShelfEnv(gym.Env):
     step (`info["reason"] == "unreachable"`) and the robot stays put.
 
     `info` after a step: `is_success`, `collision` (bool), `collision_bodies` (pairs of names),
-    `contacts` (the same as data: a list of {"a", "b", "phase"}, each side {"kind", "id", "label", "link"}),
+    `contacts` (the same as data: a list of {"a", "b", "phase", "early"}, each side {"kind", "id", "label", "link"}),
     `phase` (the primitive's phase when it stopped, "" when nothing moved), `grasped` (instance id or None),
     `removed` (instance ids out of the compartment), `reason` (a `StepReason` value or None on a clean
     step), `detail` (words made from those fields), `sim_time` (s), `steps`.
