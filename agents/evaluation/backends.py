@@ -89,7 +89,8 @@ def _run_process(specs, workers, image_size, on_row, time_limit) -> None:
             if deaths[id(s)] > WORKER_RETRIES:
                 log.warning("seed %s (%s objects) killed its worker %d times; recorded as failed",
                             s.seed, s.objects, deaths[id(s)])  # fmt: skip
-                on_row(failed_row(s, Failure.ERROR, f"error: the worker died {deaths[id(s)]} times running it"))
+                on_row(failed_row(s, Failure.ERROR, f"error: the worker died {deaths[id(s)]} times running it",
+                                  error_type="WorkerDied"))
             else:
                 todo.append(s)
         if todo:
@@ -168,7 +169,8 @@ def _run_ray(specs, workers, image_size, on_row, time_limit) -> None:
                     row = ray.get(ref)
                 except ray.exceptions.RayError as err:  # retries exhausted: recorded, not lost
                     interrupt.check()  # a task that failed because the run was stopped is no result
-                    row = failed_row(spec, Failure.ERROR, f"error: {type(err).__name__}: {str(err).splitlines()[0]}")
+                    row = failed_row(spec, Failure.ERROR, f"error: {type(err).__name__}: {str(err).splitlines()[0]}",
+                                     error_type=type(err).__name__)
                 on_row(row)
     except BaseException:
         for ref in pending:  # a stop: the tasks still queued or running are cancelled, their workers killed
