@@ -11,51 +11,15 @@ import json
 import time
 import traceback
 from dataclasses import dataclass
-from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
 
 from agents.evaluation.pictures import save_step
+from agents.evaluation.rows import JSON_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, TIMING_FIELDS, Failure, clean_outcome
 
-ROW_FIELDS = [
-    "env",
-    "agent",
-    "objects",
-    "seed",
-    "success",
-    "steps",
-    "collisions",
-    "reason",
-    "planning_s",
-    "mean_plan_s",
-    "execution_s",
-    "sim_s",
-    "decisions",
-    "failure",
-    "decision_s",
-    # the outcome as data (the `reason` sentence is made from these, never parsed back):
-    "stage",  # no plan: where the planner gave up (a NoPlanStage value, or a user agent's own words)
-    "phase",  # collision: the primitive's phase when it stopped
-    "pairs",  # collision: JSON list of [body, body, phase of the contact]; bodies without instance ids
-    "lost",  # no plan: JSON list of the kinds of loss of what perception lost ("flat", "empty mesh")
-    "error_type",  # error: the exception's type name
-    "last_step",  # the last step's reason (a StepReason value; "" when it ran clean)
-]
-TIMING_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s", "decision_s")
-OUTCOME_FIELDS = ("stage", "phase", "pairs", "lost", "error_type", "last_step")
-JSON_FIELDS = ("decision_s", "pairs", "lost")  # cells holding a JSON list
-
-
-class Failure(StrEnum):
-    """Why an episode failed, one word per kind; the row's `reason` holds the detail."""
-
-    COLLISION = "collision"
-    NO_PLAN = "no plan"
-    STEP_LIMIT = "step limit"
-    TIME_LIMIT = "time limit"
-    ERROR = "error"
-    UNKNOWN = "unknown"
+__all__ = ["JSON_FIELDS", "OUTCOME_FIELDS", "ROW_FIELDS", "TIMING_FIELDS", "Failure", "clean_outcome", "EpisodeSpec",
+           "EpisodeTimeout", "empty_row", "failed_row", "run_episode"]
 
 
 def _progress_logger(spec: EpisodeSpec, on: bool):
@@ -92,11 +56,6 @@ def empty_row(spec: EpisodeSpec) -> dict:
     return {"env": spec.env_id, "agent": spec.agent, "objects": spec.objects, "seed": spec.seed, "success": False,
             "steps": 0, "collisions": 0, "reason": "", "planning_s": 0.0, "mean_plan_s": 0.0, "execution_s": 0.0,
             "sim_s": 0.0, "decisions": 0, "failure": "", "decision_s": "[]", **clean_outcome()}  # fmt: skip
-
-
-def clean_outcome() -> dict:
-    """The outcome columns of an episode that did not fail."""
-    return {"stage": "", "phase": "", "pairs": "[]", "lost": "[]", "error_type": "", "last_step": ""}
 
 
 def failed_row(spec: EpisodeSpec, failure: Failure, reason: str, error_type: str | None = None) -> dict:

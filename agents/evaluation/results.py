@@ -18,7 +18,7 @@ import os
 import re
 from pathlib import Path
 
-from agents.evaluation.episode import JSON_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, Failure, clean_outcome
+from agents.evaluation.rows import JSON_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, Failure, clean_outcome
 
 log = logging.getLogger(__name__)
 INT_FIELDS = ("objects", "seed", "steps", "collisions", "decisions")

@@ -8,8 +8,8 @@ import math
 import numpy as np
 
 from agents.agent import NoPlanStage
-from agents.evaluation.episode import Failure
 from agents.evaluation.results import TRUE_STRINGS, decision_seconds, is_success, json_list, upgraded
+from agents.evaluation.rows import Failure
 
 __all__ = ["NO_PLAN_STAGES", "TRUE_STRINGS", "dedupe", "failure_cause", "failure_of", "failure_table", "is_success",
            "plan_s_quantiles", "summarize", "wilson"]  # fmt: skip
