@@ -162,6 +162,12 @@ class Client(BulletClient):
     Calls with texture coordinates, a file name already, or another shape type pass straight on.
     """
 
+    def __del__(self) -> None:
+        # A signal (Ctrl-C) can cut __init__ short before `_client` is set; BulletClient.__del__ would then look
+        # it up through __getattr__ on the pybullet module and print "AttributeError: ... '_client'" at exit.
+        if "_client" in self.__dict__:
+            super().__del__()
+
     def createVisualShape(self, shapeType, *args, **kw):  # noqa: N802 - PyBullet's name
         if args or shapeType != pybullet.GEOM_MESH or "vertices" not in kw or "fileName" in kw or "uvs" in kw:
             return pybullet.createVisualShape(shapeType, *args, physicsClientId=self._client, **kw)
