@@ -520,14 +520,9 @@ def main(argv: list[str] | None = None) -> int:
     """Parse, run the subcommand, return its exit code. SIGINT and SIGTERM stop every command the same way
     (agents.interrupt): workers ended, files whole, lock released, one line on stderr, exit 130 or 143."""
     import logging
-    import os
 
     from agents.interrupt import Interrupted, handling
 
-    if "torch" not in sys.modules:  # read once, when torch loads OpenMP: set it before any subcommand imports torch
-        # Spinning OpenMP threads slowed small ops 5-10x on 2 cores whenever another process competed for them
-        # (a second eval worker, a browser): wait passively unless the user chose otherwise.
-        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     with handling():
         args = None
         try:
