@@ -311,7 +311,7 @@ def test_a_seeded_retrieval_episode_succeeds_from_a_single_recognition() -> None
     contradicted the prediction, as the paper's MPC does.
 
     Whether a placed obstacle settles inside its predicted silhouette is chaotic (on AVX2 kernels, or with
-    0.2 mm of noise on the grasp, it slides out of it in 2 of 8 runs), so the test asserts the property,
+    0.2 mm of noise on the grasp, it slid out of it in 3 of 8 runs), so the test asserts the property,
     not the count: every re-perception names its contradiction, and no decision perceives without one.
     Success and the step count held in all 8 runs (benchmarks/episode_stability.py)."""
     import gymnasium as gym
