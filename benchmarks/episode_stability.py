@@ -36,7 +36,7 @@ from agents.registry import make_agent
 env_id, objects, seed, jitter = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 env = gym.make(env_id, num_objects=objects, object_split="test", image_size=64)
 agent = make_agent("oracle", env, seed)
-rng = np.random.default_rng(jitter)
+rng = np.random.default_rng(max(jitter, 0))  # jitter -1: none
 obs, info = env.reset(seed=seed)
 agent.reset(obs, info)
 steps, done, step_info, collisions = 0, False, {}, 0
@@ -61,7 +61,10 @@ print(json.dumps({
 def run(env_id: str, objects: int, seed: int, jitter: int, variant: dict[str, str]) -> dict:
     env = {**os.environ, **variant, "OMP_WAIT_POLICY": "PASSIVE"}
     out = subprocess.run([sys.executable, "-c", CHILD, env_id, str(objects), str(seed), str(jitter)],
-                         capture_output=True, text=True, env=env, check=True)  # fmt: skip
+                         capture_output=True, text=True, env=env)  # fmt: skip
+    if out.returncode != 0:
+        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        raise SystemExit(f"episode_stability: {env_id} seed {seed} jitter {jitter} failed: {last}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
