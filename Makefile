@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[$(EXTRAS)]"
 	# First-use caches (C++ rasterizer, coacd decompositions of the object library, the hand's pieces), built
-	# here once rather than in the middle of the first episode or test; about 2 minutes on 2 cores.
+	# here once rather than in the middle of the first episode or test; 160-200 s on 2 cores when cold.
 	$(PY) -m agents.warm
 	touch $(STAMP)
 

@@ -4,7 +4,7 @@ A fresh machine has three caches to fill (all under `$DREAMGRASP_CACHE`, default
 the compiled C++ rasterizer (30-60 s), the coacd decompositions and OBJ files of every library object
 (about 1-3 s each, 86 objects) and the Panda hand's pieces. Without this step each is built the first
 time something needs it, in the middle of a demo, an eval or a test. `make` runs it right after the
-install (`python -m agents.warm`); it is idempotent and takes about a second when the caches are warm.
+install (`python -m agents.warm`); it is idempotent and takes a few seconds (6 s measured) when the caches are warm.
 """
 
 from __future__ import annotations
