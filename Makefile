@@ -26,6 +26,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check dreamgrasp_env agents recon tests benchmarks examples
+	$(VENV)/bin/ruff format --check dreamgrasp_env agents recon tests benchmarks examples
 	OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal
 
 # The outcome-sensitive tests alone; .ci/run runs them again under a second CPU variant.

@@ -17,8 +17,10 @@ from pathlib import Path
 import numpy as np
 
 ENV_DEFAULT = "DreamGrasp/ShelfDeclutter-v0"
-SET_HELP = ("recon config override (repeatable), e.g. --set coarse.iterations=200 --set guidance=builtin; keys and "
-            "values are checked against the config's fields, types and ranges")  # fmt: skip
+SET_HELP = (
+    "recon config override (repeatable), e.g. --set coarse.iterations=200 --set guidance=builtin; keys and "
+    "values are checked against the config's fields, types and ranges"
+)
 
 
 def _check_env(args, env_id: str) -> None:
@@ -91,8 +93,10 @@ def _pin_config(args, config, out: Path) -> str:
         new = config.to_dict()
         differ = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         if differ:
-            args.subparser.error(f"--set: {out} holds a run with another recon config (differs in "
-                                 f"{', '.join(differ)}); use --overwrite or another --out")  # fmt: skip
+            args.subparser.error(
+                f"--set: {out} holds a run with another recon config (differs in "
+                f"{', '.join(differ)}); use --overwrite or another --out"
+            )
     dump_config(config, path)
     os.environ[PRESET_PATH_ENV] = os.pathsep.join(p for p in (str(folder), os.environ.get(PRESET_PATH_ENV)) if p)
     return name
@@ -132,8 +136,10 @@ def cmd_eval(args) -> int:
 
     given = [k for k in EVAL_SCENE_DEFAULTS if hasattr(args, k)]
     if args.protocol is not None and given:
-        args.subparser.error(f"--{given[0].replace('_', '-')}: not allowed with --protocol (a protocol fixes the env, "
-                             "object count, seeds and split)")  # fmt: skip
+        args.subparser.error(
+            f"--{given[0].replace('_', '-')}: not allowed with --protocol (a protocol fixes the env, "
+            "object count, seeds and split)"
+        )
     if args.protocol is None and args.limit is not None:
         args.subparser.error("--limit: only with --protocol (its first K scenes); use --episodes otherwise")
     if args.protocol is None and not hasattr(args, "env"):
@@ -143,12 +149,21 @@ def cmd_eval(args) -> int:
     recon_config = None
     if args.agent == "oracle" or is_factory(args.agent):
         if overrides:
-            args.subparser.error(f"--set: agent {args.agent!r} has no recon config; --set is for recon agents "
-                                 "(cgc, zero123star, dreamgrasp, recon:<preset>)")  # fmt: skip
+            args.subparser.error(
+                f"--set: agent {args.agent!r} has no recon config; --set is for recon agents "
+                "(cgc, zero123star, dreamgrasp, recon:<preset>)"
+            )
     else:
         recon_config = _resolved_preset(args, preset_of(args.agent), overrides)
-    common = dict(image_size=args.image_size, backend=args.backend, workers=args.workers, overwrite=args.overwrite,
-                  time_limit_s=args.time_limit, progress=not args.quiet, obs_mode=args.obs_mode)  # fmt: skip
+    common = dict(
+        image_size=args.image_size,
+        backend=args.backend,
+        workers=args.workers,
+        overwrite=args.overwrite,
+        time_limit_s=args.time_limit,
+        progress=not args.quiet,
+        obs_mode=args.obs_mode,
+    )
     try:
         if args.protocol is not None:
             settings = EvalSettings.for_protocol(args.protocol, args.agent, args.out, args.limit, **common)
@@ -209,10 +224,14 @@ def cmd_reconstruct(args) -> int:
             state = "LOST" if inst.lost else f"{len(inst.mesh.vertices)} mesh vertices"
             print(f"instance {inst.id} ({inst.label}): {len(inst.gaussians)} Gaussians, {state}")
         t = result.timings
-        print(f"backend {result.backend} on {result.device}, guidance {result.guidance}; "
-              f"coarse {t['coarse']:.1f} s, total {t['total']:.1f} s")  # fmt: skip
-        print(f"wrote {args.out.resolve()} (gaussians.ply, instances/, scene.obj, summary.json, config.yaml, "
-              "views.png, index.html, scene.glb)")  # fmt: skip
+        print(
+            f"backend {result.backend} on {result.device}, guidance {result.guidance}; "
+            f"coarse {t['coarse']:.1f} s, total {t['total']:.1f} s"
+        )
+        print(
+            f"wrote {args.out.resolve()} (gaussians.ply, instances/, scene.obj, summary.json, config.yaml, "
+            "views.png, index.html, scene.glb)"
+        )
         _write_report("recon", args.out)
     except interrupt.Interrupted as stop:
         stop.progress = f"the reconstruction was written whole to {args.out} before it stopped (its report may not be)"
@@ -233,8 +252,15 @@ def cmd_capture(args) -> int:
     try:
         obs, info = env.reset(seed=args.seed)
         lower, upper = np.asarray(info["shelf"]["interior_bounds"], dtype=float)  # the shelf's free inner space
-        write_views_folder(args.out, obs["rgb"], obs["masks"], obs["intrinsic_cv"], obs["cam2world"],
-                           info["labels"], {"lower": lower, "upper": upper})  # fmt: skip
+        write_views_folder(
+            args.out,
+            obs["rgb"],
+            obs["masks"],
+            obs["intrinsic_cv"],
+            obs["cam2world"],
+            info["labels"],
+            {"lower": lower, "upper": upper},
+        )
     finally:
         env.close()
     print(f"wrote {len(obs['rgb'])} views of {args.env} seed {args.seed} to {args.out.resolve()}")
@@ -256,8 +282,7 @@ def cmd_recon_bench(args) -> int:
         if overrides:  # every scene reconstructs with the resolved config, a preset kept in the run folder
             preset = _pin_config(args, config, args.out)
     try:
-        settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode, split=args.split,
-                                 seed0=args.seed0)  # fmt: skip
+        settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode, split=args.split, seed0=args.seed0)
         table = run_bench(preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
     except (ValueError, RunFolderBusy) as error:
         raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
@@ -379,8 +404,11 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--objects", type=int, default=4, help="objects per scene")
     ro.add_argument("--split", default="test", help=SPLIT_HELP)
     ro.add_argument("--out", type=Path, required=True, help="output folder")
-    ro.add_argument("--video", action="store_true", help="also write rollout-episode-0.mp4 (third-person, the arm "
-                    "moving; needs the video extra)")  # fmt: skip
+    ro.add_argument(
+        "--video",
+        action="store_true",
+        help="also write rollout-episode-0.mp4 (third-person, the arm moving; needs the video extra)",
+    )
     ro.add_argument("--video-substeps", type=int, default=24, help="physics steps per video frame (240 Hz physics)")
     ro.set_defaults(func=cmd_rollout)
 
@@ -393,20 +421,36 @@ def build_parser() -> argparse.ArgumentParser:
         ],
         help="many seeded episodes: CSV rows, summary table, plot",
     )
-    ev.add_argument("--protocol", default=None, help="a published scene set: declutter-2/4/6, retrieval-4/6 "
-                    "(seeds 1000..1049; tune on the -dev variants, seeds 0..49); excludes the next five")  # fmt: skip
+    ev.add_argument(
+        "--protocol",
+        default=None,
+        help="a published scene set: declutter-2/4/6, retrieval-4/6 "
+        "(seeds 1000..1049; tune on the -dev variants, seeds 0..49); excludes the next five",
+    )
     ev.add_argument("--limit", type=int, default=None, help="with --protocol: only its first K scenes")
     ev.add_argument("--env", default=argparse.SUPPRESS, help="env id (required unless --protocol)")
     d = EVAL_SCENE_DEFAULTS
-    ev.add_argument("--objects", type=int, nargs="+", default=argparse.SUPPRESS,
-                    help=f"object counts (default: {' '.join(map(str, d['objects']))})")  # fmt: skip
-    ev.add_argument("--episodes", type=int, default=argparse.SUPPRESS,
-                    help=f"episodes (seeds) per object count (default: {d['episodes']})")  # fmt: skip
+    ev.add_argument(
+        "--objects",
+        type=int,
+        nargs="+",
+        default=argparse.SUPPRESS,
+        help=f"object counts (default: {' '.join(map(str, d['objects']))})",
+    )
+    ev.add_argument(
+        "--episodes",
+        type=int,
+        default=argparse.SUPPRESS,
+        help=f"episodes (seeds) per object count (default: {d['episodes']})",
+    )
     ev.add_argument("--seed0", type=int, default=argparse.SUPPRESS, help=f"first seed (default: {d['seed0']})")
-    ev.add_argument("--obs-mode", default="rgb+masks", choices=("rgb+masks", "rgb"),
-                    help="rgb: no simulator masks in the observation; recon agents segment the images")  # fmt: skip
-    ev.add_argument("--split", default=argparse.SUPPRESS,
-                    help=f"{SPLIT_HELP} (default: {d['split']})")  # fmt: skip
+    ev.add_argument(
+        "--obs-mode",
+        default="rgb+masks",
+        choices=("rgb+masks", "rgb"),
+        help="rgb: no simulator masks in the observation; recon agents segment the images",
+    )
+    ev.add_argument("--split", default=argparse.SUPPRESS, help=f"{SPLIT_HELP} (default: {d['split']})")
     ev.add_argument("--agent", default="oracle", help=agent_help)
     ev.add_argument("--image-size", type=int, default=None, help="default: 64 for oracle, 256 for recon agents")
     ev.add_argument("--backend", choices=["serial", "process", "ray"], default="serial", help="where episodes run")
@@ -470,12 +514,20 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--scenes", type=int, default=20, help="scenes per object count")
     rb.add_argument("--seed0", type=int, default=0, help="first scene seed (scenes are seed0 .. seed0 + scenes - 1)")
     rb.add_argument("--image-size", type=int, default=128, help="novel-view render size")
-    rb.add_argument("--obs-mode", choices=["rgb+masks", "rgb"], default="rgb+masks",
-                    help="rgb: no simulator masks; the instances are segmented from the two images")  # fmt: skip
-    rb.add_argument("--split", choices=["easy", "hard", "all", "train"], default="easy",
-                    help="easy: the test objects upright in plain colours (the numbers before the splits); hard: "
-                         "packs, flat bottles, mugs, objects on their side, textures and lighting by seed; "
-                         "all: both")  # fmt: skip
+    rb.add_argument(
+        "--obs-mode",
+        choices=["rgb+masks", "rgb"],
+        default="rgb+masks",
+        help="rgb: no simulator masks; the instances are segmented from the two images",
+    )
+    rb.add_argument(
+        "--split",
+        choices=["easy", "hard", "all", "train"],
+        default="easy",
+        help="easy: the test objects upright in plain colours (the numbers before the splits); hard: "
+        "packs, flat bottles, mugs, objects on their side, textures and lighting by seed; "
+        "all: both",
+    )
     rb.add_argument("--pictures", type=int, default=1, help="scenes per object count (and split) with pictures")
     rb.add_argument("--overwrite", action="store_true", help="replace another run's results in --out")
     rb.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")

@@ -247,8 +247,15 @@ def check_grasp_trajectory(
     return TrajectoryCheck(approach, retreat)
 
 
-def _left_behind(world: CollisionWorld, held: GripperBody, grasp: np.ndarray, end: np.ndarray,
-                 carried_hull: trimesh.Trimesh, hits: set[str], ignore: Iterable[str]) -> set[str]:  # fmt: skip
+def _left_behind(
+    world: CollisionWorld,
+    held: GripperBody,
+    grasp: np.ndarray,
+    end: np.ndarray,
+    carried_hull: trimesh.Trimesh,
+    hits: set[str],
+    ignore: Iterable[str],
+) -> set[str]:
     """Shelf parts that the held object is within the margin of before it moves, and that the lift and retreat
     move it away from (an object standing by the back wall): a straight move that starts away from a convex
     box only gets farther from it. A reconstruction whose unseen back lies a few mm deeper than the truth put

@@ -147,8 +147,14 @@ def sample_antipodal(
     # The hand is 0.21 m long along the closing axis: a vertical closing axis rarely fits a shelf.
     width = np.linalg.norm(p2 - p1, axis=1)[pair]
     thin = np.where(width < 0.015, 0.3, 0.0)  # a thin stem leaves no room for the arm's tracking error
-    score = (quality[pair] + 0.3 * np.maximum(z[:, 0], -z[:, 2]) - 2.0 * off_axis - 2.0 * lever
-             - 0.8 * np.abs(y[:, 2]) - thin)  # fmt: skip
+    score = (
+        quality[pair]
+        + 0.3 * np.maximum(z[:, 0], -z[:, 2])
+        - 2.0 * off_axis
+        - 2.0 * lever
+        - 0.8 * np.abs(y[:, 2])
+        - thin
+    )
     R = np.stack([x, y, z], axis=2)  # [G,3,3] columns x, y, z
     for g in range(len(pair)):
         for depth in cfg.finger_depths:
@@ -162,7 +168,7 @@ def sample_antipodal(
                     float(width[g]),
                     float(score[g] + 2.0 * depth),
                     {"contacts": (p1[pair[g]], p2[pair[g]])},
-                )  # fmt: skip
+                )
             )
     grasps.sort(key=lambda g: -g.score)
     return grasps[: cfg.keep]

@@ -43,13 +43,16 @@ def check_agent_name(name: str) -> None:
         preset = name[len(RECON_PREFIX) :]
         if preset in available_presets() or (preset.endswith((".yaml", ".yml")) and Path(preset).is_file()):
             return
-        raise ValueError(f"unknown recon preset {preset!r}; available: {', '.join(available_presets())}, "
-                         "or a YAML path")  # fmt: skip
+        raise ValueError(
+            f"unknown recon preset {preset!r}; available: {', '.join(available_presets())}, or a YAML path"
+        )
     if is_factory(name):
         load_factory(name)
         return
-    raise ValueError(f"unknown agent {name!r}; known: {', '.join(AGENTS)}, {RECON_PREFIX}<preset>, "
-                     "or a factory my_pkg.my_module:make_agent")  # fmt: skip
+    raise ValueError(
+        f"unknown agent {name!r}; known: {', '.join(AGENTS)}, {RECON_PREFIX}<preset>, "
+        "or a factory my_pkg.my_module:make_agent"
+    )
 
 
 def load_factory(spec: str) -> Callable[..., Any]:
@@ -79,8 +82,9 @@ def load_factory(spec: str) -> Callable[..., Any]:
     except ModuleNotFoundError as error:
         top = module_name.split(".")[0]
         if error.name and (error.name == module_name or module_name.startswith(error.name + ".") or error.name == top):
-            raise ValueError(f"{spec!r}: no module named {error.name!r} (run from the folder that holds it, or "
-                             "install it)") from None  # fmt: skip
+            raise ValueError(
+                f"{spec!r}: no module named {error.name!r} (run from the folder that holds it, or install it)"
+            ) from None
         raise ValueError(f"{spec!r}: importing {module_name} failed: {error}") from None
     except ValueError:
         raise
@@ -93,8 +97,9 @@ def load_factory(spec: str) -> Callable[..., Any]:
         raise ValueError(f"{spec!r}: module {module_name} has no attribute {attr!r}{hint}")
     factory = getattr(module, attr)
     if not callable(factory):
-        raise ValueError(f"{spec!r}: {attr} is a {type(factory).__name__}, not callable; name a function or class "
-                         "taking (env, seed)")  # fmt: skip
+        raise ValueError(
+            f"{spec!r}: {attr} is a {type(factory).__name__}, not callable; name a function or class taking (env, seed)"
+        )
     return factory
 
 

@@ -73,44 +73,74 @@ def write_eval_report(out: str | Path, scene: bool = True) -> Path:
     config, summary, rows = _json(out / "config.json"), _json(out / "summary.json"), _rows(out / "episodes.csv")
     groups = summary.get("rows", [])
     head = ["env", "objects", "episodes", "success rate", "95% CI", "mean steps", "plan s / decision median", "p90"]
-    table = [[g["env"].split("/")[-1], g["objects"], g["episodes"], g["success_rate"],
-              f"[{g['ci95_low']:.2f}, {g['ci95_high']:.2f}]", g["mean_steps"], g.get("plan_s_per_decision_median"),
-              g.get("plan_s_per_decision_p90")] for g in groups]  # fmt: skip
-    sections = ["<h2>Success</h2>", table_html(head, table), image_html(out / "success_rate.png", "success rate "
-                "with Wilson 95% intervals")]  # fmt: skip
+    table = [
+        [
+            g["env"].split("/")[-1],
+            g["objects"],
+            g["episodes"],
+            g["success_rate"],
+            f"[{g['ci95_low']:.2f}, {g['ci95_high']:.2f}]",
+            g["mean_steps"],
+            g.get("plan_s_per_decision_median"),
+            g.get("plan_s_per_decision_p90"),
+        ]
+        for g in groups
+    ]
+    sections = [
+        "<h2>Success</h2>",
+        table_html(head, table),
+        image_html(out / "success_rate.png", "success rate with Wilson 95% intervals"),
+    ]
     sections.append("<h2>Failures</h2>")
     for g in groups:
         failed = g["episodes"] - g["successes"]
-        sections.append(f"<p>{esc(g['env'].split('/')[-1])}, {g['objects']} objects: {failed} of {g['episodes']} "
-                        "episodes failed.</p>")  # fmt: skip
+        sections.append(
+            f"<p>{esc(g['env'].split('/')[-1])}, {g['objects']} objects: {failed} of {g['episodes']} "
+            "episodes failed.</p>"
+        )
         if g.get("failure_table"):
-            sections.append(table_html(["failure", "detail", "phase", "episodes", "share"],
-                                       [[f["failure"], f["detail"], f["phase"], f["episodes"], f["fraction"]]
-                                        for f in g["failure_table"]], 3))  # fmt: skip
+            sections.append(
+                table_html(
+                    ["failure", "detail", "phase", "episodes", "share"],
+                    [[f["failure"], f["detail"], f["phase"], f["episodes"], f["fraction"]] for f in g["failure_table"]],
+                    3,
+                )
+            )
     if scene and rows:
         pick = next((r for r in rows if r["success"] != "True"), rows[0])
         views = None
         try:
-            meshes, views = scene_at_reset(pick["env"], int(pick["objects"]), int(pick["seed"]),
-                                           config.get("object_split", "test"))  # fmt: skip
+            meshes, views = scene_at_reset(
+                pick["env"], int(pick["objects"]), int(pick["seed"]), config.get("object_split", "test")
+            )
         except Exception as error:  # noqa: BLE001 - the page still shows the rest
             meshes, why = [], f"the scene could not be rebuilt ({type(error).__name__}: {error})"
         else:
             why = f"{pick['env'].split('/')[-1]}, {pick['objects']} objects, seed {pick['seed']}"
         state = "succeeded" if pick["success"] == "True" else f"failed: {pick['failure']}"
-        sections += ["<h2>A scene in 3D</h2>",
-                     viewer_html("eval3d", meshes, caption=f"ground truth at reset, {why} ({state})")]  # fmt: skip
+        sections += [
+            "<h2>A scene in 3D</h2>",
+            viewer_html("eval3d", meshes, caption=f"ground truth at reset, {why} ({state})"),
+        ]
         if views is not None:
             sections.append(array_image_html(views, "its two input views (128 px) and their instance masks"))
     keys = ["objects", "seed", "success", "steps", "collisions", "failure", "reason", "planning_s", "execution_s"]
-    sections += ["<h2>Episodes</h2>",
-                 table_html(keys, [[_short(r.get(k, "")) if k == "reason" else _num(r.get(k, "")) for k in keys]
-                                   for r in rows], 0, [r.get("success") != "True" for r in rows])]  # fmt: skip
+    sections += [
+        "<h2>Episodes</h2>",
+        table_html(
+            keys,
+            [[_short(r.get(k, "")) if k == "reason" else _num(r.get(k, "")) for k in keys] for r in rows],
+            0,
+            [r.get("success") != "True" for r in rows],
+        ),
+    ]
     settings = [[k, json.dumps(v) if isinstance(v, dict | list) else v] for k, v in config.items()]
     sections += ["<h2>Run</h2>", table_html(["setting", "value"], settings, 2)]
     title = f"eval {config.get('env', '?')}, agent {config.get('agent', '?')}"
-    meta = (f"{len(rows)} episodes in {esc(out.resolve())}; files: <a href=\"episodes.csv\">episodes.csv</a>, "
-            '<a href="summary.md">summary.md</a>, <a href="summary.json">summary.json</a>')  # fmt: skip
+    meta = (
+        f'{len(rows)} episodes in {esc(out.resolve())}; files: <a href="episodes.csv">episodes.csv</a>, '
+        '<a href="summary.md">summary.md</a>, <a href="summary.json">summary.json</a>'
+    )
     return write_text_atomic(out / "index.html", page_html(title, meta, sections))
 
 
@@ -118,37 +148,84 @@ def write_bench_report(out: str | Path) -> Path:
     """`out/index.html` for a recon-bench run folder (config.json, scenes.csv, summary.json, pictures/)."""
     out = Path(out)
     config, data, rows = _json(out / "config.json"), _json(out / "summary.json"), _rows(out / "scenes.csv")
-    keys = [k for k in ("scene_rel_0.05", "scene_rel_0.10", "scene_rel_0.20", "inst_rel_0.05", "inst_rel_0.10",
-                        "inst_rel_0.20", "iou")]  # fmt: skip
+    keys = [
+        k
+        for k in (
+            "scene_rel_0.05",
+            "scene_rel_0.10",
+            "scene_rel_0.20",
+            "inst_rel_0.05",
+            "inst_rel_0.10",
+            "inst_rel_0.20",
+            "iou",
+        )
+    ]
     extra = sorted({k for v in data.values() if isinstance(v, dict) for k in v if k.startswith(("chamfer", "f_"))})
-    head = ["method / source", "scenes", "scene δ0.05", "δ0.10", "δ0.20", "inst δ0.05", "δ0.10", "δ0.20", "mask IoU",
-            *extra]  # fmt: skip
-    table = [[name, v.get("scenes"), *[v.get(k, float("nan")) for k in keys], *[v.get(k, float("nan")) for k in extra]]
-             for name, v in data.items() if isinstance(v, dict) and "scenes" in v]  # fmt: skip
+    head = [
+        "method / source",
+        "scenes",
+        "scene δ0.05",
+        "δ0.10",
+        "δ0.20",
+        "inst δ0.05",
+        "δ0.10",
+        "δ0.20",
+        "mask IoU",
+        *extra,
+    ]
+    table = [
+        [name, v.get("scenes"), *[v.get(k, float("nan")) for k in keys], *[v.get(k, float("nan")) for k in extra]]
+        for name, v in data.items()
+        if isinstance(v, dict) and "scenes" in v
+    ]
     try:
         from agents.evaluation.recon_bench import PAPER_ROWS
     except ImportError:
         PAPER_ROWS = {}
     table += [[name, 80, *vals, *["-"] * len(extra)] for name, vals in PAPER_ROWS.items()]
-    sections = ["<h2>Recognition metrics (means over scenes)</h2>", table_html(head, table),
-                '<p class="note">Depth accuracy: share of pixels (where the truth or the prediction has an object) '
-                "with |d - d_gt| / d_gt < δ, over 80 cameras on a 1.5 m sphere; the paper's rows for reference.</p>"]
+    sections = [
+        "<h2>Recognition metrics (means over scenes)</h2>",
+        table_html(head, table),
+        '<p class="note">Depth accuracy: share of pixels (where the truth or the prediction has an object) '
+        "with |d - d_gt| / d_gt < δ, over 80 cameras on a 1.5 m sphere; the paper's rows for reference.</p>",
+    ]
     failed = [r for r in rows if r.get("error") or r.get("source") == "-" or r.get("lost") not in ("", "0", None)]
     sections.append("<h2>Failures</h2>")
     if failed:
-        sections.append(table_html(["objects", "seed", "source", "instances", "lost", "error"],
-                                   [[r["objects"], r["seed"], r.get("source"), r.get("instances"), r.get("lost"),
-                                     _short(r.get("error") or "")] for r in failed], 3))  # fmt: skip
+        sections.append(
+            table_html(
+                ["objects", "seed", "source", "instances", "lost", "error"],
+                [
+                    [
+                        r["objects"],
+                        r["seed"],
+                        r.get("source"),
+                        r.get("instances"),
+                        r.get("lost"),
+                        _short(r.get("error") or ""),
+                    ]
+                    for r in failed
+                ],
+                3,
+            )
+        )
     else:
         sections.append('<p class="note">None: every scene scored, no instance lost.</p>')
     pictures = out / "pictures"
     for glb in sorted(pictures.glob("*.glb")) if pictures.is_dir() else []:
         meshes = load_meshes_glb(glb)
-        sections += [f"<h2>{esc(glb.stem)}</h2>",
-                     viewer_html(f"v{abs(hash(glb.stem)) % 10**8}", meshes, caption="predicted instance meshes "
-                                 "(colour by predicted id); tick ground truth to see the true meshes"),  # fmt: skip
-                     image_html(glb.with_suffix(".png"), "ground-truth vs predicted depth, error and instance masks "
-                                "from four of the 80 cameras")]  # fmt: skip
+        sections += [
+            f"<h2>{esc(glb.stem)}</h2>",
+            viewer_html(
+                f"v{abs(hash(glb.stem)) % 10**8}",
+                meshes,
+                caption="predicted instance meshes (colour by predicted id); tick ground truth to see the true meshes",
+            ),
+            image_html(
+                glb.with_suffix(".png"),
+                "ground-truth vs predicted depth, error and instance masks from four of the 80 cameras",
+            ),
+        ]
     shown = {g.stem for g in pictures.glob("*.glb")} if pictures.is_dir() else set()
     for png in sorted(pictures.glob("*.png")) if pictures.is_dir() else []:
         if png.stem not in shown:
@@ -156,9 +233,11 @@ def write_bench_report(out: str | Path) -> Path:
     cols = ["objects", "seed", "source", *keys, "instances", "lost", "recon_s"]
     sections += ["<h2>Scenes</h2>", table_html(cols, [[_num(r.get(k, "")) for k in cols] for r in rows], 3)]
     title = f"recon-bench {config.get('preset', '?')}"
-    meta = (f"{len({(r['objects'], r['seed']) for r in rows})} scenes in {esc(out.resolve())}; files: "
-            '<a href="scenes.csv">scenes.csv</a>, <a href="summary.md">summary.md</a>, '
-            '<a href="summary.json">summary.json</a>')  # fmt: skip
+    meta = (
+        f"{len({(r['objects'], r['seed']) for r in rows})} scenes in {esc(out.resolve())}; files: "
+        '<a href="scenes.csv">scenes.csv</a>, <a href="summary.md">summary.md</a>, '
+        '<a href="summary.json">summary.json</a>'
+    )
     return write_text_atomic(out / "index.html", page_html(title, meta, sections))
 
 

@@ -63,8 +63,11 @@ def warm(workers: int | None = None, rasterizer: bool = True) -> dict[str, float
 
         ok = _cpp.load() is not None
         times["rasterizer"] = time.perf_counter() - start
-        log.info("CPU rasterizer: %s, %.1f s", "ready" if ok else "unavailable (the torch backend will run)",
-                 times["rasterizer"])  # fmt: skip
+        log.info(
+            "CPU rasterizer: %s, %.1f s",
+            "ready" if ok else "unavailable (the torch backend will run)",
+            times["rasterizer"],
+        )
     return times
 
 

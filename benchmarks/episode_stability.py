@@ -60,8 +60,12 @@ print(json.dumps({
 
 def run(env_id: str, objects: int, seed: int, jitter: int, variant: dict[str, str]) -> dict:
     env = {**os.environ, **variant, "OMP_WAIT_POLICY": "PASSIVE"}
-    out = subprocess.run([sys.executable, "-c", CHILD, env_id, str(objects), str(seed), str(jitter)],
-                         capture_output=True, text=True, env=env)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, env_id, str(objects), str(seed), str(jitter)],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     if out.returncode != 0:
         last = (out.stderr.strip().splitlines() or ["no output"])[-1]
         raise SystemExit(f"episode_stability: {env_id} seed {seed} jitter {jitter} failed: {last}")
@@ -78,8 +82,11 @@ def main(argv: list[str] | None = None) -> int:
         for vname, variant in VARIANTS.items():
             for jitter in [-1, *range(args.jitters)]:
                 r = run(env_id, objects, seed, jitter, variant)
-                print(f"| {name} | {vname} | {'none' if jitter < 0 else jitter} | {r['success']} | {r['steps']} | "
-                      f"{r['collisions']} | {r['perceptions']} | {r['unexplained']} |", flush=True)  # fmt: skip
+                print(
+                    f"| {name} | {vname} | {'none' if jitter < 0 else jitter} | {r['success']} | {r['steps']} | "
+                    f"{r['collisions']} | {r['perceptions']} | {r['unexplained']} |",
+                    flush=True,
+                )
     return 0
 
 

@@ -50,31 +50,52 @@ def main() -> None:
         s = build_text_sd(Path(tmp) / "sd", size=size, dtype=dtype)
         build_s = time.perf_counter() - t0
         n = args.iterations
-        config = load_preset("dreamgrasp", {
-            "coarse": {"iterations": n, "feature_losses_start": n // 2},
-            "refine": {"iterations": n, "dbscan_every": max(1, n // 2)},
-            "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},  # untrained features: keep all
-            "diffusion": {"zero123_path": str(z), "text_path": str(s), "dtype": str(dtype).split(".")[1],
-                          "resolution": 64 if args.tiny else 256},
-        })  # fmt: skip
+        config = load_preset(
+            "dreamgrasp",
+            {
+                "coarse": {"iterations": n, "feature_losses_start": n // 2},
+                "refine": {"iterations": n, "dbscan_every": max(1, n // 2)},
+                "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},  # untrained features: keep all
+                "diffusion": {
+                    "zero123_path": str(z),
+                    "text_path": str(s),
+                    "dtype": str(dtype).split(".")[1],
+                    "resolution": 64 if args.tiny else 256,
+                },
+            },
+        )
         if cuda:
             torch.cuda.reset_peak_memory_stats()
         result = reconstruct(views, labels, SHELF_WORKSPACE, config, progress=True)
     t = result.timings
-    rows = [("build + save random weights", build_s, None), ("coarse stage", t["coarse"], n),
-            ("refinement stage", t.get("refine", 0.0), n), ("total reconstruct", t["total"], None)]  # fmt: skip
+    rows = [
+        ("build + save random weights", build_s, None),
+        ("coarse stage", t["coarse"], n),
+        ("refinement stage", t.get("refine", 0.0), n),
+        ("total reconstruct", t["total"], None),
+    ]
     peak = torch.cuda.max_memory_allocated() / 2**30 if cuda else float("nan")
     device = torch.cuda.get_device_name() if cuda else platform.processor() or "cpu"
     size = "tiny" if args.tiny else "full-size"
-    lines = [f"models {size} ({dtype}), rasterizer {result.backend} on {result.device} ({device}), "
-             f"peak GPU memory {peak:.1f} GiB", "", "| stage | s | ms / iteration |", "|---|---|---|"]  # fmt: skip
+    lines = [
+        f"models {size} ({dtype}), rasterizer {result.backend} on {result.device} ({device}), "
+        f"peak GPU memory {peak:.1f} GiB",
+        "",
+        "| stage | s | ms / iteration |",
+        "|---|---|---|",
+    ]
     lines += [f"| {name} | {sec:.2f} | {'' if it is None else f'{1e3 * sec / it:.0f}'} |" for name, sec, it in rows]
     table = "\n".join(lines)
     print(table)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "gpu_priors.md").write_text(table + "\n")
-    record = {"rows": [{"stage": r[0], "s": r[1], "iterations": r[2]} for r in rows], "backend": result.backend,
-              "device": device, "peak_gib": None if np.isnan(peak) else peak, "versions": result.versions}  # fmt: skip
+    record = {
+        "rows": [{"stage": r[0], "s": r[1], "iterations": r[2]} for r in rows],
+        "backend": result.backend,
+        "device": device,
+        "peak_gib": None if np.isnan(peak) else peak,
+        "versions": result.versions,
+    }
     (args.out / "gpu_priors.json").write_text(json.dumps(record, indent=1))
 
 

@@ -66,8 +66,14 @@ def main(argv: list[str] | None = None) -> int:
                 if args.check:
                     try:
                         old = load_published(p, folder)
-                        diff = next((d for a, b in zip(old["scenes"], record["scenes"], strict=True)
-                                     if (d := compare_scene(p, a, b))), None)  # fmt: skip
+                        diff = next(
+                            (
+                                d
+                                for a, b in zip(old["scenes"], record["scenes"], strict=True)
+                                if (d := compare_scene(p, a, b))
+                            ),
+                            None,
+                        )
                     except ProtocolError as error:
                         diff = str(error)
                     print(f"{p.name}: {'stale: ' + diff if diff else 'up to date'} ({took:.0f} s)", flush=True)

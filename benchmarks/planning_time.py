@@ -53,13 +53,15 @@ def main() -> None:
                 "bar_s": BARS.get(short),
                 "successes": sum(outcomes),
                 "times": times,
-            }  # fmt: skip
+            }
         )
     print("| protocol | scenes | decisions | median s | p90 s | bar (median) | met |\n|---|---|---|---|---|---|---|")
     for r in table:
         met = "yes" if r["bar_s"] is not None and r["median_s"] <= r["bar_s"] else "no"
-        print(f"| {r['protocol']} | {r['scenes']} | {r['decisions']} | {r['median_s']:.2f} | {r['p90_s']:.2f} | "
-              f"{r['bar_s']} | {met} |")  # fmt: skip
+        print(
+            f"| {r['protocol']} | {r['scenes']} | {r['decisions']} | {r['median_s']:.2f} | {r['p90_s']:.2f} | "
+            f"{r['bar_s']} | {met} |"
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"machine": platform.processor() or platform.machine(), "seconds": round(time.perf_counter() - t0, 1)}
     tmp = args.out.with_suffix(".tmp")

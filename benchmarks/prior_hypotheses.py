@@ -47,8 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     t0 = time.perf_counter()
     for n in args.objects:
-        env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=n,
-                       object_split="test" if args.split == "easy" else args.split)  # fmt: skip
+        env = gym.make(
+            "DreamGrasp/ShelfDeclutter-v0", num_objects=n, object_split="test" if args.split == "easy" else args.split
+        )
         for seed in args.seeds:
             obs, info = env.reset(seed=seed)
             truth = env.unwrapped.ground_truth()
@@ -70,17 +71,29 @@ def main(argv: list[str] | None = None) -> int:
             for i in true_pts:
                 f = {k: per[k][i][0] for k in KINDS}
                 chosen = per["auto"][i][1]
-                rows.append({"objects": n, "seed": seed, "instance": info["instances"][i], "pose": poses[i - 1],
-                             "chosen": chosen.kind if chosen else None,
-                             **{f"f_{k}": round(v, 4) for k, v in f.items()}})  # fmt: skip
+                rows.append(
+                    {
+                        "objects": n,
+                        "seed": seed,
+                        "instance": info["instances"][i],
+                        "pose": poses[i - 1],
+                        "chosen": chosen.kind if chosen else None,
+                        **{f"f_{k}": round(v, 4) for k, v in f.items()},
+                    }
+                )
                 for k in KINDS:
                     scores[k].append(f[k])
-            print(f"{args.split} {n} objects seed {seed}: {len(true_pts)} instances "
-                  f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"{args.split} {n} objects seed {seed}: {len(true_pts)} instances ({time.perf_counter() - t0:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
         env.close()
     best = np.max([scores[k] for k in KINDS if k != "auto"], axis=0)
-    print(f"\nBelief surface F@1cm, {args.split} split, objects {args.objects}, seeds {args.seeds} "
-          f"({len(best)} instances, preset {args.preset}):\n")  # fmt: skip
+    print(
+        f"\nBelief surface F@1cm, {args.split} split, objects {args.objects}, seeds {args.seeds} "
+        f"({len(best)} instances, preset {args.preset}):\n"
+    )
     print("| hypothesis | F@1cm |\n|---|---|")
     for k in KINDS:
         print(f"| {k} | {np.mean(scores[k]):.3f} |")

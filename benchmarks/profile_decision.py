@@ -92,12 +92,17 @@ def main(argv: list[str] | None = None) -> int:
         if args.out:
             args.out.mkdir(parents=True, exist_ok=True)
             profiler.dump_stats(str(args.out / f"seed{spec.seed}.prof"))
-        print(f"seed {spec.seed}: success {row['success']}, {row['decisions']} decisions, planning "
-              f"{float(row['planning_s']):.1f} s, {row['failure'] or 'ok'}", flush=True)  # fmt: skip
+        print(
+            f"seed {spec.seed}: success {row['success']}, {row['decisions']} decisions, planning "
+            f"{float(row['planning_s']):.1f} s, {row['failure'] or 'ok'}",
+            flush=True,
+        )
     table = stage_table(total)
     n = len(seeds)
-    print(f"\n{args.agent} on {args.protocol}, first {n} scenes: {decisions} decisions, "
-          f"{planning:.1f} s planning ({planning / max(decisions, 1):.1f} s per decision), {wall:.1f} s wall\n")
+    print(
+        f"\n{args.agent} on {args.protocol}, first {n} scenes: {decisions} decisions, "
+        f"{planning:.1f} s planning ({planning / max(decisions, 1):.1f} s per decision), {wall:.1f} s wall\n"
+    )
     print("| stage | seconds | per decision | share of planning | calls |")
     print("|---|---|---|---|---|")
     print(f"| planning (all) | {planning:.1f} | {planning / max(decisions, 1):.2f} | 100 % | {decisions} |")
@@ -106,8 +111,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {stage} | {seconds:.1f} | {seconds / max(decisions, 1):.2f} | {share:.0f} % | {calls} |")
     if args.out:
         stages = {k: {"seconds": s, "calls": c} for k, (s, c) in table.items()}
-        summary = {"protocol": args.protocol, "agent": args.agent, "scenes": n, "decisions": decisions,
-                   "planning_s": planning, "wall_s": wall, "stages": stages, "rows": rows}  # fmt: skip
+        summary = {
+            "protocol": args.protocol,
+            "agent": args.agent,
+            "scenes": n,
+            "decisions": decisions,
+            "planning_s": planning,
+            "wall_s": wall,
+            "stages": stages,
+            "rows": rows,
+        }
         (args.out / "profile.json").write_text(json.dumps(summary, indent=1, default=str))
     return 0
 

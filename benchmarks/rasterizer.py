@@ -30,13 +30,20 @@ def scene(n: int, size: int, seed: int = 0):
     means = (torch.rand(n, 3, generator=g) - 0.5) * 0.4
     means[:, 2] += 1.0
     params = {
-        "means": means, "quats": torch.randn(n, 4, generator=g),
-        "scales": torch.rand(n, 3, generator=g) * 0.015 + 0.005, "opacities": torch.rand(n, generator=g) * 0.9 + 0.05,
-        "colors": torch.rand(n, 3, generator=g), "features": torch.randn(n, 8, generator=g),
-    }  # fmt: skip
+        "means": means,
+        "quats": torch.randn(n, 4, generator=g),
+        "scales": torch.rand(n, 3, generator=g) * 0.015 + 0.005,
+        "opacities": torch.rand(n, generator=g) * 0.9 + 0.05,
+        "colors": torch.rand(n, 3, generator=g),
+        "features": torch.randn(n, 8, generator=g),
+    }
     f = 0.5 * size / math.tan(math.radians(30))
-    cams = {"viewmats": torch.eye(4)[None], "Ks": torch.tensor([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])[None],
-            "width": size, "height": size}  # fmt: skip
+    cams = {
+        "viewmats": torch.eye(4)[None],
+        "Ks": torch.tensor([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])[None],
+        "width": size,
+        "height": size,
+    }
     return params, cams
 
 
@@ -76,21 +83,37 @@ def main() -> None:
             for b in backends:
                 f, t = result[b]
                 speedup = round(result["torch"][1] / t, 1)
-                rows.append({"gaussians": n, "px": size, "backend": b, "fwd_ms": round(f, 1),
-                             "fwd_bwd_ms": round(t, 1), "speedup_vs_torch": speedup})  # fmt: skip
+                rows.append(
+                    {
+                        "gaussians": n,
+                        "px": size,
+                        "backend": b,
+                        "fwd_ms": round(f, 1),
+                        "fwd_bwd_ms": round(t, 1),
+                        "speedup_vs_torch": speedup,
+                    }
+                )
     lines = [
         "| Gaussians | px | backend | fwd ms | fwd+bwd ms | fwd+bwd speed-up vs torch |",
         "|---|---|---|---|---|---|",
     ]
-    lines += [f"| {r['gaussians']} | {r['px']} | {r['backend']} | {r['fwd_ms']} | {r['fwd_bwd_ms']} | "
-              f"{r['speedup_vs_torch']}x |" for r in rows]  # fmt: skip
+    lines += [
+        f"| {r['gaussians']} | {r['px']} | {r['backend']} | {r['fwd_ms']} | {r['fwd_bwd_ms']} | "
+        f"{r['speedup_vs_torch']}x |"
+        for r in rows
+    ]
     table = "\n".join(lines)
     print(table)
     out = Path("runs/bench")
     out.mkdir(parents=True, exist_ok=True)
     (out / "rasterizer.md").write_text(table + "\n")
-    meta = {"rows": rows, "threads": torch.get_num_threads(), "torch": torch.__version__,
-            "machine": platform.processor() or platform.machine(), "repeats": args.repeats}  # fmt: skip
+    meta = {
+        "rows": rows,
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "machine": platform.processor() or platform.machine(),
+        "repeats": args.repeats,
+    }
     (out / "rasterizer.json").write_text(json.dumps(meta, indent=1))
 
 

@@ -42,10 +42,14 @@ from recon.rasterize import _cpp  # noqa: E402
 from recon.render import render_instance_masks  # noqa: E402
 
 STAGES = [
-    ("init (beliefs, Gaussians)", "init"), ("coarse stage", "coarse"), ("segmentation", "segment"),
-    ("refinement stage", "refine"), ("instance TSDF export", "export_instances"),
-    ("scene TSDF export", "export_scene"), ("total", "total"),
-]  # fmt: skip
+    ("init (beliefs, Gaussians)", "init"),
+    ("coarse stage", "coarse"),
+    ("segmentation", "segment"),
+    ("refinement stage", "refine"),
+    ("instance TSDF export", "export_instances"),
+    ("scene TSDF export", "export_scene"),
+    ("total", "total"),
+]
 
 
 def main() -> None:
@@ -85,29 +89,41 @@ def time_preset(preset: str, views: dict, labels: dict, lower, upper, seed: int)
     iters = result.coarse.iterations
     refine_iters = 0 if result.refine is None else result.refine.iterations
     cfg = result.config
-    lines = [f"preset {preset}: {iters} (of {cfg.coarse.iterations}) + {refine_iters} (of {cfg.refine.iterations}) "
-             f"iterations at {W}x{H}, init {cfg.model.init}, backend {result.backend}, priors {result.guidance} / "
-             f"{result.instance_guidance}, {len(result.model)} Gaussians at the end",
-             f"load average (1, 5, 15 min) before {load_before}, after {load_after}; "
-             f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, {os.cpu_count()} CPUs",
-             "", "| stage | wall s | CPU s |", "|---|---|---|"]  # fmt: skip
+    lines = [
+        f"preset {preset}: {iters} (of {cfg.coarse.iterations}) + {refine_iters} (of {cfg.refine.iterations}) "
+        f"iterations at {W}x{H}, init {cfg.model.init}, backend {result.backend}, priors {result.guidance} / "
+        f"{result.instance_guidance}, {len(result.model)} Gaussians at the end",
+        f"load average (1, 5, 15 min) before {load_before}, after {load_after}; "
+        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, {os.cpu_count()} CPUs",
+        "",
+        "| stage | wall s | CPU s |",
+        "|---|---|---|",
+    ]
     lines += [f"| {name} | {t.get(key, 0.0):.2f} | {cpu.get(key, 0.0):.2f} |" for name, key in STAGES]
     lines += ["", f"ms per coarse iteration: {1e3 * t['coarse'] / max(iters, 1):.1f}"]
     if refine_iters:
         lines += [f"ms per refinement iteration: {1e3 * t['refine'] / refine_iters:.1f}"]
-    lines += ["",
-              "| instance | label | Gaussians | IoU view 0 | IoU view 1 |", "|---|---|---|---|---|"]  # fmt: skip
-    lines += [f"| {i.id} | {i.label} | {len(i.gaussians)} | {ious[i.id][0]} | {ious[i.id][1]} |"
-              for i in result.instances]  # fmt: skip
+    lines += ["", "| instance | label | Gaussians | IoU view 0 | IoU view 1 |", "|---|---|---|---|---|"]
+    lines += [
+        f"| {i.id} | {i.label} | {len(i.gaussians)} | {ious[i.id][0]} | {ious[i.id][1]} |" for i in result.instances
+    ]
     table = "\n".join(lines)
     print(table)
     out = Path("runs/bench")
     out.mkdir(parents=True, exist_ok=True)
     preset = Path(preset).stem if preset.endswith((".yaml", ".yml")) else preset  # a preset file: its name
     (out / f"recon_time_{preset}.md").write_text(table + "\n")
-    record = {"timings_s": t, "cpu_timings_s": cpu, "load_before": load_before, "load_after": load_after,
-              "ious": ious, "preset": preset, "seed": seed, "versions": result.versions,
-              "config": result.config.to_dict()}  # fmt: skip
+    record = {
+        "timings_s": t,
+        "cpu_timings_s": cpu,
+        "load_before": load_before,
+        "load_after": load_after,
+        "ious": ious,
+        "preset": preset,
+        "seed": seed,
+        "versions": result.versions,
+        "config": result.config.to_dict(),
+    }
     (out / f"recon_time_{preset}.json").write_text(json.dumps(record, indent=1))
     shutil.rmtree(out / f"recon_{preset}", ignore_errors=True)
     result.save(out / f"recon_{preset}")

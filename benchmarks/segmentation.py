@@ -82,8 +82,9 @@ def extra_instances(pred: np.ndarray, truth: np.ndarray) -> int:
     return out
 
 
-def label_counts(labels: dict[int, str], pred: np.ndarray, truth: np.ndarray, true_labels: dict
-                 ) -> tuple[int, int, int]:  # fmt: skip
+def label_counts(
+    labels: dict[int, str], pred: np.ndarray, truth: np.ndarray, true_labels: dict
+) -> tuple[int, int, int]:
     """(right, guessed, neutral) over the predicted instances matched to a true one in the view they show most."""
     from agents.perception.segmentation import NEUTRAL_LABEL, match_instances
 
@@ -131,8 +132,13 @@ def main(argv: list[str] | None = None) -> int:
     failures: list[str] = []
     scenes = 0
     for n in args.objects:
-        env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=n, object_split=args.split,
-                       image_size=args.image_size, obs_mode="rgb+masks")  # fmt: skip
+        env = gym.make(
+            "DreamGrasp/ShelfDeclutter-v0",
+            num_objects=n,
+            object_split=args.split,
+            image_size=args.image_size,
+            obs_mode="rgb+masks",
+        )
         for seed in range(args.seed0, args.seed0 + args.scenes):
             obs, info = env.reset(seed=seed)
             truth = obs["masks"].astype(np.int64)
@@ -169,31 +175,53 @@ def main(argv: list[str] | None = None) -> int:
     for name, row in rows.items():
         ious = np.array(row["ious"])
         right, guessed, neutral = row["labels"]
-        table.append({
-            "row": name, "mean_iou": float(ious.mean()), "iou>=0.5": float((ious >= 0.5).mean()),
-            "instances": len(ious), "extra": row["extra"], "association": row["assoc"][0] / max(row["assoc"][1], 1),
-            "objects": row["assoc"][1], "label_right": right / max(guessed, 1), "labels_guessed": guessed,
-            "labels_neutral": neutral, "s_per_scene": float(np.mean(row["seconds"])),
-        })  # fmt: skip
-    table.append({"row": "association on simulator masks (view 1 ids permuted)",
-                  "association": sim_row["assoc"][0] / max(sim_row["assoc"][1], 1), "objects": sim_row["assoc"][1]})
-    print(f"{scenes} scenes: objects {args.objects} x {args.scenes} seeds from {args.seed0}, split {args.split}, "
-          f"{args.image_size}px, true instances with >= {args.min_pixels} visible pixels")  # fmt: skip
-    print(f"{'row':56s} {'mean IoU':>9s} {'IoU>=.5':>8s} {'inst':>5s} {'extra':>5s} {'assoc':>7s} {'objs':>5s} "
-          f"{'labels ok':>9s} {'guessed':>7s} {'neutral':>7s} {'s/scene':>7s}")  # fmt: skip
+        table.append(
+            {
+                "row": name,
+                "mean_iou": float(ious.mean()),
+                "iou>=0.5": float((ious >= 0.5).mean()),
+                "instances": len(ious),
+                "extra": row["extra"],
+                "association": row["assoc"][0] / max(row["assoc"][1], 1),
+                "objects": row["assoc"][1],
+                "label_right": right / max(guessed, 1),
+                "labels_guessed": guessed,
+                "labels_neutral": neutral,
+                "s_per_scene": float(np.mean(row["seconds"])),
+            }
+        )
+    table.append(
+        {
+            "row": "association on simulator masks (view 1 ids permuted)",
+            "association": sim_row["assoc"][0] / max(sim_row["assoc"][1], 1),
+            "objects": sim_row["assoc"][1],
+        }
+    )
+    print(
+        f"{scenes} scenes: objects {args.objects} x {args.scenes} seeds from {args.seed0}, split {args.split}, "
+        f"{args.image_size}px, true instances with >= {args.min_pixels} visible pixels"
+    )
+    print(
+        f"{'row':56s} {'mean IoU':>9s} {'IoU>=.5':>8s} {'inst':>5s} {'extra':>5s} {'assoc':>7s} {'objs':>5s} "
+        f"{'labels ok':>9s} {'guessed':>7s} {'neutral':>7s} {'s/scene':>7s}"
+    )
     for r in table:
         if "mean_iou" in r:
-            print(f"{r['row']:56s} {r['mean_iou']:9.4f} {r['iou>=0.5']:8.3f} {r['instances']:5d} {r['extra']:5d} "
-                  f"{r['association']:7.4f} {r['objects']:5d} {r['label_right']:9.3f} {r['labels_guessed']:7d} "
-                  f"{r['labels_neutral']:7d} {r['s_per_scene']:7.2f}")  # fmt: skip
+            print(
+                f"{r['row']:56s} {r['mean_iou']:9.4f} {r['iou>=0.5']:8.3f} {r['instances']:5d} {r['extra']:5d} "
+                f"{r['association']:7.4f} {r['objects']:5d} {r['label_right']:9.3f} {r['labels_guessed']:7d} "
+                f"{r['labels_neutral']:7d} {r['s_per_scene']:7.2f}"
+            )
         else:
             print(f"{r['row']:56s} {'':9s} {'':8s} {'':5s} {'':5s} {r['association']:7.4f} {r['objects']:5d}")
     for f in failures:
         print("  association miss:", f)
     main_row = table[0]
     ok = main_row["mean_iou"] >= BARS["iou"] and main_row["association"] >= BARS["association"]
-    print(f"bars IoU >= {BARS['iou']}, association >= {BARS['association']}: {'PASS' if ok else 'FAIL'} "
-          f"({main_row['row']})")  # fmt: skip
+    print(
+        f"bars IoU >= {BARS['iou']}, association >= {BARS['association']}: {'PASS' if ok else 'FAIL'} "
+        f"({main_row['row']})"
+    )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "segmentation.json").write_text(json.dumps({"args": vars(args), "rows": table, "pass": ok}, indent=1))

@@ -27,8 +27,14 @@ def main() -> None:
     parser.add_argument("--video", default=None, help="folder for an MP4 (a frame every 24 physics steps)")
     args = parser.parse_args()
 
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=args.objects, image_size=args.image_size,
-                   object_split="test", render_mode="rgb_array", render_substeps=24 if args.video else 0)
+    env = gym.make(
+        "DreamGrasp/ShelfDeclutter-v0",
+        num_objects=args.objects,
+        image_size=args.image_size,
+        object_split="test",
+        render_mode="rgb_array",
+        render_substeps=24 if args.video else 0,
+    )
     if args.video:
         from dreamgrasp_env.wrappers import RecordVideo
 
@@ -42,8 +48,10 @@ def main() -> None:
         centre = nearest.mesh.bounds.mean(axis=0)
         action = {"grasp": np.array([*centre, *FRONT], dtype=np.float32)}
         obs, reward, terminated, truncated, info = env.step(action)
-        print(f"step {info['steps']}: grasped {info['grasped']}, reward {reward}, reason {info['reason']}, "
-              f"removed {info['removed']}")
+        print(
+            f"step {info['steps']}: grasped {info['grasped']}, reward {reward}, reason {info['reason']}, "
+            f"removed {info['removed']}"
+        )
         done = terminated or truncated
     print(f"success {info['is_success']}")
     env.close()

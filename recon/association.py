@@ -63,8 +63,12 @@ def _ray_hits(
     keep = small | ((vv % cfg.pixel_stride == 0) & (uu % cfg.pixel_stride == 0))
     vv, uu = vv[keep], uu[keep]
     ids = mask_from[vv, uu]
-    rays = np.stack([(uu + 0.5 - K_from[0, 2]) / K_from[0, 0], (vv + 0.5 - K_from[1, 2]) / K_from[1, 1],
-                     np.ones(len(uu))], -1) @ c2w_from[:3, :3].T  # fmt: skip
+    rays = (
+        np.stack(
+            [(uu + 0.5 - K_from[0, 2]) / K_from[0, 0], (vv + 0.5 - K_from[1, 2]) / K_from[1, 1], np.ones(len(uu))], -1
+        )
+        @ c2w_from[:3, :3].T
+    )
     origin = c2w_from[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
         t0 = (lower - origin) / rays
@@ -126,11 +130,13 @@ def pair_scores(masks, rgb, K, cam2world, workspace, ref: int, other: int, cfg: 
     if not a_ids or not b_ids:
         z = np.zeros((len(a_ids), len(b_ids)))
         return a_ids, b_ids, z, z, z, z
-    ids, hit = _ray_hits(masks[ref], masks[other], K[ref], cam2world[ref], K[other], cam2world[other], lower, upper,
-                         cfg)  # fmt: skip
+    ids, hit = _ray_hits(
+        masks[ref], masks[other], K[ref], cam2world[ref], K[other], cam2world[other], lower, upper, cfg
+    )
     share_ab = _shares(ids, hit, a_ids, b_ids)
-    ids, hit = _ray_hits(masks[other], masks[ref], K[other], cam2world[other], K[ref], cam2world[ref], lower, upper,
-                         cfg)  # fmt: skip
+    ids, hit = _ray_hits(
+        masks[other], masks[ref], K[other], cam2world[other], K[ref], cam2world[ref], lower, upper, cfg
+    )
     share_ba = _shares(ids, hit, b_ids, a_ids).T
     ca, cb = mean_chromaticity(rgb[ref], masks[ref], a_ids), mean_chromaticity(rgb[other], masks[other], b_ids)
     dist = np.linalg.norm(ca[:, None] - cb[None, :], axis=-1)
@@ -138,8 +144,16 @@ def pair_scores(masks, rgb, K, cam2world, workspace, ref: int, other: int, cfg: 
     return a_ids, b_ids, 0.5 * (share_ab + share_ba) * colour, share_ab, share_ba, colour
 
 
-def associate(masks, rgb, K, cam2world, workspace, reference: int = 0, config: AssociationConfig | None = None,
-              keep_ids: bool = True) -> Association:  # fmt: skip
+def associate(
+    masks,
+    rgb,
+    K,
+    cam2world,
+    workspace,
+    reference: int = 0,
+    config: AssociationConfig | None = None,
+    keep_ids: bool = True,
+) -> Association:
     """Masks with ids shared across views (the reference view's ids; new ids for instances it does not show).
 
     masks [V,H,W] int (0 = background, ids local to each view), rgb [V,H,W,3] (uint8, or float in 0..1),
@@ -151,8 +165,10 @@ def associate(masks, rgb, K, cam2world, workspace, reference: int = 0, config: A
     masks = np.asarray(masks)
     rgb, K, cam2world = np.asarray(rgb), np.asarray(K, dtype=float), np.asarray(cam2world, dtype=float)
     if masks.ndim != 3 or rgb.shape[:3] != masks.shape or K.shape[0] != len(masks) or cam2world.shape[0] != len(masks):
-        raise ValueError(f"associate: masks [V,H,W], rgb [V,H,W,3], K [V,3,3], cam2world [V,4,4] must agree; got "
-                         f"{masks.shape}, {rgb.shape}, {K.shape}, {cam2world.shape}")  # fmt: skip
+        raise ValueError(
+            f"associate: masks [V,H,W], rgb [V,H,W,3], K [V,3,3], cam2world [V,4,4] must agree; got "
+            f"{masks.shape}, {rgb.shape}, {K.shape}, {cam2world.shape}"
+        )
     if not 0 <= reference < len(masks):
         raise ValueError(f"associate: reference view {reference} is not one of the {len(masks)} views")
     if masks.size and masks.min() < 0:
@@ -173,8 +189,11 @@ def associate(masks, rgb, K, cam2world, workspace, reference: int = 0, config: A
         if a_ids and b_ids:
             rows, cols = linear_sum_assignment(-score)
             for r, c in zip(rows, cols, strict=True):
-                if score[r, c] >= cfg.min_score and max(sab[r, c], sba[r, c]) >= cfg.min_share and min(
-                    sab[r, c], sba[r, c]) > cfg.min_share_hidden:  # fmt: skip
+                if (
+                    score[r, c] >= cfg.min_score
+                    and max(sab[r, c], sba[r, c]) >= cfg.min_share
+                    and min(sab[r, c], sba[r, c]) > cfg.min_share_hidden
+                ):
                     mapping[v][b_ids[c]] = a_ids[r]
                     scores[v][(a_ids[r], b_ids[c])] = float(score[r, c])
             matched = dict(mapping[v])  # this view's id -> reference id, before fragments join
@@ -207,8 +226,16 @@ def associate(masks, rgb, K, cam2world, workspace, reference: int = 0, config: A
     return Association(out, mapping, scores)
 
 
-def _join_fragments(mask: np.ndarray, a_ids: list[int], b_ids: list[int], share_b: np.ndarray, colour: np.ndarray,
-                    mapping: dict[int, int], cfg: AssociationConfig, partner: dict[int, int] | None = None) -> None:
+def _join_fragments(
+    mask: np.ndarray,
+    a_ids: list[int],
+    b_ids: list[int],
+    share_b: np.ndarray,
+    colour: np.ndarray,
+    mapping: dict[int, int],
+    cfg: AssociationConfig,
+    partner: dict[int, int] | None = None,
+) -> None:
     """An unmatched instance b of `mask` that touches the instance matched to some a, has a's colour, and whose
     rays nearly all land on a is a fragment of it (an over-segmented object): mapping[b] = a.
 
@@ -232,8 +259,9 @@ def _join_fragments(mask: np.ndarray, a_ids: list[int], b_ids: list[int], share_
             mapping[b] = best[1]
 
 
-def associate_views(views, labels: dict[int, str], workspace, reference: int = 0,
-                    config: AssociationConfig | None = None):  # fmt: skip
+def associate_views(
+    views, labels: dict[int, str], workspace, reference: int = 0, config: AssociationConfig | None = None
+):
     """`associate` on `recon.views.Views` (what `reconstruct` calls): (Views with shared-id masks, their labels).
 
     A shared id takes the label its reference-view instance had; a new id the label of the instance it renames.
@@ -241,9 +269,15 @@ def associate_views(views, labels: dict[int, str], workspace, reference: int = 0
     import torch
 
     masks = views.masks.cpu().numpy()
-    result = associate(masks, views.rgb.cpu().numpy(), views.K.cpu().numpy().astype(float),
-                       views.cam2world.cpu().numpy().astype(float), (workspace.lower, workspace.upper), reference,
-                       config)  # fmt: skip
+    result = associate(
+        masks,
+        views.rgb.cpu().numpy(),
+        views.K.cpu().numpy().astype(float),
+        views.cam2world.cpu().numpy().astype(float),
+        (workspace.lower, workspace.upper),
+        reference,
+        config,
+    )
     new_labels = {j: labels.get(i, "object") for i, j in result.mapping[reference].items()}
     for m in result.mapping:
         for i, j in m.items():

@@ -327,9 +327,13 @@ def _number(value: Any, kind: type, key: str) -> int | float:
     lo, hi, open_low = bounds
     if lo is not None and (value <= lo if open_low else value < lo) or hi is not None and value > hi:
         want = " and ".join(
-            part for part in (None if lo is None else f"{'>' if open_low else '>='} {lo}",
-                              None if hi is None else f"<= {hi}") if part
-        )  # fmt: skip
+            part
+            for part in (
+                None if lo is None else f"{'>' if open_low else '>='} {lo}",
+                None if hi is None else f"<= {hi}",
+            )
+            if part
+        )
         raise ConfigError(f"{key}: {value!r} is out of range (must be {want})")
     return value
 
@@ -395,8 +399,11 @@ def _did_you_mean(cls: type, key: str) -> str:
     if close:
         return f" (did you mean {close[0]!r}?)"
     hints = typing.get_type_hints(ReconConfig)
-    elsewhere = [f"{name}.{key}" for name, kind in hints.items() if dataclasses.is_dataclass(kind) and kind is not cls
-                 and key in {f.name for f in dataclasses.fields(kind)}]  # fmt: skip
+    elsewhere = [
+        f"{name}.{key}"
+        for name, kind in hints.items()
+        if dataclasses.is_dataclass(kind) and kind is not cls and key in {f.name for f in dataclasses.fields(kind)}
+    ]
     if cls is not ReconConfig and key in hints and not dataclasses.is_dataclass(hints[key]):
         elsewhere.insert(0, key)
     return f" (did you mean {elsewhere[0]!r}?)" if elsewhere else ""
@@ -436,8 +443,10 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
             if not last:
                 raise ConfigError(f"--set {item}: {'.'.join(parts[: depth + 1])} is a value, not a section")
             if dataclasses.is_dataclass(kind):
-                raise ConfigError(f"--set {item}: {key} is a section; set one of its keys, e.g. {key}."
-                                  f"{dataclasses.fields(kind)[0].name}=...")  # fmt: skip
+                raise ConfigError(
+                    f"--set {item}: {key} is a section; set one of its keys, e.g. {key}."
+                    f"{dataclasses.fields(kind)[0].name}=..."
+                )
             try:
                 node[part] = check_value(kind, value, key)
             except ConfigError as error:

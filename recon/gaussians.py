@@ -77,9 +77,13 @@ class GaussianModel(nn.Module):
         n = len(self)
         quats = p["quats"] / np.linalg.norm(p["quats"], axis=1, keepdims=True)
         columns = [
-            ("x", p["means"][:, 0]), ("y", p["means"][:, 1]), ("z", p["means"][:, 2]),
-            ("nx", np.zeros(n)), ("ny", np.zeros(n)), ("nz", np.zeros(n)),
-        ]  # fmt: skip
+            ("x", p["means"][:, 0]),
+            ("y", p["means"][:, 1]),
+            ("z", p["means"][:, 2]),
+            ("nx", np.zeros(n)),
+            ("ny", np.zeros(n)),
+            ("nz", np.zeros(n)),
+        ]
         rgb = 1.0 / (1.0 + np.exp(-p["color_logits"]))
         columns += [(f"f_dc_{i}", (rgb[:, i] - 0.5) / SH_C0) for i in range(3)]
         columns += [("opacity", p["opacity_logits"])]
@@ -187,9 +191,14 @@ def point_labels(points: Tensor, views: Views) -> Tensor:
 
 
 def solid_points(
-    views: Views, workspace: Workspace, count: int, solids: Mapping[int, Solid], band: float,
-    hull_fraction: float, generator: torch.Generator,
-) -> tuple[Tensor, Tensor, Tensor, list[int]]:  # fmt: skip
+    views: Views,
+    workspace: Workspace,
+    count: int,
+    solids: Mapping[int, Solid],
+    band: float,
+    hull_fraction: float,
+    generator: torch.Generator,
+) -> tuple[Tensor, Tensor, Tensor, list[int]]:
     """Points on believed solids, topped up from the visual hull: (points, colours, owner [P], ids).
 
     The surface samples of every solid come first, at most (1 - hull_fraction) x `count` of them (a
@@ -245,8 +254,9 @@ def init_model(
         raise KeyError(f"unknown model.init {config.init!r}; choose {', '.join(INIT_METHODS)}")
     owner = None
     if config.init == "belief" and solids:
-        points, colours, owner, _ = solid_points(views, workspace, config.num_gaussians, solids, config.belief_band,
-                                                 config.belief_hull_fraction, generator)  # fmt: skip
+        points, colours, owner, _ = solid_points(
+            views, workspace, config.num_gaussians, solids, config.belief_band, config.belief_hull_fraction, generator
+        )
     else:
         method = "visual_hull" if config.init == "belief" else config.init
         points, colours = initial_points(views, workspace, config.num_gaussians, method, generator)

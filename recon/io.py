@@ -27,8 +27,15 @@ def write_views_folder(out: str | Path, rgb, masks, K, cam2world, labels: dict, 
         Image.fromarray(np.asarray(rgb[v], dtype=np.uint8)).save(out / f"{name}_rgb.png")
         Image.fromarray(np.asarray(masks[v]).astype(np.uint16)).save(out / f"{name}_mask.png")
         H, W = np.asarray(masks[v]).shape
-        cams.append({"name": name, "K": np.asarray(K[v]).tolist(), "cam2world": np.asarray(cam2world[v]).tolist(),
-                     "width": W, "height": H})  # fmt: skip
+        cams.append(
+            {
+                "name": name,
+                "K": np.asarray(K[v]).tolist(),
+                "cam2world": np.asarray(cam2world[v]).tolist(),
+                "width": W,
+                "height": H,
+            }
+        )
     ws = {k: np.asarray(v, dtype=float).tolist() for k, v in workspace.items()}
     (out / "cameras.json").write_text(json.dumps({"views": cams, "workspace": ws}, indent=1))
     (out / "labels.json").write_text(json.dumps({str(k): v for k, v in labels.items()}, indent=1))
@@ -138,8 +145,10 @@ def _matrix(where: str, key: str, value, shape: tuple[int, int]) -> np.ndarray:
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ReconInputError(f"{where}: {key} must be a {shape[0]}x{shape[1]} matrix of numbers, "
-                              f"got a ragged or non-numeric {_kind(value)}") from None  # fmt: skip
+        raise ReconInputError(
+            f"{where}: {key} must be a {shape[0]}x{shape[1]} matrix of numbers, "
+            f"got a ragged or non-numeric {_kind(value)}"
+        ) from None
     if a.shape != shape:
         raise ReconInputError(f"{where}: {key} must be {shape[0]}x{shape[1]}, got shape {a.shape}")
     if not np.all(np.isfinite(a)):

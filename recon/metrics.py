@@ -55,8 +55,10 @@ def instance_ious(pred_ids: np.ndarray, gt_ids: np.ndarray, mapping: dict[int, i
     out = {}
     for g in (int(i) for i in np.unique(gt_ids) if i > 0):
         p = mapping.get(g)
-        per_view = [iou(gt_ids[v] == g, (pred_ids[v] == p) if p is not None else np.zeros_like(gt_ids[v], bool))
-                    for v in range(gt_ids.shape[0])]  # fmt: skip
+        per_view = [
+            iou(gt_ids[v] == g, (pred_ids[v] == p) if p is not None else np.zeros_like(gt_ids[v], bool))
+            for v in range(gt_ids.shape[0])
+        ]
         vals = [x for x in per_view if not np.isnan(x)]
         out[g] = float(np.mean(vals)) if vals else float("nan")
     return out
@@ -88,8 +90,9 @@ def surface_samples(mesh, count: int = SURFACE_SAMPLES, seed: int = 0) -> np.nda
     return np.asarray(pts, dtype=float)
 
 
-def surface_scores(pred_pts: np.ndarray, gt_pts: np.ndarray, thresholds=SURFACE_THRESHOLDS,
-                   cap: float = CHAMFER_CAP_M) -> dict[str, float]:  # fmt: skip
+def surface_scores(
+    pred_pts: np.ndarray, gt_pts: np.ndarray, thresholds=SURFACE_THRESHOLDS, cap: float = CHAMFER_CAP_M
+) -> dict[str, float]:
     """Chamfer-L1 (mean of the two mean nearest-neighbour distances, metres, capped) and F-score per threshold.
 
     Precision at t: share of predicted points within t of the true surface; recall: share of true points

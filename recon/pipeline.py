@@ -98,7 +98,7 @@ class Reconstruction:
                     "bounds": None if inst.lost else inst.mesh.bounds.tolist(),
                 }
                 for inst in self.instances
-            ],  # fmt: skip
+            ],
             "mask_matching": [{str(k): v for k, v in m.items()} for m in self.segmentation.matching],
             "unmatched_masks": self.segmentation.unmatched,
             "densification": self.coarse.densify,
@@ -271,8 +271,9 @@ def reconstruct(
     refined = None
     assignment = seg.assignment
     if config.refine.iterations > 0:
-        model, assignment, refined = train_refine(model, seg, fitted, config, guidance, instance_guidance, generator,
-                                                  progress, step_offset=coarse.iterations)  # fmt: skip
+        model, assignment, refined = train_refine(
+            model, seg, fitted, config, guidance, instance_guidance, generator, progress, step_offset=coarse.iterations
+        )
         seg.assignment = assignment
         clock.lap("refine")
     priors = {}
@@ -296,8 +297,11 @@ def reconstruct(
         if from_prior:  # the Gaussians lost it (a mostly hidden object): the carved hull stands in, flagged
             mesh = fallback
             hull = mesh.convex_hull
-        instances.append(ReconInstance(inst_id, seg.labels[inst_id], members, mesh, hull, from_prior,
-                                       _alternative_points(beliefs, inst_id)))  # fmt: skip
+        instances.append(
+            ReconInstance(
+                inst_id, seg.labels[inst_id], members, mesh, hull, from_prior, _alternative_points(beliefs, inst_id)
+            )
+        )
     clock.lap("export_instances")
     visible = model_cpu.subset(model_cpu.opacities.detach() > config.segmentation.min_opacity)
     scene = None
@@ -307,7 +311,21 @@ def reconstruct(
     clock.lap("export_scene")
     clock.finish()
     return Reconstruction(
-        instances, scene, model_cpu, seg, fitted.to("cpu"), ws, config, clock.wall, coarse.backend, str(device),
-        guidance.name, coarse, _versions(), "none" if instance_guidance is None else instance_guidance.name, refined,
-        priors, clock.cpu,
-    )  # fmt: skip
+        instances,
+        scene,
+        model_cpu,
+        seg,
+        fitted.to("cpu"),
+        ws,
+        config,
+        clock.wall,
+        coarse.backend,
+        str(device),
+        guidance.name,
+        coarse,
+        _versions(),
+        "none" if instance_guidance is None else instance_guidance.name,
+        refined,
+        priors,
+        clock.cpu,
+    )

@@ -20,10 +20,20 @@ def render_model(
 ) -> RenderOutput:
     """Render the model's Gaussians (features with geometry detached, as the paper's feature losses need)."""
     return rasterize(
-        model.means, model.quats, model.scales, model.opacities, model.colors, viewmats, Ks, width, height,
-        features=model.features if features else None, background=background, backend=backend,
+        model.means,
+        model.quats,
+        model.scales,
+        model.opacities,
+        model.colors,
+        viewmats,
+        Ks,
+        width,
+        height,
+        features=model.features if features else None,
+        background=background,
+        backend=backend,
         detach_feature_geometry=True,
-    )  # fmt: skip
+    )
 
 
 class HasGaussians(Protocol):
@@ -34,8 +44,9 @@ class HasGaussians(Protocol):
 
 
 @torch.no_grad()
-def render_instance_masks(instances: Sequence[HasGaussians], Ks, viewmats, width: int, height: int, backend: str,
-                          alpha_threshold: float = 0.5) -> torch.Tensor:  # fmt: skip
+def render_instance_masks(
+    instances: Sequence[HasGaussians], Ks, viewmats, width: int, height: int, backend: str, alpha_threshold: float = 0.5
+) -> torch.Tensor:
     """Instance-id images [V,H,W]: per pixel the nearest instance whose alpha exceeds the threshold."""
     V = viewmats.shape[0]
     best = torch.full((V, height, width), float("inf"))

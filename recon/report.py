@@ -22,9 +22,19 @@ import trimesh
 VIEWER_FACES = 30000  # faces per 3D view; larger meshes are simplified by vertex clustering
 VIEWER_BACKGROUND = "#1e2430"  # the canvas colour (tests find the 3D area by it)
 PALETTE = [
-    (230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
-    (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212), (0, 128, 128), (170, 110, 40),
-]  # fmt: skip  # = recon.figures.PALETTE: instance i has the colour of its masks
+    (230, 25, 75),
+    (60, 180, 75),
+    (255, 225, 25),
+    (0, 130, 200),
+    (245, 130, 48),
+    (145, 30, 180),
+    (70, 240, 240),
+    (240, 50, 230),
+    (210, 245, 60),
+    (250, 190, 212),
+    (0, 128, 128),
+    (170, 110, 40),
+]  # = recon.figures.PALETTE: instance i has the colour of its masks
 
 
 def instance_colour(instance_id: int) -> tuple[int, int, int]:
@@ -71,13 +81,21 @@ def viewer_data(meshes: list[ViewerMesh], max_faces: int = VIEWER_FACES) -> dict
     for m in meshes:
         share = max(200, int(max_faces * len(m.mesh.faces) / total))
         small = simplify(m.mesh, share)
-        out.append({"name": m.name, "group": m.group, "rgb": list(m.colour), "on": m.visible,
-                    "v": np.round(np.asarray(small.vertices, dtype=float), 4).ravel().tolist(),
-                    "f": np.asarray(small.faces, dtype=int).ravel().tolist()})  # fmt: skip
+        out.append(
+            {
+                "name": m.name,
+                "group": m.group,
+                "rgb": list(m.colour),
+                "on": m.visible,
+                "v": np.round(np.asarray(small.vertices, dtype=float), 4).ravel().tolist(),
+                "f": np.asarray(small.faces, dtype=int).ravel().tolist(),
+            }
+        )
     return {"meshes": out}
 
 
-VIEWER_JS = r"""
+VIEWER_JS = (
+    r"""
 function dgViewer(id, data) {
   const cv = document.getElementById(id), ctx = cv.getContext('2d');
   const legend = document.getElementById(id + '-legend');
@@ -104,7 +122,9 @@ function dgViewer(id, data) {
   function draw() {
     pending = false;
     const W = cv.width, H = cv.height;
-    ctx.fillStyle = '""" + VIEWER_BACKGROUND + r"""'; ctx.fillRect(0, 0, W, H);
+    ctx.fillStyle = '"""
+    + VIEWER_BACKGROUND
+    + r"""'; ctx.fillRect(0, 0, W, H);
     const cy = Math.cos(view.yaw), sy = Math.sin(view.yaw), cp = Math.cos(view.pitch), sp = Math.sin(view.pitch);
     const s = view.zoom * 0.45 * Math.min(W, H) / r, D = 4 * r;
     const tris = [];
@@ -163,8 +183,10 @@ function dgViewer(id, data) {
   draw();
 }
 """
+)
 
-CSS = """
+CSS = (
+    """
 body { font-family: system-ui, sans-serif; margin: 16px 24px; color: #1b1f24; max-width: 1400px; }
 h1 { font-size: 20px; margin: 0 0 4px; } h2 { font-size: 16px; margin: 22px 0 6px; }
 .meta { color: #555; font-size: 13px; margin-bottom: 10px; }
@@ -173,29 +195,35 @@ th, td { border: 1px solid #ccd; padding: 3px 8px; text-align: right; }
 th { background: #eef0f4; } td.l, th.l { text-align: left; }
 tr.bad td { background: #fde8e8; }
 .viewer { display: flex; gap: 12px; align-items: flex-start; }
-.viewer canvas { background: """ + VIEWER_BACKGROUND + """; border-radius: 4px; cursor: grab; touch-action: none; }
+.viewer canvas { background: """
+    + VIEWER_BACKGROUND
+    + """; border-radius: 4px; cursor: grab; touch-action: none; }
 .legend { display: flex; flex-direction: column; gap: 3px; font-size: 13px; min-width: 160px; }
 .legend b { margin-top: 6px; } .swatch { display: inline-block; width: 11px; height: 11px; margin-left: 4px; }
 figure { margin: 6px 0 14px; } figure img { max-width: 100%; border: 1px solid #dde; }
 figcaption { font-size: 12px; color: #555; } .note { font-size: 12px; color: #555; }
 """
+)
 
 
 def esc(x: Any) -> str:
     return html.escape(str(x))
 
 
-def viewer_html(element_id: str, meshes: list[ViewerMesh], width: int = 720, height: int = 440,
-                caption: str = "") -> str:  # fmt: skip
+def viewer_html(
+    element_id: str, meshes: list[ViewerMesh], width: int = 720, height: int = 440, caption: str = ""
+) -> str:
     """A 3D view (canvas, legend, the call that draws it); the page must include `VIEWER_JS` once."""
     if not meshes:
         return f'<p class="note">No meshes to show{": " + esc(caption) if caption else ""}.</p>'
     data = json.dumps(viewer_data(meshes), separators=(",", ":"))
     note = "drag to turn, wheel to zoom, double-click to reset; tick the legend to hide a mesh"
-    return (f'<div class="viewer"><canvas id="{element_id}" width="{width}" height="{height}"></canvas>'
-            f'<div class="legend" id="{element_id}-legend"></div></div>'
-            f'<p class="note">{esc(caption) + ". " if caption else ""}{note}.</p>'
-            f"<script>dgViewer({json.dumps(element_id)}, {data});</script>")  # fmt: skip
+    return (
+        f'<div class="viewer"><canvas id="{element_id}" width="{width}" height="{height}"></canvas>'
+        f'<div class="legend" id="{element_id}-legend"></div></div>'
+        f'<p class="note">{esc(caption) + ". " if caption else ""}{note}.</p>'
+        f"<script>dgViewer({json.dumps(element_id)}, {data});</script>"
+    )
 
 
 def table_html(header: list[str], rows: list[list[Any]], left: int = 1, bad: list[bool] | None = None) -> str:
@@ -223,8 +251,10 @@ def image_html(path: str | Path, caption: str = "") -> str:
     if not path.is_file():
         return ""
     data = base64.b64encode(path.read_bytes()).decode()
-    return (f'<figure><img alt="{esc(path.name)}" src="data:image/png;base64,{data}">'
-            f"<figcaption>{esc(caption or path.name)}</figcaption></figure>")  # fmt: skip
+    return (
+        f'<figure><img alt="{esc(path.name)}" src="data:image/png;base64,{data}">'
+        f"<figcaption>{esc(caption or path.name)}</figcaption></figure>"
+    )
 
 
 def array_image_html(image: np.ndarray, caption: str = "") -> str:
@@ -236,8 +266,10 @@ def array_image_html(image: np.ndarray, caption: str = "") -> str:
     buf = io.BytesIO()
     Image.fromarray(np.asarray(image, dtype=np.uint8)).save(buf, format="PNG")
     data = base64.b64encode(buf.getvalue()).decode()
-    return (f'<figure><img alt="{esc(caption)}" src="data:image/png;base64,{data}">'
-            f"<figcaption>{esc(caption)}</figcaption></figure>")  # fmt: skip
+    return (
+        f'<figure><img alt="{esc(caption)}" src="data:image/png;base64,{data}">'
+        f"<figcaption>{esc(caption)}</figcaption></figure>"
+    )
 
 
 def masks_rgb(ids: np.ndarray) -> np.ndarray:
@@ -251,9 +283,11 @@ def masks_rgb(ids: np.ndarray) -> np.ndarray:
 
 def page_html(title: str, meta: str, sections: list[str]) -> str:
     """A whole page: title, a line of metadata, the sections, the viewer script."""
-    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<title>{esc(title)}</title><style>{CSS}</style><script>{VIEWER_JS}</script></head><body>"
-            f"<h1>{esc(title)}</h1><div class=\"meta\">{meta}</div>{''.join(sections)}</body></html>\n")  # fmt: skip
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{esc(title)}</title><style>{CSS}</style><script>{VIEWER_JS}</script></head><body>"
+        f'<h1>{esc(title)}</h1><div class="meta">{meta}</div>{"".join(sections)}</body></html>\n'
+    )
 
 
 def write_text_atomic(path: Path, text: str) -> Path:
@@ -282,8 +316,9 @@ def write_glb(path: Path, meshes: list[ViewerMesh]) -> Path | None:
 TRUTH_COLOUR = (150, 156, 168)
 
 
-def write_comparison_glb(path: Path, truth: dict[int, tuple[str, trimesh.Trimesh]],
-                         predicted: dict[int, trimesh.Trimesh]) -> Path | None:  # fmt: skip
+def write_comparison_glb(
+    path: Path, truth: dict[int, tuple[str, trimesh.Trimesh]], predicted: dict[int, trimesh.Trimesh]
+) -> Path | None:
     """One scene's true meshes (grey, hidden at first in the viewer; id -> (label, mesh)) and predicted instance
     meshes (coloured by id) in one GLB, for a report's 3D view."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -334,34 +369,58 @@ def write_recon_report(folder: str | Path) -> Path:
     write_glb(folder / "scene.glb", meshes)
     config = summary.get("config", {})
     t = summary.get("timings_s", {})
-    meta = (f"preset <b>{esc(config.get('name', '?'))}</b>, seed {esc(summary.get('seed'))}, guidance "
-            f"{esc(summary.get('guidance'))} / {esc(summary.get('instance_guidance'))}, rasterizer "
-            f"{esc(summary.get('backend'))} on {esc(summary.get('device'))}, {esc(summary.get('gaussians'))} "
-            "Gaussians, "
-            f"{t.get('total', float('nan')):.1f} s")  # fmt: skip
+    meta = (
+        f"preset <b>{esc(config.get('name', '?'))}</b>, seed {esc(summary.get('seed'))}, guidance "
+        f"{esc(summary.get('guidance'))} / {esc(summary.get('instance_guidance'))}, rasterizer "
+        f"{esc(summary.get('backend'))} on {esc(summary.get('device'))}, {esc(summary.get('gaussians'))} "
+        "Gaussians, "
+        f"{t.get('total', float('nan')):.1f} s"
+    )
     insts = summary.get("instances", [])
     rows, bad = [], []
     for i in insts:
         size = "-" if not i.get("bounds") else " x ".join(f"{100 * d:.1f}" for d in np.ptp(np.array(i["bounds"]), 0))
         vol = i.get("hull_volume_m3")
         state = "LOST" if i["lost"] else "carved hull" if i.get("from_prior") else "ok"
-        rows.append([i["id"], i["label"], state, i["gaussians"], i["mesh_vertices"], size,
-                     "-" if vol is None else f"{vol * 1e6:.1f}"])  # fmt: skip
+        rows.append(
+            [
+                i["id"],
+                i["label"],
+                state,
+                i["gaussians"],
+                i["mesh_vertices"],
+                size,
+                "-" if vol is None else f"{vol * 1e6:.1f}",
+            ]
+        )
         bad.append(state != "ok")
     failures = [[f"instance {i['id']}", i["label"], "lost: no mesh (no Gaussians left)"] for i in insts if i["lost"]]
-    failures += [[f"instance {i['id']}", i["label"], "mesh: the carved two-view hull (the Gaussians lost it)"]
-                 for i in insts if i.get("from_prior")]  # fmt: skip
-    failures += [[f"view {v} mask {m}", "-", "unmatched (no 3D instance)"]
-                 for v, masks in enumerate(summary.get("unmatched_masks") or []) for m in masks]  # fmt: skip
+    failures += [
+        [f"instance {i['id']}", i["label"], "mesh: the carved two-view hull (the Gaussians lost it)"]
+        for i in insts
+        if i.get("from_prior")
+    ]
+    failures += [
+        [f"view {v} mask {m}", "-", "unmatched (no 3D instance)"]
+        for v, masks in enumerate(summary.get("unmatched_masks") or [])
+        for m in masks
+    ]
     history = summary.get("history") or []
     last = history[-1] if history and isinstance(history[-1], dict) else {}
     sections = [
         "<h2>Instance meshes</h2>",
-        viewer_html("recon3d", meshes, caption="TSDF meshes, one colour per instance (the colours of the masks "
-                                               "below); scene.glb holds them for other viewers"),  # fmt: skip
+        viewer_html(
+            "recon3d",
+            meshes,
+            caption="TSDF meshes, one colour per instance (the colours of the masks "
+            "below); scene.glb holds them for other viewers",
+        ),
         "<h2>Views</h2>",
-        image_html(folder / "views.png", "one row per input view: input RGB | rendered RGB | input masks | rendered "
-                                         "instance masks (cropped to the objects)"),  # fmt: skip
+        image_html(
+            folder / "views.png",
+            "one row per input view: input RGB | rendered RGB | input masks | rendered "
+            "instance masks (cropped to the objects)",
+        ),
         "<h2>Instances</h2>",
         table_html(["id", "label", "state", "Gaussians", "mesh vertices", "size cm", "hull cm³"], rows, 3, bad),
         "<h2>Failures</h2>",

@@ -90,8 +90,14 @@ class DensifyStrategy:
             keep &= ((p["means"] >= lower) & (p["means"] <= upper)).all(dim=1)
         edit_gaussians(model, optimizer, keep, extra_t)
         self.history.append(
-            {"step": step, "before": n_before, "cloned": int(clone.sum()), "split": int(split.sum()),
-             "pruned": int((~keep).sum() - split.sum()), "after": len(model)}
-        )  # fmt: skip
+            {
+                "step": step,
+                "before": n_before,
+                "cloned": int(clone.sum()),
+                "split": int(split.sum()),
+                "pruned": int((~keep).sum() - split.sum()),
+                "after": len(model),
+            }
+        )
         self.grad_sum = None
         self.grad_count = None

@@ -67,14 +67,19 @@ class Adam:
 def make_optimizer(model: GaussianModel, config: ReconConfig) -> Adam:
     o = config.optim
     lrs = {
-        "means": o.lr_means, "log_scales": o.lr_scales, "quats": o.lr_quats,
-        "opacity_logits": o.lr_opacities, "color_logits": o.lr_colors, "features": o.lr_features,
-    }  # fmt: skip
+        "means": o.lr_means,
+        "log_scales": o.lr_scales,
+        "quats": o.lr_quats,
+        "opacity_logits": o.lr_opacities,
+        "color_logits": o.lr_colors,
+        "features": o.lr_features,
+    }
     return Adam([{"params": [model.params[k]], "lr": lr, "name": k} for k, lr in lrs.items()], eps=1e-15)
 
 
-def edit_gaussians(model: GaussianModel, optimizer: Adam | torch.optim.Optimizer, keep: Tensor,
-                   extra: dict[str, Tensor]) -> None:  # fmt: skip
+def edit_gaussians(
+    model: GaussianModel, optimizer: Adam | torch.optim.Optimizer, keep: Tensor, extra: dict[str, Tensor]
+) -> None:
     """Keep Gaussians `keep` (bool [N]) and append `extra` rows; Adam moments follow (zeros for new rows)."""
     for group in optimizer.param_groups:
         name = group["name"]
@@ -145,9 +150,17 @@ class TrainingLoop:
         loop.step(step, model, optimizer, terms, out, target)
     """
 
-    def __init__(self, stage: str, desc: str, views: Views, iterations: int, background: str,
-                 generator: torch.Generator, progress: bool = True,
-                 plateau: Plateau | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        stage: str,
+        desc: str,
+        views: Views,
+        iterations: int,
+        background: str,
+        generator: torch.Generator,
+        progress: bool = True,
+        plateau: Plateau | None = None,
+    ) -> None:
         self.stage, self.views, self.iterations = stage, views, iterations
         self.background, self.generator = background, generator
         self._object_masks: dict[int, Tensor] = {}
@@ -181,15 +194,24 @@ class TrainingLoop:
         return background, views.rgb * object_mask + background * (1 - object_mask)
 
     @staticmethod
-    def add_guidance(terms: dict[str, Tensor], guidance: Guidance, weight: float, model: GaussianModel,
-                     step: int) -> None:  # fmt: skip
+    def add_guidance(
+        terms: dict[str, Tensor], guidance: Guidance, weight: float, model: GaussianModel, step: int
+    ) -> None:
         """terms["guidance"] = weight x the scene prior's loss on `render_model` renders, unless there is no prior."""
         if not isinstance(guidance, NoGuidance):
             terms["guidance"] = weight * guidance.loss(model, render_model, step)
 
-    def step(self, step: int, model: GaussianModel, optimizer: Adam, terms: dict[str, Tensor],
-             out: RenderOutput, target: Tensor, strategy=None,
-             size: tuple[int, int] | None = None) -> None:  # fmt: skip
+    def step(
+        self,
+        step: int,
+        model: GaussianModel,
+        optimizer: Adam,
+        terms: dict[str, Tensor],
+        out: RenderOutput,
+        target: Tensor,
+        strategy=None,
+        size: tuple[int, int] | None = None,
+    ) -> None:
         """Check, backward (densification hooks around it when `strategy` is given), Adam step, log.
 
         size: (width, height) of the render `out` when it is not the loop's views' (coarse to fine)."""

@@ -15,8 +15,13 @@ import pytest
 from dreamgrasp_env.utils.transforms import matrix_to_quat, vector_to_pose
 
 # Recon overrides that run a preset end to end in about a second: tests of ids and plumbing, not of quality.
-TINY_RECON = {"coarse": {"iterations": 4}, "refine": {"iterations": 0}, "resolution": 64,
-              "model": {"num_gaussians": 1500}, "export": {"views": 6, "resolution": 32}}  # fmt: skip
+TINY_RECON = {
+    "coarse": {"iterations": 4},
+    "refine": {"iterations": 0},
+    "resolution": 64,
+    "model": {"num_gaussians": 1500},
+    "export": {"views": 6, "resolution": 32},
+}
 
 
 def grasp_pose(position: np.ndarray, yaw: float, pitch: float) -> np.ndarray:

@@ -93,8 +93,10 @@ def test_wrist_collisions_agree_with_pybullet() -> None:
         kin._set(q)
         c.resetBasePositionAndOrientation(probe, centre.tolist(), [0, 0, 0, 1])
         c.performCollisionDetection()
-        d = min([pt[8] for link in ARM_LINKS for pt in c.getClosestPoints(kin.body, probe, 0.05, linkIndexA=link)],
-                default=0.05)  # fmt: skip
+        d = min(
+            [pt[8] for link in ARM_LINKS for pt in c.getClosestPoints(kin.body, probe, 0.05, linkIndexA=link)],
+            default=0.05,
+        )
         if abs(d) < 0.003:
             continue
         checked += 1

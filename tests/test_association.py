@@ -34,8 +34,9 @@ def permuted(scene: dict, view: int, perm: dict[int, int]) -> dict:
 
 def test_association_undoes_a_permutation_of_one_views_ids(scene):
     for perm in ({1: 2, 2: 1}, {1: 3, 2: 1, 3: 2}, {1: 7, 2: 5, 3: 6}, {}):
-        out = associate(permuted(scene, 1, perm)["masks"], scene["rgb"], scene["K"], scene["cam2world"],
-                        SHELF_WORKSPACE)  # fmt: skip
+        out = associate(
+            permuted(scene, 1, perm)["masks"], scene["rgb"], scene["K"], scene["cam2world"], SHELF_WORKSPACE
+        )
         assert np.array_equal(out.masks, scene["masks"]), perm
         assert out.mapping[1] == {perm.get(i, i): i for i in (1, 2, 3)}
 
@@ -73,8 +74,10 @@ def test_builtin_prior_and_pipeline_are_the_same_when_one_views_ids_are_permuted
     for i in beliefs[0]:
         assert np.array_equal(beliefs[0][i].points, beliefs[1][i].points)
     # The pipeline (a few iterations of the built-in-prior preset): the same instances and geometry.
-    runs = [reconstruct(s, LABELS, SHELF_WORKSPACE, load_preset("dreamgrasp_builtin_fast", TINY_RECON), progress=False)
-            for s in (scene, other)]  # fmt: skip
+    runs = [
+        reconstruct(s, LABELS, SHELF_WORKSPACE, load_preset("dreamgrasp_builtin_fast", TINY_RECON), progress=False)
+        for s in (scene, other)
+    ]
     a, b = runs
     assert [(i.id, i.label) for i in a.instances] == [(i.id, i.label) for i in b.instances] == list(LABELS.items())
     assert torch.equal(a.views.masks, b.views.masks)

@@ -35,16 +35,41 @@ def test_reconstruct_set_errors_are_one_line_and_write_nothing(item: str, tmp_pa
 
 def test_eval_and_recon_bench_check_set_too(tmp_path: Path, capsys) -> None:
     out = tmp_path / "run"
-    line = _error_line(capsys, ["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", "dreamgrasp",
-                                "--set", "prior.kind=shelf", "--out", str(out)])  # fmt: skip
+    line = _error_line(
+        capsys,
+        [
+            "eval",
+            "--env",
+            "DreamGrasp/ShelfDeclutter-v0",
+            "--agent",
+            "dreamgrasp",
+            "--set",
+            "prior.kind=shelf",
+            "--out",
+            str(out),
+        ],
+    )
     assert line.startswith("dreamgrasp eval: error: --set prior.kind=shelf: prior has no key 'kind'"), line
     assert "guidance" in line  # where the prior is chosen
-    line = _error_line(capsys, ["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", "oracle",
-                                "--set", "coarse.iterations=3", "--out", str(out)])  # fmt: skip
+    line = _error_line(
+        capsys,
+        [
+            "eval",
+            "--env",
+            "DreamGrasp/ShelfDeclutter-v0",
+            "--agent",
+            "oracle",
+            "--set",
+            "coarse.iterations=3",
+            "--out",
+            str(out),
+        ],
+    )
     assert "has no recon config" in line
     line = _error_line(capsys, ["recon-bench", "--preset", "cgc_fast", "--set", "guidance=buildin", "--out", str(out)])
-    assert line.endswith("--set guidance=buildin: 'buildin' is not one of none, builtin, zero123 (did you mean "
-                         "'builtin'?)"), line  # fmt: skip
+    assert line.endswith(
+        "--set guidance=buildin: 'buildin' is not one of none, builtin, zero123 (did you mean 'builtin'?)"
+    ), line
     assert not out.exists()
 
 
@@ -67,14 +92,23 @@ def test_the_loader_checks_presets_as_it_checks_set(tmp_path: Path) -> None:
 
 
 def test_set_values_are_yaml_scalars_merged_over_the_preset() -> None:
-    overrides = parse_overrides(["coarse.iterations=200", "guidance=builtin", "prior.elevation_range_deg=[0, 45]",
-                                 "prior.floor_z=null", "optim.lr_means=1e-3"])  # fmt: skip
+    overrides = parse_overrides(
+        [
+            "coarse.iterations=200",
+            "guidance=builtin",
+            "prior.elevation_range_deg=[0, 45]",
+            "prior.floor_z=null",
+            "optim.lr_means=1e-3",
+        ]
+    )
     config = load_preset("cgc_fast", overrides)
     assert (config.coarse.iterations, config.guidance, config.prior.elevation_range_deg) == (200, "builtin", [0, 45])
     assert config.prior.floor_z is None and config.optim.lr_means == 0.001
     assert config.coarse.render_ramp_end == load_preset("cgc_fast").coarse.render_ramp_end  # the rest unchanged
-    with pytest.raises(ConfigError, match="coarse.dbscan_eps=0.1: coarse has no key 'dbscan_eps' \\(did you mean "
-                                          "'refine.dbscan_eps'\\?\\)"):  # fmt: skip
+    with pytest.raises(
+        ConfigError,
+        match="coarse.dbscan_eps=0.1: coarse has no key 'dbscan_eps' \\(did you mean 'refine.dbscan_eps'\\?\\)",
+    ):
         parse_overrides(["coarse.dbscan_eps=0.1"])
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         parse_overrides(["coarse.iterations"])
@@ -87,8 +121,10 @@ def test_set_into_a_folder_another_run_is_writing_stops_before_its_preset_is_rew
 
     out = tmp_path / "run"
     out.mkdir()
-    for argv in (["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", "dreamgrasp", "--episodes", "1"],
-                 ["recon-bench", "--preset", "cgc_fast", "--scenes", "1"]):  # fmt: skip
+    for argv in (
+        ["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", "dreamgrasp", "--episodes", "1"],
+        ["recon-bench", "--preset", "cgc_fast", "--scenes", "1"],
+    ):
         with RunLock(out), pytest.raises(SystemExit, match="in use by another run"):
             main([*argv, "--set", "seed=7", "--overwrite", "--out", str(out)])
         assert not (out / "presets").exists(), argv

@@ -23,9 +23,22 @@ DECLUTTER = ENV_IDS[0]
 
 
 def _row(seed: int, success: bool = True, objects: int = 2) -> dict:
-    return {"env": DECLUTTER, "agent": "oracle", "objects": objects, "seed": seed, "success": success, "steps": 2,
-            "collisions": 0, "reason": "" if success else "no plan: x", "planning_s": 1.0, "mean_plan_s": 0.5,
-            "execution_s": 1.0, "sim_s": 3.0, "decisions": 2, "failure": "" if success else "no plan"}  # fmt: skip
+    return {
+        "env": DECLUTTER,
+        "agent": "oracle",
+        "objects": objects,
+        "seed": seed,
+        "success": success,
+        "steps": 2,
+        "collisions": 0,
+        "reason": "" if success else "no plan: x",
+        "planning_s": 1.0,
+        "mean_plan_s": 0.5,
+        "execution_s": 1.0,
+        "sim_s": 3.0,
+        "decisions": 2,
+        "failure": "" if success else "no plan",
+    }
 
 
 def _write(path: Path, rows: list[dict]) -> None:
@@ -79,8 +92,10 @@ def test_wilson_matches_the_textbook() -> None:
 
 def test_a_second_run_into_a_locked_folder_is_refused_with_the_owner(tmp_path) -> None:
     with RunLock(tmp_path):
-        code = "from pathlib import Path; from agents.evaluation.results import RunLock\n" \
-               f"with RunLock(Path({str(tmp_path)!r})): pass\n"  # fmt: skip
+        code = (
+            "from pathlib import Path; from agents.evaluation.results import RunLock\n"
+            f"with RunLock(Path({str(tmp_path)!r})): pass\n"
+        )
         other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         assert other.returncode != 0 and f"PID {os.getpid()}" in other.stderr
         with pytest.raises(RunFolderBusy):  # another descriptor in this process is refused as well
@@ -90,8 +105,13 @@ def test_a_second_run_into_a_locked_folder_is_refused_with_the_owner(tmp_path) -
 
 
 def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "agents.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          env=os.environ | {"OMP_NUM_THREADS": "1"})  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "agents.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=os.environ | {"OMP_NUM_THREADS": "1"},
+    )
 
 
 @pytest.mark.parametrize(
@@ -118,8 +138,9 @@ def test_bad_eval_input_is_one_line_before_anything_is_written(tmp_path, args, m
 
 
 def test_a_rerun_into_another_runs_folder_says_which_setting_differs(tmp_path) -> None:
-    (tmp_path / "config.json").write_text(json.dumps({"env": ENV_IDS[1], "agent": "oracle", "object_split": "test",
-                                                      "image_size": 64}))  # fmt: skip
+    (tmp_path / "config.json").write_text(
+        json.dumps({"env": ENV_IDS[1], "agent": "oracle", "object_split": "test", "image_size": 64})
+    )
     with pytest.raises(ValueError, match="env 'DreamGrasp/TargetRetrieval-v0' here"):
         run_eval(EvalSettings(DECLUTTER, "oracle", tmp_path, objects=[2], episodes=1, progress=False))
 
@@ -131,8 +152,9 @@ def test_obs_mode_reaches_the_env_and_is_part_of_a_run_folders_identity(tmp_path
 
     with pytest.raises(ValueError, match="--obs-mode: 'depth' is not one of rgb\\+masks, rgb"):
         EvalSettings(DECLUTTER, "oracle", tmp_path, objects=[2], episodes=1, obs_mode="depth").check()
-    (tmp_path / "config.json").write_text(json.dumps({"env": DECLUTTER, "agent": "oracle", "object_split": "test",
-                                                      "image_size": 64, "protocol": None}))  # fmt: skip
+    (tmp_path / "config.json").write_text(
+        json.dumps({"env": DECLUTTER, "agent": "oracle", "object_split": "test", "image_size": 64, "protocol": None})
+    )
     with pytest.raises(ValueError, match="obs_mode 'rgb\\+masks' here, 'rgb' now"):
         run_eval(EvalSettings(DECLUTTER, "oracle", tmp_path, objects=[2], episodes=1, obs_mode="rgb", progress=False))
     agent = tmp_path / "looks.py"  # a user's agent that records which observation keys it was given
@@ -191,8 +213,9 @@ def test_a_killed_worker_loses_no_episode(tmp_path) -> None:
         str(out),
         "-q",
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=os.environ | {"OMP_NUM_THREADS": "1"})  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ | {"OMP_NUM_THREADS": "1"}
+    )
     victim = None
     deadline = time.time() + 120
     while victim is None and time.time() < deadline and proc.poll() is None:
@@ -213,10 +236,25 @@ def test_a_killed_worker_loses_no_episode(tmp_path) -> None:
 
 def test_two_runs_into_one_folder_do_not_double_count(tmp_path) -> None:
     out = tmp_path / "run"
-    cmd = ["eval", "--env", DECLUTTER, "--agent", "oracle", "--objects", "2", "--episodes", "2", "--image-size", "32",
-           "--out", str(out), "-q"]  # fmt: skip
-    first = subprocess.Popen([sys.executable, "-m", "agents.cli", *cmd], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    cmd = [
+        "eval",
+        "--env",
+        DECLUTTER,
+        "--agent",
+        "oracle",
+        "--objects",
+        "2",
+        "--episodes",
+        "2",
+        "--image-size",
+        "32",
+        "--out",
+        str(out),
+        "-q",
+    ]
+    first = subprocess.Popen(
+        [sys.executable, "-m", "agents.cli", *cmd], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     while not (out / ".lock").exists() and first.poll() is None:
         time.sleep(0.2)
     time.sleep(1.0)
@@ -247,8 +285,13 @@ def test_outcome_columns_are_json_cells_that_survive_the_csv(tmp_path) -> None:
     from agents.evaluation.results import RowWriter, decision_seconds, json_list
 
     pairs = [["robot/panda_leftfinger", 'a "quoted", label', "approach"], ["mug", "shelf/board", "close"]]
-    row = _row(0, success=False) | {"failure": "collision", "decision_s": json.dumps([3.4, 0.2]),
-                                    "pairs": json.dumps(pairs), "lost": "[]", "phase": "close"}  # fmt: skip
+    row = _row(0, success=False) | {
+        "failure": "collision",
+        "decision_s": json.dumps([3.4, 0.2]),
+        "pairs": json.dumps(pairs),
+        "lost": "[]",
+        "phase": "close",
+    }
     path = tmp_path / "episodes.csv"
     with RowWriter(path) as w:
         w.write(row)
@@ -267,8 +310,11 @@ def test_old_rows_are_migrated_on_read(tmp_path) -> None:
     today's columns, and repair rewrites it with today's header."""
     path = tmp_path / "episodes.csv"
     old_fields = ROW_FIELDS[: ROW_FIELDS.index("decision_s") + 1]
-    collided = {"failure": "collision", "decision_s": "0.500",
-                "reason": "collision: contact object 2 (mug) - side_table during carry"}  # fmt: skip
+    collided = {
+        "failure": "collision",
+        "decision_s": "0.500",
+        "reason": "collision: contact object 2 (mug) - side_table during carry",
+    }
     rows = [_row(0) | {"decision_s": "0.500 0.500"}, _row(1, success=False) | collided]
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=old_fields, extrasaction="ignore")

@@ -31,8 +31,18 @@ def test_gym_loop_example_runs_an_episode(monkeypatch, capsys) -> None:
 def test_reconstruct_example_on_a_captured_views_folder(tmp_path: Path, monkeypatch, capsys) -> None:
     views, out = tmp_path / "views", tmp_path / "recon"
     assert main(["capture", "-q", "--objects", "2", "--seed", "1", "--image-size", "96", "--out", str(views)]) == 0
-    printed = _run_script(monkeypatch, capsys, "reconstruct_views.py", str(views), "--out", str(out),
-                          "--preset", str(EXAMPLES / "tiny_cpu.yaml"), "--set", "seed=2")  # fmt: skip
+    printed = _run_script(
+        monkeypatch,
+        capsys,
+        "reconstruct_views.py",
+        str(views),
+        "--out",
+        str(out),
+        "--preset",
+        str(EXAMPLES / "tiny_cpu.yaml"),
+        "--set",
+        "seed=2",
+    )
     assert "instance 1" in printed
     for name in ("index.html", "config.yaml", "gaussians.ply", "summary.json", "scene.glb"):
         assert (out / name).is_file(), name
@@ -42,8 +52,27 @@ def test_custom_agent_example_through_dreamgrasp_eval_for_two_seeds(tmp_path: Pa
     monkeypatch.chdir(REPO)
     out = tmp_path / "eval"
     agent = "examples/custom_agent.py:make_agent"
-    assert main(["eval", "-q", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", agent, "--objects", "1",
-                 "--episodes", "2", "--image-size", "32", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "-q",
+                "--env",
+                "DreamGrasp/ShelfDeclutter-v0",
+                "--agent",
+                agent,
+                "--objects",
+                "1",
+                "--episodes",
+                "2",
+                "--image-size",
+                "32",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     with (out / "episodes.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert sorted(int(r["seed"]) for r in rows) == [0, 1]

@@ -47,8 +47,9 @@ def test_textured_meshes_wrap_without_a_smeared_seam(tmp_path, monkeypatch):
 
     monkeypatch.setenv("DREAMGRASP_CACHE", str(tmp_path))
     path = textured_obj_file(default_library().mesh("bottle/04"))
-    vt = np.array([[float(x) for x in line.split()[1:]] for line in path.read_text().splitlines()
-                   if line.startswith("vt ")])  # fmt: skip
+    vt = np.array(
+        [[float(x) for x in line.split()[1:]] for line in path.read_text().splitlines() if line.startswith("vt ")]
+    )
     faces = [line for line in path.read_text().splitlines() if line.startswith("f ")]
     assert len(vt) == 3 * len(faces)
     u = vt[:, 0].reshape(-1, 3)
@@ -126,8 +127,9 @@ def test_recon_bench_split_all_scores_easy_and_hard_scenes(tmp_path):
     assert (tmp_path / "pictures" / "oracle_bbox_cylinders_hard_2obj_seed7.png").is_file()
     assert "pictures/oracle_bbox_cylinders_hard_2obj_seed7.png" in (tmp_path / "summary.md").read_text()
     with pytest.raises(ValueError, match="another run"):  # the same folder with other seeds is refused
-        run_bench("oracle_bbox_cylinders", [2], 1, tmp_path, BenchSettings(**{**s.__dict__, "seed0": 0}),
-                  progress=False)  # fmt: skip
+        run_bench(
+            "oracle_bbox_cylinders", [2], 1, tmp_path, BenchSettings(**{**s.__dict__, "seed0": 0}), progress=False
+        )
     with pytest.raises(ValueError, match="unknown split"):
         run_bench("oracle", [2], 1, tmp_path / "x", BenchSettings(split="medium"), progress=False)
 

@@ -52,7 +52,10 @@ BAD_ARGUMENTS = {
     "image_size bool": ({"image_size": True}, "image_size must be an int in .16, 2048., got True"),
     "image_size float": ({"image_size": 64.0}, "image_size must be an int"),
     "max_steps bool": ({"max_steps": True}, "max_steps must be a positive int, got True"),
-    "object_split": ({"object_split": "bogus"}, "object_split must be one of train, test, easy, hard, all, got 'bogus'"),  # noqa: E501
+    "object_split": (
+        {"object_split": "bogus"},
+        "object_split must be one of train, test, easy, hard, all, got 'bogus'",
+    ),  # noqa: E501
     "shelf": ({"shelf": {"inner_width": 1}}, "shelf must be a ShelfConfig or None, got dict"),
     "obs_mode": ({"obs_mode": ["rgb"]}, "obs_mode must be one of"),
     "render_mode": ({"render_mode": "window"}, "render_mode must be one of"),
@@ -131,8 +134,9 @@ def test_good_cameras_still_construct_and_give_finite_extrinsics() -> None:
 # ---------------------------------------------------------------------------------- PyBullet and the process
 def _python(code: str, **env: str) -> subprocess.CompletedProcess:
     environ = {**os.environ, **env}
-    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=environ, capture_output=True, text=True,
-                          timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env=environ, capture_output=True, text=True, timeout=300
+    )
 
 
 def test_human_render_mode_without_an_x_server_is_a_python_exception() -> None:
@@ -284,8 +288,9 @@ def test_a_broken_views_folder_is_one_line_naming_the_file(tmp_path, case) -> No
     assert str(folder) in _one_line(error.value)
 
 
-@pytest.mark.parametrize("case", ["truncated rgb", "broken cameras.json", "3-channel mask", "ragged K", "missing K",
-                                  "mask of another size"])  # fmt: skip
+@pytest.mark.parametrize(
+    "case", ["truncated rgb", "broken cameras.json", "3-channel mask", "ragged K", "missing K", "mask of another size"]
+)
 def test_reconstruct_on_a_broken_folder_exits_2_and_writes_nothing(tmp_path, case, capsys) -> None:
     from agents.cli import main
 

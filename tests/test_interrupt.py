@@ -25,8 +25,20 @@ pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="process groups 
 
 DECLUTTER = ENV_IDS[0]
 GONE_S = 5.0  # a stopped run's whole process group is gone this long after the signal
-TINY = ["--set", "coarse.iterations=4", "--set", "refine.iterations=0", "--set", "resolution=64",
-        "--set", "model.num_gaussians=1500", "--set", "export.views=6", "--set", "export.resolution=32"]  # fmt: skip
+TINY = [
+    "--set",
+    "coarse.iterations=4",
+    "--set",
+    "refine.iterations=0",
+    "--set",
+    "resolution=64",
+    "--set",
+    "model.num_gaussians=1500",
+    "--set",
+    "export.views=6",
+    "--set",
+    "export.resolution=32",
+]
 ENV = os.environ | {"OMP_NUM_THREADS": "1"}
 
 
@@ -36,8 +48,9 @@ class Run:
     def __init__(self, folder: Path, name: str, *args: str) -> None:
         self.err_path, out_path = folder / f"{name}.stderr", folder / f"{name}.stdout"
         with self.err_path.open("w") as err, out_path.open("w") as out:
-            self.proc = subprocess.Popen([sys.executable, "-m", "agents.cli", *args], stdout=out, stderr=err,
-                                         env=ENV, start_new_session=True)  # fmt: skip
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "agents.cli", *args], stdout=out, stderr=err, env=ENV, start_new_session=True
+            )
         self.pgid = self.proc.pid
 
     @property
@@ -108,8 +121,9 @@ def _check_stopped(run: Run, sig: int, seconds: float, out: Path, rows: int, tot
     assert seconds < GONE_S, f"the group took {seconds:.1f} s to end"
     name = signal.Signals(sig).name
     last = run.stderr.strip().splitlines()[-1]
-    assert re.fullmatch(rf"interrupted \({name}\): {rows} of {total} {unit} done; run the same command to resume",
-                        last), last  # fmt: skip
+    assert re.fullmatch(
+        rf"interrupted \({name}\): {rows} of {total} {unit} done; run the same command to resume", last
+    ), last
     assert "Traceback" not in run.stderr and "resubmitting" not in run.stderr, run.stderr[-3000:]
     with RunLock(out):  # released
         pass
@@ -183,8 +197,21 @@ def test_a_second_signal_during_the_shutdown_ends_the_run_at_once(tmp_path, runs
 
 def test_a_stopped_recon_bench_keeps_whole_scenes_and_resumes(tmp_path, runs) -> None:
     out = tmp_path / "bench"
-    cmd = ["recon-bench", "--preset", "oracle", "--objects", "1", "--scenes", "20", "--image-size", "32",
-           "--pictures", "0", "--out", str(out)]  # fmt: skip
+    cmd = [
+        "recon-bench",
+        "--preset",
+        "oracle",
+        "--objects",
+        "1",
+        "--scenes",
+        "20",
+        "--image-size",
+        "32",
+        "--pictures",
+        "0",
+        "--out",
+        str(out),
+    ]
     run = runs("first", *cmd)
     _wait_for(lambda: _data_lines(out / "scenes.csv") >= 2 or run.proc.poll() is not None, 120, "two scenes")
     assert run.proc.poll() is None, f"the benchmark ended before it was stopped: {run.stderr[-2000:]}"
@@ -205,8 +232,11 @@ def test_a_stopped_recon_bench_keeps_whole_scenes_and_resumes(tmp_path, runs) ->
 
 
 def _digests(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_a_stopped_reconstruct_replaces_nothing(tmp_path, runs) -> None:
@@ -222,8 +252,9 @@ def test_a_stopped_reconstruct_replaces_nothing(tmp_path, runs) -> None:
     before = _digests(out)
 
     long = [*TINY, "--set", "coarse.iterations=100000", "--set", "coarse.plateau_window=0"]
-    run = runs("long", "reconstruct", "--input", str(views), "--preset", "cgc_fast", *long, "--overwrite",
-               "--out", str(out))  # fmt: skip
+    run = runs(
+        "long", "reconstruct", "--input", str(views), "--preset", "cgc_fast", *long, "--overwrite", "--out", str(out)
+    )
     _wait_for(lambda: "coarse:" in run.stderr or run.proc.poll() is not None, 120, "the coarse stage")
     time.sleep(1.0)
     assert run.proc.poll() is None, run.stderr[-2000:]

@@ -63,8 +63,7 @@ def test_permuting_both_views_ids_changes_neither_reconstruction_nor_plan(shelf_
         for perm in ({1: 1, 2: 2, 3: 3}, *PERMUTATIONS):
             perception = ReconPerception("dreamgrasp_agent_fast", TINY_RECON)
             scene = perception.perceive(*renamed(obs, info, perm))
-            sequence, _, why = plan_declutter(scene, geometry, motion, np.random.default_rng(0),
-                                              PlannerConfig())  # fmt: skip
+            sequence, _, why = plan_declutter(scene, geometry, motion, np.random.default_rng(0), PlannerConfig())
             runs.append((perm, scene, sequence, why))
     finally:
         motion.close()

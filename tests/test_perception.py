@@ -25,8 +25,11 @@ def degenerate_scene() -> SceneEstimate:
     empty = trimesh.Trimesh()
     sliver = trimesh.creation.box(extents=[0.05, 0.05, 1e-4])
     mixed = good.copy()  # a good mesh with a few zero-area faces appended (marching cubes makes such)
-    mixed = trimesh.Trimesh(np.vstack([mixed.vertices, [[0.7, 0.0, 0.3]] * 3]),
-                            np.vstack([mixed.faces, [[len(good.vertices)] * 3]]), process=False)  # fmt: skip
+    mixed = trimesh.Trimesh(
+        np.vstack([mixed.vertices, [[0.7, 0.0, 0.3]] * 3]),
+        np.vstack([mixed.faces, [[len(good.vertices)] * 3]]),
+        process=False,
+    )
     return SceneEstimate(
         {
             1: _instance(1, good),
@@ -36,7 +39,7 @@ def degenerate_scene() -> SceneEstimate:
             5: _instance(5, empty),
             6: _instance(6, sliver),
             7: _instance(7, mixed),
-        },  # fmt: skip
+        },
         source="hand-made",
     )
 
@@ -86,8 +89,12 @@ def test_carved_points_lie_where_both_views_see_the_instance() -> None:
 
 
 def test_recon_input_skips_a_labelled_object_hidden_in_both_views() -> None:
-    obs = {"rgb": np.zeros((2, 8, 8, 3), np.uint8), "masks": np.zeros((2, 8, 8), np.uint8),
-           "intrinsic_cv": np.eye(3)[None].repeat(2, 0), "cam2world": np.eye(4)[None].repeat(2, 0)}  # fmt: skip
+    obs = {
+        "rgb": np.zeros((2, 8, 8, 3), np.uint8),
+        "masks": np.zeros((2, 8, 8), np.uint8),
+        "intrinsic_cv": np.eye(3)[None].repeat(2, 0),
+        "cam2world": np.eye(4)[None].repeat(2, 0),
+    }
     obs["masks"][0, 2:4, 2:4] = 2
     info = {"labels": {1: "mug", 2: "bottle"}, "shelf": {"interior_bounds": [[0, 0, 0], [1, 1, 1]]}}
     given = recon_input(obs, info)

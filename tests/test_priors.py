@@ -28,8 +28,11 @@ def weights(tmp_path_factory):
     from recon.priors.random_weights import build_text_sd, build_zero123
 
     root = tmp_path_factory.mktemp("weights")
-    return {"zero123": build_zero123(root / "zero123"), "sd": build_text_sd(root / "sd"),
-            "cc": build_zero123(root / "zero123_cc", projection_name="cc_projection")}  # fmt: skip
+    return {
+        "zero123": build_zero123(root / "zero123"),
+        "sd": build_text_sd(root / "sd"),
+        "cc": build_zero123(root / "zero123_cc", projection_name="cc_projection"),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +72,9 @@ def test_zero123_sds_gradient_is_the_weighted_noise_residual_through_the_encoder
     from recon.priors.zero123 import Zero123Guidance, camera_embedding, reference_weights
 
     cfg = DiffusionConfig(resolution=32)
-    g = Zero123Guidance.load(weights["zero123"], views, Workspace.from_any(SHELF_WORKSPACE), cfg, "torch",
-                             torch.Generator().manual_seed(0))  # fmt: skip
+    g = Zero123Guidance.load(
+        weights["zero123"], views, Workspace.from_any(SHELF_WORKSPACE), cfg, "torch", torch.Generator().manual_seed(0)
+    )
     assert len(g.references) == 2 and g.references[0].latent.shape == (1, 4, 16, 16)
     _, _, novel, direction = g.novel_camera()
     image = torch.rand(1, 3, 32, 32, generator=torch.Generator().manual_seed(1)).requires_grad_(True)
@@ -90,8 +94,9 @@ def test_zero123_sds_gradient_is_the_weighted_noise_residual_through_the_encoder
         ts = torch.tensor([result.t])
         with torch.no_grad():
             cond = d.unet(torch.cat([z_t, ref.latent], 1), ts, encoder_hidden_states=token).sample
-            uncond = d.unet(torch.cat([z_t, torch.zeros_like(ref.latent)], 1), ts,
-                            encoder_hidden_states=torch.zeros_like(token)).sample  # fmt: skip
+            uncond = d.unet(
+                torch.cat([z_t, torch.zeros_like(ref.latent)], 1), ts, encoder_hidden_states=torch.zeros_like(token)
+            ).sample
         total += float(w_j) * (uncond + 3.0 * (cond - uncond))
         branch_max = max(branch_max, float(w_j) * float(torch.maximum(cond.abs(), uncond.abs()).max()))
     # the summed gradient is sum_j w_j w(t) (eps_hat_j - eps): compare per unit of reference weight
@@ -114,8 +119,14 @@ def test_stable_zero123_camera_puts_the_reference_polar_fourth():
 def test_community_cc_projection_folder_loads_the_same(weights, views):
     from recon.priors.zero123 import Zero123Guidance
 
-    g = Zero123Guidance.load(weights["cc"], views, Workspace.from_any(SHELF_WORKSPACE), DiffusionConfig(resolution=32),
-                             "torch", torch.Generator().manual_seed(0))  # fmt: skip
+    g = Zero123Guidance.load(
+        weights["cc"],
+        views,
+        Workspace.from_any(SHELF_WORKSPACE),
+        DiffusionConfig(resolution=32),
+        "torch",
+        torch.Generator().manual_seed(0),
+    )
     assert g.projection.proj.in_features == 20 and g.projection.proj.out_features == 16
 
 
@@ -145,27 +156,45 @@ def test_presets_that_need_weights_name_the_missing_folder(views, tmp_path, monk
     from recon.priors.sds import MissingWeightsError
 
     monkeypatch.delenv("DREAMGRASP_ZERO123", raising=False)
-    scene = {"rgb": views.rgb.numpy(), "masks": views.masks.numpy(), "K": views.K.numpy(),
-             "cam2world": views.cam2world.numpy()}  # fmt: skip
+    scene = {
+        "rgb": views.rgb.numpy(),
+        "masks": views.masks.numpy(),
+        "K": views.K.numpy(),
+        "cam2world": views.cam2world.numpy(),
+    }
     with pytest.raises(MissingWeightsError, match=r"diffusion.zero123_path.*\$DREAMGRASP_ZERO123(.|\n)*unet/"):
         reconstruct(scene, LABELS, SHELF_WORKSPACE, "dreamgrasp_fast", progress=False)
     (tmp_path / "unet").mkdir()
     (tmp_path / "model_index.json").write_text("{}")
     with pytest.raises(MissingWeightsError, match="lacks vae/, image_encoder/"):
-        reconstruct(scene, LABELS, SHELF_WORKSPACE, load_preset("zero123star_fast", {"diffusion": {
-            "zero123_path": str(tmp_path)}}), progress=False)  # fmt: skip
+        reconstruct(
+            scene,
+            LABELS,
+            SHELF_WORKSPACE,
+            load_preset("zero123star_fast", {"diffusion": {"zero123_path": str(tmp_path)}}),
+            progress=False,
+        )
 
 
 def test_dreamgrasp_preset_runs_end_to_end_on_tiny_weights(weights, views):
     """Zero123 in both stages and text SDS per instance, through `reconstruct`, with the real loaders."""
-    scene = {"rgb": views.rgb.numpy(), "masks": views.masks.numpy(), "K": views.K.numpy(),
-             "cam2world": views.cam2world.numpy()}  # fmt: skip
-    config = load_preset("dreamgrasp_fast", {
-        "resolution": 64, "model": {"num_gaussians": 600}, "coarse": {"iterations": 4, "feature_losses_start": 2},
-        "refine": {"iterations": 3, "dbscan_every": 2},
-        "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},  # 4 iterations train no features
-        "diffusion": {"zero123_path": str(weights["zero123"]), "text_path": str(weights["sd"]), "resolution": 32},
-    })  # fmt: skip
+    scene = {
+        "rgb": views.rgb.numpy(),
+        "masks": views.masks.numpy(),
+        "K": views.K.numpy(),
+        "cam2world": views.cam2world.numpy(),
+    }
+    config = load_preset(
+        "dreamgrasp_fast",
+        {
+            "resolution": 64,
+            "model": {"num_gaussians": 600},
+            "coarse": {"iterations": 4, "feature_losses_start": 2},
+            "refine": {"iterations": 3, "dbscan_every": 2},
+            "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},  # 4 iterations train no features
+            "diffusion": {"zero123_path": str(weights["zero123"]), "text_path": str(weights["sd"]), "resolution": 32},
+        },
+    )
     result = reconstruct(scene, LABELS, SHELF_WORKSPACE, config, progress=False)
     summary = result.summary()
     assert summary["guidance"] == "zero123" and summary["instance_guidance"] == "text"
@@ -178,15 +207,30 @@ def test_dreamgrasp_preset_runs_end_to_end_on_tiny_weights(weights, views):
 def test_sds_timesteps_anneal_over_each_stage_they_run_in(weights, views):
     """The t schedule runs from t_max to t_min within each stage (issue 16): indexed by the global step over
     1000 calls, the refinement after a 1000-iteration coarse stage ran at t_min throughout."""
-    scene = {"rgb": views.rgb.numpy(), "masks": views.masks.numpy(), "K": views.K.numpy(),
-             "cam2world": views.cam2world.numpy()}  # fmt: skip
-    config = load_preset("dreamgrasp_fast", {
-        "resolution": 64, "model": {"num_gaussians": 400}, "coarse": {"iterations": 3, "feature_losses_start": 1},
-        "refine": {"iterations": 6, "dbscan_every": 100},
-        "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},
-        "diffusion": {"zero123_path": str(weights["zero123"]), "text_path": str(weights["sd"]), "resolution": 32,
-                      "schedule_steps": 3, "t_min": 0.1, "t_max": 0.9},  # the global schedule ends in the coarse stage
-    })  # fmt: skip
+    scene = {
+        "rgb": views.rgb.numpy(),
+        "masks": views.masks.numpy(),
+        "K": views.K.numpy(),
+        "cam2world": views.cam2world.numpy(),
+    }
+    config = load_preset(
+        "dreamgrasp_fast",
+        {
+            "resolution": 64,
+            "model": {"num_gaussians": 400},
+            "coarse": {"iterations": 3, "feature_losses_start": 1},
+            "refine": {"iterations": 6, "dbscan_every": 100},
+            "segmentation": {"similarity_threshold": -1.0, "min_opacity": 0.0},
+            "diffusion": {
+                "zero123_path": str(weights["zero123"]),
+                "text_path": str(weights["sd"]),
+                "resolution": 32,
+                "schedule_steps": 3,
+                "t_min": 0.1,
+                "t_max": 0.9,
+            },  # the global schedule ends in the coarse stage
+        },
+    )
     priors = reconstruct(scene, LABELS, SHELF_WORKSPACE, config, progress=False).priors
     t_max, t_min = round(0.9 * 999), round(0.1 * 999)
     assert priors["scene"]["timesteps"]["coarse"] == [t_max, t_min, 3]
@@ -236,8 +280,15 @@ def _back_depth_accuracy(model, prims) -> float:
         vm = look_at_viewmat(eye, target)
         _, ids, depth = render_primitives(prims, K, np.linalg.inv(vm), 64, 64)
         with torch.no_grad():
-            out = render_model(model, torch.tensor(vm[None], dtype=torch.float32),
-                               torch.tensor(K[None], dtype=torch.float32), 64, 64, "auto", features=False)  # fmt: skip
+            out = render_model(
+                model,
+                torch.tensor(vm[None], dtype=torch.float32),
+                torch.tensor(K[None], dtype=torch.float32),
+                64,
+                64,
+                "auto",
+                features=False,
+            )
         d = torch.where(out.alpha[0] > 0.5, out.depth[0], torch.zeros(64, 64)).numpy()
         gt = np.where(ids > 0, depth, 0.0)
         ok = (gt > 0) & (d > 0) & (np.abs(d - gt) < 0.05 * np.maximum(gt, 1e-6))
@@ -250,11 +301,16 @@ def test_builtin_prior_brings_the_unseen_back_of_a_symmetric_object_closer_to_th
     prims = [Primitive("cylinder", (0.66, 0.0, 0.215), (0.035, 0.055), (0.2, 0.4, 0.85))]
     scene = front_views(prims, size=96)
     inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
-    small = {"resolution": 96, "model": {"num_gaussians": 3000}, "coarse": {"iterations": 120},
-             "strategy": {"densify_start": 30, "densify_stop": 90, "densify_every": 30}}  # fmt: skip
+    small = {
+        "resolution": 96,
+        "model": {"num_gaussians": 3000},
+        "coarse": {"iterations": 120},
+        "strategy": {"densify_start": 30, "densify_stop": 90, "densify_every": 30},
+    }
     plain = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("cgc_fast", small), progress=False)
-    prior = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("zero123star_builtin_fast", small),
-                        progress=False)  # fmt: skip
+    prior = reconstruct(
+        inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("zero123star_builtin_fast", small), progress=False
+    )
     a_plain, a_prior = _back_depth_accuracy(plain.model, prims), _back_depth_accuracy(prior.model, prims)
     assert prior.guidance == "builtin" and prior.priors["scene"]["beliefs"][0]["kind"] == "rotational"
     belief = prior.priors["scene"]["beliefs"][0]
@@ -313,10 +369,12 @@ def test_refinement_removes_a_planted_cluster_and_keeps_instances(views):
     n = len(means)
     quats = torch.zeros(n, 4)
     quats[:, 3] = 1
-    model = GaussianModel(means, torch.full((n, 3), -5.0), quats, torch.zeros(n), torch.zeros(n, 3),
-                          torch.randn(n, 4, generator=rng))  # fmt: skip
-    seg = Segmentation([1], {1: "sphere"}, torch.ones(1, 4) / 2, torch.zeros(n, dtype=torch.long),
-                       [{1: 1}, {1: 1}], [[], []])  # fmt: skip
+    model = GaussianModel(
+        means, torch.full((n, 3), -5.0), quats, torch.zeros(n), torch.zeros(n, 3), torch.randn(n, 4, generator=rng)
+    )
+    seg = Segmentation(
+        [1], {1: "sphere"}, torch.ones(1, 4) / 2, torch.zeros(n, dtype=torch.long), [{1: 1}, {1: 1}], [[], []]
+    )
     refined, instance, result = train_refine(model, seg, views, config, progress=False)
     kept = refined.means.detach()
     assert len(kept) == 300 and (torch.linalg.norm(kept - torch.tensor([0.62, -0.2, 0.35]), dim=1) > 0.05).all()
@@ -330,8 +388,10 @@ def test_two_objects_one_behind_the_other_leave_no_mass_in_the_hull_ghosts():
     from recon.priors.shelf import silhouette_beliefs
 
     truth = {1: (0.62, 0.03), 2: (0.80, -0.03)}
-    prims = [Primitive("cylinder", (*truth[i], 0.21), (0.028, 0.05), c)
-             for i, c in ((1, (0.8, 0.2, 0.2)), (2, (0.2, 0.7, 0.3)))]  # fmt: skip
+    prims = [
+        Primitive("cylinder", (*truth[i], 0.21), (0.028, 0.05), c)
+        for i, c in ((1, (0.8, 0.2, 0.2)), (2, (0.2, 0.7, 0.3)))
+    ]
     scene = front_views(prims, size=96)
     inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
     v, _ = make_views(inputs, {1: "a", 2: "b"})
@@ -339,8 +399,12 @@ def test_two_objects_one_behind_the_other_leave_no_mass_in_the_hull_ghosts():
     assert sorted(beliefs) == [1, 2]
     for i, belief in beliefs.items():
         assert np.allclose(belief.axis_xy, truth[i], atol=0.012), (i, belief.axis_xy)
-    small = {"resolution": 96, "model": {"num_gaussians": 3000}, "coarse": {"iterations": 120},
-             "strategy": {"densify_start": 30, "densify_stop": 90, "densify_every": 30}}  # fmt: skip
+    small = {
+        "resolution": 96,
+        "model": {"num_gaussians": 3000},
+        "coarse": {"iterations": 120},
+        "strategy": {"densify_start": 30, "densify_stop": 90, "densify_every": 30},
+    }
 
     def far_mass(preset: str) -> float:
         r = reconstruct(inputs, {1: "a", 2: "b"}, SHELF_WORKSPACE, load_preset(preset, small), progress=False)
@@ -358,9 +422,15 @@ def test_a_lost_instance_falls_back_to_the_carved_hull(monkeypatch):
     prims = [Primitive("cylinder", (0.66, 0.0, 0.215), (0.035, 0.055), (0.2, 0.4, 0.85))]
     scene = front_views(prims, size=64)
     inputs = {k: scene[k] for k in ("rgb", "masks", "K", "cam2world")}
-    cfg = load_preset("zero123star_builtin_fast", {"resolution": 64, "model": {"num_gaussians": 500},
-                                                   "coarse": {"iterations": 3},
-                                                   "segmentation": {"min_opacity": 1.0}})  # fmt: skip
+    cfg = load_preset(
+        "zero123star_builtin_fast",
+        {
+            "resolution": 64,
+            "model": {"num_gaussians": 500},
+            "coarse": {"iterations": 3},
+            "segmentation": {"min_opacity": 1.0},
+        },
+    )
     result = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, cfg, progress=False)
     (inst,) = result.instances
     assert len(inst.gaussians) == 0 and inst.from_prior and not inst.lost
@@ -368,9 +438,21 @@ def test_a_lost_instance_falls_back_to_the_carved_hull(monkeypatch):
     assert inst.mesh.contains(rim).mean() >= 0.9  # the cylinder's mid-height rim, 2 mm in from its surface
     assert inst.mesh.bounds[1, 0] > 0.66 + 0.035 + 0.01  # the hull runs on behind the object
     assert result.summary()["instances"][0]["from_prior"] is True
-    plain = reconstruct(inputs, {1: "can"}, SHELF_WORKSPACE, load_preset("cgc_fast", {
-        "resolution": 64, "model": {"num_gaussians": 500}, "coarse": {"iterations": 3},
-        "segmentation": {"min_opacity": 1.0}}), progress=False)  # fmt: skip
+    plain = reconstruct(
+        inputs,
+        {1: "can"},
+        SHELF_WORKSPACE,
+        load_preset(
+            "cgc_fast",
+            {
+                "resolution": 64,
+                "model": {"num_gaussians": 500},
+                "coarse": {"iterations": 3},
+                "segmentation": {"min_opacity": 1.0},
+            },
+        ),
+        progress=False,
+    )
     assert plain.instances[0].lost and not plain.instances[0].from_prior
 
 
@@ -387,8 +469,10 @@ def test_the_auto_prior_keeps_a_solid_of_revolution_for_a_can_and_a_box_for_a_lo
     from recon.priors.shelf import silhouette_beliefs
 
     half, centre = np.array([0.06, 0.02, 0.03]), np.array([0.68, 0.08, 0.19])
-    prims = [Primitive("cylinder", (0.62, -0.1, 0.215), (0.03, 0.055), (0.2, 0.4, 0.85)),
-             Primitive("box", tuple(centre), tuple(half), (0.8, 0.3, 0.2))]  # fmt: skip
+    prims = [
+        Primitive("cylinder", (0.62, -0.1, 0.215), (0.03, 0.055), (0.2, 0.4, 0.85)),
+        Primitive("box", tuple(centre), tuple(half), (0.8, 0.3, 0.2)),
+    ]
     views, _ = make_views(front_views(prims, size=128), {1: "can", 2: "pack"})
     ws = Workspace.from_any(SHELF_WORKSPACE)
     beliefs = silhouette_beliefs(views, ws, 0.16, PriorConfig())
@@ -418,8 +502,10 @@ def test_a_can_partly_hidden_behind_another_is_fitted_where_it_stands():
     ws = Workspace.from_any(SHELF_WORKSPACE)
     scores = {(symmetry, on): [] for symmetry in ("auto", "rotational") for on in (True, False)}
     for rear in ((0.74, 0.04), (0.70, 0.06), (0.78, 0.02)):
-        prims = [Primitive("cylinder", (0.60, 0.03, 0.24), (0.03, 0.08), (0.2, 0.4, 0.85)),
-                 Primitive("cylinder", (*rear, 0.215), (0.03, 0.055), (0.8, 0.3, 0.2))]  # fmt: skip
+        prims = [
+            Primitive("cylinder", (0.60, 0.03, 0.24), (0.03, 0.08), (0.2, 0.4, 0.85)),
+            Primitive("cylinder", (*rear, 0.215), (0.03, 0.055), (0.8, 0.3, 0.2)),
+        ]
         views, _ = make_views(front_views(prims, size=128), {1: "front", 2: "rear"})
         truth = trimesh.creation.cylinder(radius=0.03, height=0.11, sections=48)
         truth.apply_translation((*rear, 0.215))

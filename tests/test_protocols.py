@@ -32,8 +32,13 @@ DECLUTTER, RETRIEVAL = "DreamGrasp/ShelfDeclutter-v0", "DreamGrasp/TargetRetriev
 
 # ---------------------------------------------------------------------------- the protocols
 def test_protocols_are_fifty_test_scenes_with_dev_variants() -> None:
-    base = {"declutter-2": (DECLUTTER, 2), "declutter-4": (DECLUTTER, 4), "declutter-6": (DECLUTTER, 6),
-            "retrieval-4": (RETRIEVAL, 4), "retrieval-6": (RETRIEVAL, 6)}  # fmt: skip
+    base = {
+        "declutter-2": (DECLUTTER, 2),
+        "declutter-4": (DECLUTTER, 4),
+        "declutter-6": (DECLUTTER, 6),
+        "retrieval-4": (RETRIEVAL, 4),
+        "retrieval-6": (RETRIEVAL, 6),
+    }
     assert set(PROTOCOLS) == set(base) | {f"{n}-dev" for n in base}
     for name, (env, n) in base.items():
         p, dev = get_protocol(name), get_protocol(f"{name}-dev")
@@ -89,12 +94,31 @@ def test_compare_scene_names_the_first_difference() -> None:
 
 
 # ---------------------------------------------------------------------------- the failure table
-def _row(seed: int, failure: str = "", reason: str = "", mean_plan_s: float = 0.5, decisions: int = 2,
-         env: str = DECLUTTER, objects: int = 4) -> dict:  # fmt: skip
-    return {"env": env, "agent": "oracle", "objects": objects, "seed": seed, "success": not failure, "steps": 2,
-            "collisions": int(failure == "collision"), "reason": reason, "planning_s": mean_plan_s * decisions,
-            "mean_plan_s": mean_plan_s, "execution_s": 1.0, "sim_s": 3.0, "decisions": decisions,
-            "failure": failure}  # fmt: skip
+def _row(
+    seed: int,
+    failure: str = "",
+    reason: str = "",
+    mean_plan_s: float = 0.5,
+    decisions: int = 2,
+    env: str = DECLUTTER,
+    objects: int = 4,
+) -> dict:
+    return {
+        "env": env,
+        "agent": "oracle",
+        "objects": objects,
+        "seed": seed,
+        "success": not failure,
+        "steps": 2,
+        "collisions": int(failure == "collision"),
+        "reason": reason,
+        "planning_s": mean_plan_s * decisions,
+        "mean_plan_s": mean_plan_s,
+        "execution_s": 1.0,
+        "sim_s": 3.0,
+        "decisions": decisions,
+        "failure": failure,
+    }
 
 
 FAILED = [
@@ -132,8 +156,11 @@ def test_failure_causes_drop_ids_and_keep_labels_stages_and_phases() -> None:
         ("error", "RTreeError", ""),
     ]
     # a finger that touched another object on the way in: the pair, and the phase the touch happened in
-    late = _row(0, "collision", "collision: contact robot/panda_leftfinger (during approach) - object 2 (beer bottle)"
-                                " during close")  # fmt: skip
+    late = _row(
+        0,
+        "collision",
+        "collision: contact robot/panda_leftfinger (during approach) - object 2 (beer bottle) during close",
+    )
     assert failure_cause(late) == ("collision", "robot/panda_leftfinger - beer bottle", "approach")
     # rows written before the `failure` column: the kind comes from the reason
     old = _row(0, "collision", "collision: contact object 5 (cup) - shelf/left_wall during lift") | {"failure": ""}
@@ -171,8 +198,11 @@ def test_failure_causes_come_from_the_outcome_columns_and_match_old_rows() -> No
     late = _new(0, "collision", phase="close", pairs=[["robot/panda_leftfinger", "beer bottle", "approach"]])
     assert failure_cause(late) == ("collision", "robot/panda_leftfinger - beer bottle", "approach")
     failed_step = _new(0, "no plan", stage="the last step failed", last_step="empty_grasp", lost=["empty mesh", "flat"])
-    assert failure_cause(failed_step) == ("no plan", "the last step failed (empty_grasp); perception lost: empty mesh, "
-                                          "flat", "")  # fmt: skip
+    assert failure_cause(failed_step) == (
+        "no plan",
+        "the last step failed (empty_grasp); perception lost: empty mesh, flat",
+        "",
+    )
     old_failed_step = _row(0, "no plan", "no plan: the last step failed (empty_grasp) after 2 re-plans")
     assert failure_cause(old_failed_step)[1] == "the last step failed (empty_grasp)"
     assert failure_table(NEW) == failure_table([_row(i, k, r) for i, (k, r) in enumerate(FAILED)])
@@ -181,12 +211,21 @@ def test_failure_causes_come_from_the_outcome_columns_and_match_old_rows() -> No
 def test_old_rows_are_migrated_to_outcome_columns() -> None:
     from agents.evaluation.results import upgraded
 
-    row = upgraded(_row(0, "collision", "collision: contact robot/panda_hand - shelf/board, object 2 (mug) - "
-                                        "side_table during lift") | {"decision_s": "3.400 0.200"})  # fmt: skip
+    row = upgraded(
+        _row(
+            0, "collision", "collision: contact robot/panda_hand - shelf/board, object 2 (mug) - side_table during lift"
+        )
+        | {"decision_s": "3.400 0.200"}
+    )
     assert json.loads(row["pairs"]) == [["mug", "side_table", "lift"], ["robot/panda_hand", "shelf/board", "lift"]]
     assert (row["phase"], row["last_step"], json.loads(row["decision_s"])) == ("lift", "collision", [3.4, 0.2])
-    lost = upgraded(_row(0, "no plan", "no plan: perception returned no instances; perception lost 2 (flat: "
-                                       "extents [0.1, 0.0] m), 4 (empty mesh)"))  # fmt: skip
+    lost = upgraded(
+        _row(
+            0,
+            "no plan",
+            "no plan: perception returned no instances; perception lost 2 (flat: extents [0.1, 0.0] m), 4 (empty mesh)",
+        )
+    )
     assert (lost["stage"], json.loads(lost["lost"])) == ("perception returned no instances", ["empty mesh", "flat"])
     error = upgraded(_row(0, "error", "error: ValueError: bad (3, 4)"))
     assert error["error_type"] == "ValueError" and error["stage"] == "" and error["reason"].endswith("(3, 4)")
@@ -212,11 +251,18 @@ def test_the_failure_table_groups_counts_and_sorts_largest_first() -> None:
 
 
 def test_summary_groups_by_env_and_object_count() -> None:
-    rows = [_row(0), _row(1, "no plan", "no plan: no executable grasp for 1 (cup)"), _row(0, env=RETRIEVAL),
-            _row(0, objects=2)]  # fmt: skip
+    rows = [
+        _row(0),
+        _row(1, "no plan", "no plan: no executable grasp for 1 (cup)"),
+        _row(0, env=RETRIEVAL),
+        _row(0, objects=2),
+    ]
     summary = summarize(rows)
-    assert [(s["env"], s["objects"], s["episodes"]) for s in summary] == [(DECLUTTER, 2, 1), (DECLUTTER, 4, 2),
-                                                                          (RETRIEVAL, 4, 1)]  # fmt: skip
+    assert [(s["env"], s["objects"], s["episodes"]) for s in summary] == [
+        (DECLUTTER, 2, 1),
+        (DECLUTTER, 4, 2),
+        (RETRIEVAL, 4, 1),
+    ]
     assert "Failures, ShelfDeclutter-v0 with 4 objects: 1 of 2 episodes." in summary_table(summary)
 
 
@@ -303,8 +349,10 @@ def test_eval_runs_the_first_scene_of_a_protocol(tmp_path, monkeypatch, capsys) 
     _fresh_first_scene(tmp_path / "published", "declutter-2-dev")
     monkeypatch.setattr(protocols_module, "published_folder", lambda: tmp_path / "published")
     out = tmp_path / "run"
-    assert main(["eval", "--protocol", "declutter-2-dev", "--limit", "1", "--image-size", "64", "--out", str(out),
-                 "-q"]) == 0  # fmt: skip
+    assert (
+        main(["eval", "--protocol", "declutter-2-dev", "--limit", "1", "--image-size", "64", "--out", str(out), "-q"])
+        == 0
+    )
     printed = capsys.readouterr().out
     rows = read_rows(out / "episodes.csv")
     assert [(r["env"], int(r["objects"]), int(r["seed"])) for r in rows] == [(DECLUTTER, 2, 0)]
@@ -326,8 +374,9 @@ def test_the_generator_script_writes_and_checks_a_protocol(tmp_path, monkeypatch
     finds a tampered one stale (a protocol cut to 2 seeds here, to keep it to a few resets)."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("make_protocols", Path(__file__).parents[1] / "benchmarks" /
-                                                  "make_protocols.py")  # fmt: skip
+    spec = importlib.util.spec_from_file_location(
+        "make_protocols", Path(__file__).parents[1] / "benchmarks" / "make_protocols.py"
+    )
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
     small = Protocol("declutter-2-dev", DECLUTTER, 2, "test", (0, 1))

@@ -91,8 +91,10 @@ def test_gradients_match_finite_differences(backend):
             minus = {k: v.clone() for k, v in params.items()}
             plus[name].view(-1)[j] += eps
             minus[name].view(-1)[j] -= eps
-            fd = (scalar_loss(backend, plus, cams, weights, background)
-                  - scalar_loss(backend, minus, cams, weights, background)).item() / (2 * eps)  # fmt: skip
+            fd = (
+                scalar_loss(backend, plus, cams, weights, background)
+                - scalar_loss(backend, minus, cams, weights, background)
+            ).item() / (2 * eps)
             assert abs(fd - grad[j].item()) <= 1e-5 * max(1.0, abs(fd)), (name, j, fd, grad[j].item())
 
 
@@ -103,14 +105,19 @@ def test_cpp_and_torch_agree_in_float32_on_a_bigger_scene():
     means = (torch.rand(n, 3, generator=g) - 0.5) * 0.4
     means[:, 2] += 1.0
     params = dict(
-        means=means, quats=torch.randn(n, 4, generator=g), scales=torch.rand(n, 3, generator=g) * 0.01 + 0.003,
-        opacities=torch.rand(n, generator=g), colors=torch.rand(n, 3, generator=g),
+        means=means,
+        quats=torch.randn(n, 4, generator=g),
+        scales=torch.rand(n, 3, generator=g) * 0.01 + 0.003,
+        opacities=torch.rand(n, generator=g),
+        colors=torch.rand(n, 3, generator=g),
         features=torch.randn(n, 8, generator=g),
-    )  # fmt: skip
+    )
     cams = dict(
-        viewmats=torch.eye(4)[None], Ks=torch.tensor([[80.0, 0, 32], [0, 80.0, 32], [0, 0, 1]])[None],
-        width=size, height=size,
-    )  # fmt: skip
+        viewmats=torch.eye(4)[None],
+        Ks=torch.tensor([[80.0, 0, 32], [0, 80.0, 32], [0, 0, 1]])[None],
+        width=size,
+        height=size,
+    )
     a = rasterize(**params, **cams, backend="cpp")
     b = rasterize(**params, **cams, backend="torch")
     assert (a.rgb - b.rgb).abs().max() < 1e-3

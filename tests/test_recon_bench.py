@@ -93,8 +93,16 @@ def test_surface_scores_on_known_point_sets():
 def test_a_failed_scene_counts_as_zero_in_the_means():
     from agents.evaluation.recon_bench import CHAMFER_CAP_M, METRIC_KEYS, summarize
 
-    good = {"preset": "p", "source": "mesh", "objects": 2, "seed": 0, "scene_s": 1.0, "chamfer_mm": 4.0,
-            "f_0.01": 0.8, "f_0.02": 0.9} | dict.fromkeys(METRIC_KEYS, 0.8)  # fmt: skip
+    good = {
+        "preset": "p",
+        "source": "mesh",
+        "objects": 2,
+        "seed": 0,
+        "scene_s": 1.0,
+        "chamfer_mm": 4.0,
+        "f_0.01": 0.8,
+        "f_0.02": 0.9,
+    } | dict.fromkeys(METRIC_KEYS, 0.8)
     failed = {"preset": "p", "source": "-", "objects": 2, "seed": 1, "error": "RuntimeError: boom"}
     _, table = summarize([good, failed])
     row = table["p/mesh"]
@@ -145,8 +153,11 @@ def test_compare_runs_keeps_only_the_scenes_every_run_scored(tmp_path):
     from agents.evaluation.recon_bench import ABS_KEYS, METRIC_KEYS, compare_runs, write_rows
 
     def rows(preset, scenes, value):
-        return [{"preset": preset, "source": "mesh", "objects": n, "seed": s, "scene_s": 1.0}
-                | dict.fromkeys(METRIC_KEYS + ABS_KEYS, value + 0.01 * s) for n, s in scenes]  # fmt: skip
+        return [
+            {"preset": preset, "source": "mesh", "objects": n, "seed": s, "scene_s": 1.0}
+            | dict.fromkeys(METRIC_KEYS + ABS_KEYS, value + 0.01 * s)
+            for n, s in scenes
+        ]
 
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()

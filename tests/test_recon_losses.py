@@ -27,8 +27,14 @@ def test_sifr_closed_form_matches_autograd():
     opac = torch.rand(n, generator=g, dtype=dt) * 0.9 + 0.1
     feats = F.normalize(torch.randn(n, D, generator=g, dtype=dt), dim=-1)
     inv_cov = inverse_covariances(quats, scales)
-    closed = sifr(means, means[None].expand(n, n, 3), inv_cov[None].expand(n, n, 3, 3),
-                  opac[None].expand(n, n), feats[None].expand(n, n, D), dmetric)  # fmt: skip
+    closed = sifr(
+        means,
+        means[None].expand(n, n, 3),
+        inv_cov[None].expand(n, n, 3, 3),
+        opac[None].expand(n, n),
+        feats[None].expand(n, n, D),
+        dmetric,
+    )
     for i in range(n):
         x = means[i]
         J = torch.autograd.functional.jacobian(lambda y: _fields(y, means, inv_cov, opac, feats)[0], x)  # [D, 3]
@@ -48,14 +54,24 @@ def test_sifr_gradient_reaches_features():
     means = torch.rand(n, 3, generator=g) * 0.03
     feats = F.normalize(torch.randn(n, 4, generator=g), dim=-1).requires_grad_()
     inv_cov = inverse_covariances(torch.randn(n, 4, generator=g), torch.full((n, 3), 0.02))
-    value = sifr(means, means[None].expand(n, n, 3), inv_cov[None].expand(n, n, 3, 3),
-                 torch.full((n, n), 0.5), feats[None].expand(n, n, 4)).sum()  # fmt: skip
+    value = sifr(
+        means,
+        means[None].expand(n, n, 3),
+        inv_cov[None].expand(n, n, 3, 3),
+        torch.full((n, n), 0.5),
+        feats[None].expand(n, n, 4),
+    ).sum()
     value.backward()
     assert value > 0 and feats.grad.abs().max() > 0
     # Equal features make the field constant: SIFR is zero.
     same = F.normalize(torch.ones(n, 4), dim=-1)
-    zero = sifr(means, means[None].expand(n, n, 3), inv_cov[None].expand(n, n, 3, 3),
-                torch.full((n, n), 0.5), same[None].expand(n, n, 4))  # fmt: skip
+    zero = sifr(
+        means,
+        means[None].expand(n, n, 3),
+        inv_cov[None].expand(n, n, 3, 3),
+        torch.full((n, n), 0.5),
+        same[None].expand(n, n, 4),
+    )
     assert zero.abs().max() < 1e-6
 
 

@@ -98,8 +98,9 @@ def test_save_writes_ply_meshes_summary_and_refuses_to_overwrite(result, tmp_pat
 
 
 def _tiny(**coarse):
-    return load_preset("cgc_fast", {"resolution": 64, "model": {"num_gaussians": 500},
-                                    "coarse": {"iterations": 3, **coarse}})  # fmt: skip
+    return load_preset(
+        "cgc_fast", {"resolution": 64, "model": {"num_gaussians": 500}, "coarse": {"iterations": 3, **coarse}}
+    )
 
 
 def test_bad_input_is_named(scene):
@@ -151,8 +152,9 @@ def test_cli_reconstructs_a_views_folder(scene, tmp_path, capsys):
     from agents.cli import main
 
     rgb = (scene["rgb"] * 255).astype(np.uint8)
-    folder = write_views_folder(tmp_path / "in", rgb, scene["masks"], scene["K"], scene["cam2world"], LABELS,
-                                SHELF_WORKSPACE)  # fmt: skip
+    folder = write_views_folder(
+        tmp_path / "in", rgb, scene["masks"], scene["K"], scene["cam2world"], LABELS, SHELF_WORKSPACE
+    )
     preset = tmp_path / "tiny.yaml"
     preset.write_text("resolution: 64\nmodel: {num_gaussians: 1500}\ncoarse: {iterations: 20}\n")
     assert main(["reconstruct", "--input", str(folder), "--preset", str(preset), "--out", str(tmp_path / "o")]) == 0

@@ -75,8 +75,10 @@ def test_vectorised_tsdf_matches_the_numpy_loop_it_replaced():
     centre = np.array([0.7, 0.05, 0.25])
     lower, upper = centre - 0.06, centre + 0.06
     Ks, viewmats = views_around_box(lower, upper, count=12, size=48)
-    prims = [Primitive("sphere", tuple(centre), (0.03,), (1, 1, 1)),
-             Primitive("box", tuple(centre + [0.03, 0.02, -0.02]), (0.02, 0.015, 0.03), (1, 1, 1))]  # fmt: skip
+    prims = [
+        Primitive("sphere", tuple(centre), (0.03,), (1, 1, 1)),
+        Primitive("box", tuple(centre + [0.03, 0.02, -0.02]), (0.02, 0.015, 0.03), (1, 1, 1)),
+    ]
     depths = np.stack(
         [render_primitives(prims, K, np.linalg.inv(V), 48, 48)[2] for K, V in zip(Ks, viewmats, strict=True)]
     )
@@ -181,21 +183,37 @@ def test_camera_bank_renders_each_belief_view_once_and_as_a_fresh_render_would(v
 
 
 def test_belief_init_short_schedule_with_coarse_to_fine_and_a_plateau_segments_every_instance(scene):
-    config = load_preset("dreamgrasp_builtin_fast", {
-        "resolution": 96, "model": {"init": "belief", "init_opacity": 0.5, "num_gaussians": 4000},
-        "prior": {"start": 0, "camera_bank": 8},
-        "coarse": {"iterations": 60, "low_resolution": 48, "low_resolution_until": 30, "feature_losses_start": 10,
-                   "render_ramp_begin": 5, "render_ramp_end": 20, "plateau_window": 10, "plateau_min_iterations": 40},
-        "strategy": {"densify_stop": 0}, "refine": {"iterations": 20, "dbscan_every": 10},
-    })  # fmt: skip
+    config = load_preset(
+        "dreamgrasp_builtin_fast",
+        {
+            "resolution": 96,
+            "model": {"init": "belief", "init_opacity": 0.5, "num_gaussians": 4000},
+            "prior": {"start": 0, "camera_bank": 8},
+            "coarse": {
+                "iterations": 60,
+                "low_resolution": 48,
+                "low_resolution_until": 30,
+                "feature_losses_start": 10,
+                "render_ramp_begin": 5,
+                "render_ramp_end": 20,
+                "plateau_window": 10,
+                "plateau_min_iterations": 40,
+            },
+            "strategy": {"densify_stop": 0},
+            "refine": {"iterations": 20, "dbscan_every": 10},
+        },
+    )
     result = reconstruct(scene, LABELS, SHELF_WORKSPACE, config, progress=False)
     assert 40 <= result.coarse.iterations <= 60 and result.refine.iterations == 20
     assert result.cpu_timings["total"] > 0 and set(result.cpu_timings) == set(result.timings)
     v = result.views
     W, H = v.size
     ids = render_instance_masks(result.instances, v.K, v.viewmats, W, H, "auto")
-    ious = {(view, k): mask_iou(ids[view].numpy() == k, v.masks[view].numpy() == k) for view in range(v.count)
-            for k in LABELS}  # fmt: skip
+    ious = {
+        (view, k): mask_iou(ids[view].numpy() == k, v.masks[view].numpy() == k)
+        for view in range(v.count)
+        for k in LABELS
+    }
     # The refinement pulls each instance toward its rotational belief, which the box is not (300 + 300
     # iterations of dreamgrasp_builtin_fast leave it at 0.76 in view 0; this schedule without refinement 0.86).
     assert min(ious.values()) > 0.6 and np.mean(list(ious.values())) > 0.8, ious

@@ -36,14 +36,25 @@ def _toy_model() -> tuple[GaussianModel, list[float]]:
     0, 1: high gradient, small (clone)        2: high gradient, large (split into two)
     3: faint (prune)   4: huge (prune)   5: outside the workspace (prune)   6, 7: kept as they are
     """
-    means = torch.tensor([[0.2, 0.2, 0.2], [0.3, 0.3, 0.3], [0.5, 0.5, 0.5], [0.4, 0.6, 0.5],
-                          [0.6, 0.4, 0.5], [1.5, 0.5, 0.5], [0.7, 0.7, 0.7], [0.8, 0.2, 0.3]])  # fmt: skip
+    means = torch.tensor(
+        [
+            [0.2, 0.2, 0.2],
+            [0.3, 0.3, 0.3],
+            [0.5, 0.5, 0.5],
+            [0.4, 0.6, 0.5],
+            [0.6, 0.4, 0.5],
+            [1.5, 0.5, 0.5],
+            [0.7, 0.7, 0.7],
+            [0.8, 0.2, 0.3],
+        ]
+    )
     scale = torch.tensor([0.005, 0.005, 0.05, 0.005, 0.3, 0.005, 0.005, 0.01])
     opacity = torch.tensor([0.5, 0.5, 0.5, 0.001, 0.5, 0.5, 0.5, 0.5])
     quats = torch.zeros(8, 4)
     quats[:, 3] = 1.0
-    model = GaussianModel(means, torch.log(scale)[:, None].repeat(1, 3), quats, torch.logit(opacity),
-                          torch.zeros(8, 3), torch.randn(8, 4))  # fmt: skip
+    model = GaussianModel(
+        means, torch.log(scale)[:, None].repeat(1, 3), quats, torch.logit(opacity), torch.zeros(8, 3), torch.randn(8, 4)
+    )
     grads = [0.01, 0.02, 0.03, 0.0, 0.0, 0.0, 0.0, 1e-7]  # px; 0.01 px -> 0.5 NDC units, far above the threshold
     return model, grads
 
@@ -94,8 +105,7 @@ def test_densify_clones_small_splits_large_and_prunes_faint_huge_and_stray_gauss
     children = means[6:]
     assert (children - parents["means"][2]).abs().max() < 4 * 0.05  # sampled inside the parent
     assert not torch.equal(children[0], children[1])
-    torch.testing.assert_close(model.params["log_scales"].detach()[6:],
-                               parents["log_scales"][[2, 2]] - math.log(1.6))  # fmt: skip
+    torch.testing.assert_close(model.params["log_scales"].detach()[6:], parents["log_scales"][[2, 2]] - math.log(1.6))
     # The optimizer now holds the new parameters, Adam moments following the rows (zeros for new rows).
     for group in opt.param_groups:
         assert group["params"][0] is model.params[group["name"]]
@@ -236,8 +246,12 @@ def test_the_wheel_carries_every_preset(wheel):
 def test_every_preset_loads_from_the_installed_wheel(wheel, tmp_path):
     """Installed from the wheel (not editable, away from the source tree), load_preset finds every preset."""
     target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
-                   check=True, capture_output=True, timeout=300)  # fmt: skip
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     script = (
         "import recon\n"
         "from recon import available_presets, load_preset\n"
@@ -247,8 +261,9 @@ def test_every_preset_loads_from_the_installed_wheel(wheel, tmp_path):
         "    print(name)\n"
     )
     env = {**os.environ, "PYTHONPATH": str(target)}
-    run = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True,
-                         timeout=300)  # fmt: skip
+    run = subprocess.run(
+        [sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
     assert run.returncode == 0, run.stderr
     first, *names = run.stdout.split()
     assert Path(first).resolve().is_relative_to(target.resolve())  # the installed copy, not the source tree

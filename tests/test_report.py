@@ -28,10 +28,22 @@ BACKGROUND = tuple(int(VIEWER_BACKGROUND[i : i + 2], 16) for i in (1, 3, 5))
 
 def screenshot(page: Path, png: Path, tmp: Path) -> np.ndarray:
     """The page as headless Chromium draws it, opened as a file:// URL (no server), 1280 x 1000."""
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           f"--user-data-dir={tmp / 'chromium-profile'}", "--window-size=1280,1000", "--virtual-time-budget=5000",
-           f"--screenshot={png}", page.resolve().as_uri()]  # fmt: skip
+    cmd = [
+        CHROMIUM,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp / 'chromium-profile'}",
+        "--window-size=1280,1000",
+        "--virtual-time-budget=5000",
+        f"--screenshot={png}",
+        page.resolve().as_uri(),
+    ]
     subprocess.run(cmd, capture_output=True, timeout=120, check=False)
     assert png.is_file(), f"chromium wrote no screenshot of {page}"
     return np.asarray(Image.open(png).convert("RGB"))
@@ -60,8 +72,10 @@ def recon_run(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("recon_report")
     views = str(tmp / "views")
     assert main(["capture", "-q", "--objects", "2", "--seed", "0", "--image-size", "96", "--out", views]) == 0
-    assert main(["reconstruct", "-q", "--input", views, "--preset", TINY, "--set", "seed=1",
-                 "--out", str(tmp / "recon")]) == 0  # fmt: skip
+    assert (
+        main(["reconstruct", "-q", "--input", views, "--preset", TINY, "--set", "seed=1", "--out", str(tmp / "recon")])
+        == 0
+    )
     return tmp / "recon"
 
 
@@ -82,8 +96,25 @@ def test_gaussians_ply_has_the_standard_3dgs_attribute_names(recon_run: Path) ->
     header = raw[: raw.index(b"end_header")].decode().splitlines()
     assert header[:2] == ["ply", "format binary_little_endian 1.0"]
     names = [line.split()[-1] for line in header if line.startswith("property float ")]
-    standard = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1",
-                "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]  # fmt: skip
+    standard = [
+        "x",
+        "y",
+        "z",
+        "nx",
+        "ny",
+        "nz",
+        "f_dc_0",
+        "f_dc_1",
+        "f_dc_2",
+        "opacity",
+        "scale_0",
+        "scale_1",
+        "scale_2",
+        "rot_0",
+        "rot_1",
+        "rot_2",
+        "rot_3",
+    ]
     assert names[: len(standard)] == standard and all(n.startswith("feat_") for n in names[len(standard) :])
 
 
@@ -97,8 +128,27 @@ def test_reconstruction_report_shows_the_meshes_in_chromium(recon_run: Path, tmp
 def test_recon_bench_report_shows_the_meshes_in_chromium(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv(PRESET_PATH_ENV, "")  # --set puts the run's preset folder on it; undone after the test
     out = tmp_path / "bench"
-    assert main(["recon-bench", "-q", "--preset", TINY, "--set", "seed=1", "--objects", "2", "--scenes", "1",
-                 "--image-size", "32", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "recon-bench",
+                "-q",
+                "--preset",
+                TINY,
+                "--set",
+                "seed=1",
+                "--objects",
+                "2",
+                "--scenes",
+                "1",
+                "--image-size",
+                "32",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rows = (out / "scenes.csv").read_text()
     assert "tiny_cpu+set" in rows and (out / "presets" / "tiny_cpu+set.yaml").is_file()
     assert load_preset(out / "recon_config.yaml").seed == 1

@@ -21,12 +21,22 @@ def sam_folder(tmp_path_factory):
 
     torch.manual_seed(0)
     config = HFSamConfig(
-        vision_config=dict(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, mlp_dim=64, output_channels=32,
-                           image_size=128, global_attn_indexes=[0], window_size=4, num_pos_feats=16),
+        vision_config=dict(
+            hidden_size=32,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            mlp_dim=64,
+            output_channels=32,
+            image_size=128,
+            global_attn_indexes=[0],
+            window_size=4,
+            num_pos_feats=16,
+        ),
         prompt_encoder_config=dict(hidden_size=32, image_size=128, mask_input_channels=4, image_embedding_size=8),
-        mask_decoder_config=dict(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, mlp_dim=64,
-                                 iou_head_hidden_dim=32),
-    )  # fmt: skip
+        mask_decoder_config=dict(
+            hidden_size=32, num_hidden_layers=1, num_attention_heads=2, mlp_dim=64, iou_head_hidden_dim=32
+        ),
+    )
     folder = tmp_path_factory.mktemp("tiny_sam")
     SamModel(config).save_pretrained(folder)
     return folder

@@ -202,8 +202,13 @@ def test_contact_monitor_rules() -> None:
         with pytest.raises(Collision, match=r"during approach\) - object 1") as err:
             monitor.grasp(b["grasped"])
         (touch,) = err.value.contacts  # the same contact as data: the link, the object (id, label), the phase
-        assert (touch.a.kind, touch.b.kind, touch.b.id, touch.b.name, touch.phase) == ("robot", "object", 1, "box",
-                                                                                      "approach")  # fmt: skip
+        assert (touch.a.kind, touch.b.kind, touch.b.id, touch.b.name, touch.phase) == (
+            "robot",
+            "object",
+            1,
+            "box",
+            "approach",
+        )
 
         # Carrying: the grasped object on the support is ignored while the support is allowed (lift) ...
         monitor = ContactMonitor(sim, robot.body, robot.link_names, {b["grasped"]})

@@ -17,8 +17,10 @@ pytest.importorskip("moviepy", reason="the video extra (moviepy) is not installe
 
 
 def test_render_substeps_is_checked_and_off_by_default() -> None:
-    for bad, message in (({"render_substeps": -1, "render_mode": "rgb_array"}, "render_substeps must be an int"),
-                         ({"render_substeps": 8}, "needs render_mode='rgb_array'")):  # fmt: skip
+    for bad, message in (
+        ({"render_substeps": -1, "render_mode": "rgb_array"}, "render_substeps must be an int"),
+        ({"render_substeps": 8}, "needs render_mode='rgb_array'"),
+    ):
         with pytest.raises(ValueError, match=message):
             gym.make("DreamGrasp/ShelfDeclutter-v0", **bad)
     env = gym.make("DreamGrasp/ShelfDeclutter-v0", image_size=32, render_mode="rgb_array")
@@ -28,8 +30,23 @@ def test_render_substeps_is_checked_and_off_by_default() -> None:
 
 def test_rollout_video_is_a_playable_mp4_with_more_frames_than_steps(tmp_path: Path, capsys) -> None:
     out = tmp_path / "ro"
-    code = main(["rollout", "-q", "--env", "DreamGrasp/ShelfDeclutter-v0", "--objects", "1", "--seed", "0",
-                 "--video", "--video-substeps", "96", "--out", str(out)])  # fmt: skip
+    code = main(
+        [
+            "rollout",
+            "-q",
+            "--env",
+            "DreamGrasp/ShelfDeclutter-v0",
+            "--objects",
+            "1",
+            "--seed",
+            "0",
+            "--video",
+            "--video-substeps",
+            "96",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     steps = json.loads((out / "episode.json").read_text())["row"]["steps"]
     video = out / "rollout-episode-0.mp4"

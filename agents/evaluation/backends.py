@@ -48,8 +48,14 @@ def _run_spec(args: tuple[EpisodeSpec, int, float | None]) -> dict:
         signal.signal(signal.SIGALRM, previous)
 
 
-def run_specs(specs: list[EpisodeSpec], backend: str, workers: int, image_size: int,
-              on_row: Callable[[dict], None], time_limit: float | None = None) -> None:  # fmt: skip
+def run_specs(
+    specs: list[EpisodeSpec],
+    backend: str,
+    workers: int,
+    image_size: int,
+    on_row: Callable[[dict], None],
+    time_limit: float | None = None,
+) -> None:
     """Run episodes on a backend, calling on_row(row) as each finishes (any order).
 
     time_limit: seconds per episode (None: none); an episode past it is a failed row ("time limit").
@@ -87,10 +93,20 @@ def _run_process(specs, workers, image_size, on_row, time_limit) -> None:
         for s in lost:
             deaths[id(s)] += 1
             if deaths[id(s)] > WORKER_RETRIES:
-                log.warning("seed %s (%s objects) killed its worker %d times; recorded as failed",
-                            s.seed, s.objects, deaths[id(s)])  # fmt: skip
-                on_row(failed_row(s, Failure.ERROR, f"error: the worker died {deaths[id(s)]} times running it",
-                                  error_type="WorkerDied"))
+                log.warning(
+                    "seed %s (%s objects) killed its worker %d times; recorded as failed",
+                    s.seed,
+                    s.objects,
+                    deaths[id(s)],
+                )
+                on_row(
+                    failed_row(
+                        s,
+                        Failure.ERROR,
+                        f"error: the worker died {deaths[id(s)]} times running it",
+                        error_type="WorkerDied",
+                    )
+                )
             else:
                 todo.append(s)
         if todo:
@@ -169,8 +185,12 @@ def _run_ray(specs, workers, image_size, on_row, time_limit) -> None:
                     row = ray.get(ref)
                 except ray.exceptions.RayError as err:  # retries exhausted: recorded, not lost
                     interrupt.check()  # a task that failed because the run was stopped is no result
-                    row = failed_row(spec, Failure.ERROR, f"error: {type(err).__name__}: {str(err).splitlines()[0]}",
-                                     error_type=type(err).__name__)
+                    row = failed_row(
+                        spec,
+                        Failure.ERROR,
+                        f"error: {type(err).__name__}: {str(err).splitlines()[0]}",
+                        error_type=type(err).__name__,
+                    )
                 on_row(row)
     except BaseException:
         for ref in pending:  # a stop: the tasks still queued or running are cancelled, their workers killed

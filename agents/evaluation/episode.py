@@ -18,8 +18,19 @@ import numpy as np
 from agents.evaluation.pictures import save_step
 from agents.evaluation.rows import JSON_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, TIMING_FIELDS, Failure, clean_outcome
 
-__all__ = ["JSON_FIELDS", "OUTCOME_FIELDS", "ROW_FIELDS", "TIMING_FIELDS", "Failure", "clean_outcome", "EpisodeSpec",
-           "EpisodeTimeout", "empty_row", "failed_row", "run_episode"]
+__all__ = [
+    "JSON_FIELDS",
+    "OUTCOME_FIELDS",
+    "ROW_FIELDS",
+    "TIMING_FIELDS",
+    "Failure",
+    "clean_outcome",
+    "EpisodeSpec",
+    "EpisodeTimeout",
+    "empty_row",
+    "failed_row",
+    "run_episode",
+]
 
 
 def _progress_logger(spec: EpisodeSpec, on: bool):
@@ -53,9 +64,24 @@ class EpisodeSpec:
 
 def empty_row(spec: EpisodeSpec) -> dict:
     """A row with every column; list cells hold JSON text already, so a row is the same in memory and on disk."""
-    return {"env": spec.env_id, "agent": spec.agent, "objects": spec.objects, "seed": spec.seed, "success": False,
-            "steps": 0, "collisions": 0, "reason": "", "planning_s": 0.0, "mean_plan_s": 0.0, "execution_s": 0.0,
-            "sim_s": 0.0, "decisions": 0, "failure": "", "decision_s": "[]", **clean_outcome()}  # fmt: skip
+    return {
+        "env": spec.env_id,
+        "agent": spec.agent,
+        "objects": spec.objects,
+        "seed": spec.seed,
+        "success": False,
+        "steps": 0,
+        "collisions": 0,
+        "reason": "",
+        "planning_s": 0.0,
+        "mean_plan_s": 0.0,
+        "execution_s": 0.0,
+        "sim_s": 0.0,
+        "decisions": 0,
+        "failure": "",
+        "decision_s": "[]",
+        **clean_outcome(),
+    }
 
 
 def failed_row(spec: EpisodeSpec, failure: Failure, reason: str, error_type: str | None = None) -> dict:
@@ -79,8 +105,9 @@ def collision_pairs(contacts: list[dict]) -> list[list[str]]:
     return sorted({(name(c["a"]), name(c["b"]), c["phase"]) for c in contacts})  # type: ignore[return-value]
 
 
-def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 256, progress: bool = False,
-                video_substeps: int = 0) -> dict:  # fmt: skip
+def run_episode(
+    spec: EpisodeSpec, out: Path | None = None, image_size: int = 256, progress: bool = False, video_substeps: int = 0
+) -> dict:
     """Run one episode; with `out`, save per-step pictures and a JSON log there. With `progress`, say
     what it is doing (perceiving and planning, executing step k) with the elapsed seconds, at INFO on
     the `agents.episode` logger (rollout and demo turn it on; eval has its own bar). With `out` and
@@ -182,10 +209,13 @@ def run_episode(spec: EpisodeSpec, out: Path | None = None, image_size: int = 25
         log["row"] = row
         recon_result = getattr(agent.perception, "last", None) if agent is not None else None
         if recon_result is not None:
-            log["recon"] = {"timings_s": recon_result.timings, "backend": recon_result.backend,
-                            "guidance": recon_result.guidance, "gaussians": len(recon_result.model),
-                            "instances": [_observation_id(agent.perception, i.id) for i in recon_result.instances
-                                          if not i.lost]}  # fmt: skip
+            log["recon"] = {
+                "timings_s": recon_result.timings,
+                "backend": recon_result.backend,
+                "guidance": recon_result.guidance,
+                "gaussians": len(recon_result.model),
+                "instances": [_observation_id(agent.perception, i.id) for i in recon_result.instances if not i.lost],
+            }
         if agent is not None:
             agent.close()
         env.close()

@@ -56,8 +56,18 @@ class EvalSettings:
         if limit is not None and not 1 <= limit <= len(p.seeds):
             raise ValueError(f"--limit: {limit} is not within 1..{len(p.seeds)} (the scenes of {name})")
         seeds = list(p.seeds[:limit])
-        return cls(p.env, agent, out, objects=[p.objects], episodes=len(seeds), seed0=seeds[0], split=p.split,
-                   seeds=seeds, protocol=name, **kw)  # fmt: skip
+        return cls(
+            p.env,
+            agent,
+            out,
+            objects=[p.objects],
+            episodes=len(seeds),
+            seed0=seeds[0],
+            split=p.split,
+            seeds=seeds,
+            protocol=name,
+            **kw,
+        )
 
     @property
     def seed_list(self) -> list[int]:
@@ -70,8 +80,11 @@ class EvalSettings:
         from agents.evaluation.protocols import get_protocol
 
         p = get_protocol(self.protocol)
-        part = "" if len(self.seed_list) == len(p.seeds) else \
-            f" (first {len(self.seed_list)} of its {len(p.seeds)} scenes: not the full protocol)"  # fmt: skip
+        part = (
+            ""
+            if len(self.seed_list) == len(p.seeds)
+            else f" (first {len(self.seed_list)} of its {len(p.seeds)} scenes: not the full protocol)"
+        )
         return f"protocol {p.name}{part}: {p.describe()}, agent {self.agent}{seen}"
 
     def check(self) -> None:
@@ -135,10 +148,15 @@ def source_commit() -> str:
     if not (root / "pyproject.toml").is_file() or not (root / ".git").exists():
         return "unknown"
     try:
-        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
-                             text=True, timeout=10)  # fmt: skip
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10)  # fmt: skip
+        rev = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, timeout=10
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     if rev.returncode != 0 or not rev.stdout.strip():
@@ -150,8 +168,18 @@ def versions() -> dict[str, str]:
     import importlib.metadata as md
 
     out = {"python": platform.python_version(), "commit": source_commit()}
-    for pkg in ("dreamgrasp", "gymnasium", "pybullet", "numpy", "scipy", "trimesh", "coacd", "python-fcl", "ruckig",
-                "torch"):  # fmt: skip
+    for pkg in (
+        "dreamgrasp",
+        "gymnasium",
+        "pybullet",
+        "numpy",
+        "scipy",
+        "trimesh",
+        "coacd",
+        "python-fcl",
+        "ruckig",
+        "torch",
+    ):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
@@ -173,16 +201,23 @@ def run_eval(s: EvalSettings) -> list[dict]:
     s.check()
     image_size = s.image_size or (64 if s.agent == "oracle" else 256)
     out = s.out
-    config = {"env": s.env, "agent": s.agent, "object_split": s.split, "image_size": image_size,
-              "protocol": s.protocol, "obs_mode": s.obs_mode}  # fmt: skip
+    config = {
+        "env": s.env,
+        "agent": s.agent,
+        "object_split": s.split,
+        "image_size": image_size,
+        "protocol": s.protocol,
+        "obs_mode": s.obs_mode,
+    }
     cfg_path, csv_path = out / "config.json", out / "episodes.csv"
     if cfg_path.exists() and not s.overwrite:
         old = json.loads(cfg_path.read_text())
         was = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
         differ = [f"{k} {was[k]!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if was[k] != config[k]]
         if differ:
-            raise RunFolderError(f"{out} holds results of another run ({'; '.join(differ)}); "
-                                 "use --overwrite or another --out")  # fmt: skip
+            raise RunFolderError(
+                f"{out} holds results of another run ({'; '.join(differ)}); use --overwrite or another --out"
+            )
     seeds = s.seed_list
     if s.protocol:
         from agents.evaluation.protocols import check_published, get_protocol
@@ -191,8 +226,15 @@ def run_eval(s: EvalSettings) -> list[dict]:
     with RunLock(out):
         if s.overwrite:
             csv_path.unlink(missing_ok=True)
-        record = config | {"objects": s.objects, "episodes": s.episodes, "seed0": s.seed0, "backend": s.backend,
-                           "workers": s.workers, "time_limit_s": s.time_limit_s, "versions": versions()}  # fmt: skip
+        record = config | {
+            "objects": s.objects,
+            "episodes": s.episodes,
+            "seed0": s.seed0,
+            "backend": s.backend,
+            "workers": s.workers,
+            "time_limit_s": s.time_limit_s,
+            "versions": versions(),
+        }
         if s.seeds is not None:
             record["seeds"] = seeds
         atomic_write_text(cfg_path, json.dumps(record, indent=2))
@@ -207,8 +249,10 @@ def run_eval(s: EvalSettings) -> list[dict]:
             print(f"resuming: {len(done)} episodes already in {csv_path}, {len(specs)} to run")
         t = time.perf_counter()
         try:
-            with RowWriter(csv_path) as writer, tqdm(total=len(specs), desc=f"{s.env} {s.agent}",
-                                                     disable=not s.progress) as bar:  # fmt: skip
+            with (
+                RowWriter(csv_path) as writer,
+                tqdm(total=len(specs), desc=f"{s.env} {s.agent}", disable=not s.progress) as bar,
+            ):
 
                 def on_row(row: dict) -> None:
                     writer.write(row)
@@ -259,12 +303,18 @@ def summary_table(summary: list[dict]) -> str:
     md += ["", f"*{PLAN_S_NOTE}.*"]
     for r in summary:
         failed = r["episodes"] - r["successes"]
-        md += ["", f"Failures, {r['env'].split('/')[-1]} with {r['objects']} objects: {failed} of {r['episodes']} "
-               "episodes" + ("." if failed else " (none).")]  # fmt: skip
+        md += [
+            "",
+            f"Failures, {r['env'].split('/')[-1]} with {r['objects']} objects: {failed} of {r['episodes']} "
+            "episodes" + ("." if failed else " (none)."),
+        ]
         if failed:
             md += ["", "| failure | detail | phase | episodes | share of episodes |", "|---|---|---|---|---|"]
-            md += [f"| {f['failure']} | {f['detail'] or '-'} | {f['phase'] or '-'} | {f['episodes']} | "
-                   f"{f['fraction']:.2f} |" for f in r["failure_table"]]  # fmt: skip
+            md += [
+                f"| {f['failure']} | {f['detail'] or '-'} | {f['phase'] or '-'} | {f['episodes']} | "
+                f"{f['fraction']:.2f} |"
+                for f in r["failure_table"]
+            ]
     return "\n".join(md)
 
 
@@ -286,8 +336,10 @@ def plot_success(summary: list[dict], path: Path, title: str) -> None:
     x = [r["objects"] for r in summary]
     y = [r["success_rate"] for r in summary]
     # Clipped at zero: a rate of exactly 0 or 1 must not give a negative bar through rounding.
-    err = [[max(0.0, r["success_rate"] - r["ci95_low"]) for r in summary],
-           [max(0.0, r["ci95_high"] - r["success_rate"]) for r in summary]]  # fmt: skip
+    err = [
+        [max(0.0, r["success_rate"] - r["ci95_low"]) for r in summary],
+        [max(0.0, r["ci95_high"] - r["success_rate"]) for r in summary],
+    ]
     fig, ax = plt.subplots(figsize=(4.5, 3.2))
     ax.errorbar(x, y, yerr=err, marker="o", capsize=4)
     ax.set(xlabel="objects", ylabel="success rate", ylim=(0, 1.05), xticks=x)

@@ -41,8 +41,10 @@ class Protocol:
         return self.name.endswith("-dev")
 
     def describe(self) -> str:
-        return (f"{self.env}, {self.objects} objects, split {self.split}, "
-                f"seeds {self.seeds[0]}..{self.seeds[-1]} ({len(self.seeds)} scenes)")  # fmt: skip
+        return (
+            f"{self.env}, {self.objects} objects, split {self.split}, "
+            f"seeds {self.seeds[0]}..{self.seeds[-1]} ({len(self.seeds)} scenes)"
+        )
 
 
 def _protocols() -> dict[str, Protocol]:
@@ -85,8 +87,10 @@ def scene_of(seed: int, info: dict, env=None) -> dict:
     if env is not None:
         base = env.unwrapped
         c = base.sim.client
-        scene["xy_cm"] = {str(i): [round(100 * float(v), 1) for v in c.getBasePositionAndOrientation(o.body)[0][:2]]
-                          for i, o in sorted(base.objects.items())}  # fmt: skip
+        scene["xy_cm"] = {
+            str(i): [round(100 * float(v), 1) for v in c.getBasePositionAndOrientation(o.body)[0][:2]]
+            for i, o in sorted(base.objects.items())
+        }
     return scene
 
 
@@ -109,16 +113,23 @@ def generate(p: Protocol, env=None, progress=None) -> dict:
             try:
                 _, info = env.reset(seed=seed)
             except Exception as error:  # a sampler that cannot draw this seed's scene: name the seed
-                raise ProtocolError(f"protocol {p.name}: seed {seed} does not reset "
-                                    f"({type(error).__name__}: {error})") from error  # fmt: skip
+                raise ProtocolError(
+                    f"protocol {p.name}: seed {seed} does not reset ({type(error).__name__}: {error})"
+                ) from error
             scenes.append(scene_of(seed, info, env))
             if progress:
                 progress(i + 1, len(p.seeds))
     finally:
         if own:
             env.close()
-    return {"name": p.name, "env": p.env, "objects": p.objects, "split": p.split, "seeds": list(p.seeds),
-            "scenes": scenes}  # fmt: skip
+    return {
+        "name": p.name,
+        "env": p.env,
+        "objects": p.objects,
+        "split": p.split,
+        "seeds": list(p.seeds),
+        "scenes": scenes,
+    }
 
 
 def dumps(record: dict) -> str:
@@ -133,15 +144,18 @@ def load_published(p: Protocol, folder: Path | None = None) -> dict:
     """The published record of `p`; ProtocolError when it is missing or was written for other settings."""
     path = (folder or published_folder()) / f"{p.name}.json"
     if not path.is_file():
-        raise ProtocolError(f"protocol {p.name}: no published scene file {path}; write it with "
-                            f"`{REGENERATE} --only {p.name}`")  # fmt: skip
+        raise ProtocolError(
+            f"protocol {p.name}: no published scene file {path}; write it with `{REGENERATE} --only {p.name}`"
+        )
     record = json.loads(path.read_text())
     want = {"env": p.env, "objects": p.objects, "split": p.split, "seeds": list(p.seeds)}
     differ = [k for k, v in want.items() if record.get(k) != v]
     if differ or len(record.get("scenes", [])) != len(p.seeds):
         what = ", ".join(differ) or "scenes"
-        raise ProtocolError(f"protocol {p.name}: {path} was written for other settings ({what}); regenerate it "
-                            f"with `{REGENERATE} --only {p.name}`")  # fmt: skip
+        raise ProtocolError(
+            f"protocol {p.name}: {path} was written for other settings ({what}); regenerate it "
+            f"with `{REGENERATE} --only {p.name}`"
+        )
     return record
 
 
@@ -182,5 +196,7 @@ def check_published(p: Protocol, seed: int | None = None, folder: Path | None = 
             env.close()
     diff = compare_scene(p, published, actual)
     if diff:
-        raise ProtocolError(f"protocol {p.name}: the env's scene sampler changed ({diff}); the published scenes "
-                            f"are stale: regenerate them with `{REGENERATE} --only {p.name}`")  # fmt: skip
+        raise ProtocolError(
+            f"protocol {p.name}: the env's scene sampler changed ({diff}); the published scenes "
+            f"are stale: regenerate them with `{REGENERATE} --only {p.name}`"
+        )

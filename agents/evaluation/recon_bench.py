@@ -58,8 +58,21 @@ METRIC_KEYS = [f"scene_rel_{t:.2f}" for t in THRESHOLDS] + [f"inst_rel_{t:.2f}" 
 ABS_THRESHOLDS = (0.01, 0.02, 0.05, 0.10, 0.20)  # metres
 ABS_KEYS = [f"scene_abs_{t:.2f}m" for t in ABS_THRESHOLDS] + [f"inst_abs_{t:.2f}m" for t in ABS_THRESHOLDS]
 SURFACE_KEYS = ["chamfer_mm"] + [f"f_{t:.2f}" for t in SURFACE_THRESHOLDS]  # per instance, means over instances
-ROW_FIELDS = ["preset", "source", "split", "objects", "seed", *METRIC_KEYS, *ABS_KEYS, *SURFACE_KEYS, "instances",
-              "lost", "recon_s", "scene_s", "error"]  # fmt: skip
+ROW_FIELDS = [
+    "preset",
+    "source",
+    "split",
+    "objects",
+    "seed",
+    *METRIC_KEYS,
+    *ABS_KEYS,
+    *SURFACE_KEYS,
+    "instances",
+    "lost",
+    "recon_s",
+    "scene_s",
+    "error",
+]
 
 
 @dataclass
@@ -94,8 +107,17 @@ def bench_cameras(centre: np.ndarray, s: BenchSettings):
             a = 2 * math.pi * k / s.azimuths
             er = math.radians(e)
             eye = centre + s.radius * np.array([math.cos(er) * math.cos(a), math.cos(er) * math.sin(a), math.sin(er)])
-            cams.append(CameraConfig(f"bench_e{e:.0f}_a{k}", eye=tuple(eye), target=tuple(centre), fov_deg=s.fov_deg,
-                                     width=s.image_size, height=s.image_size, up=(0.0, 0.0, 1.0)))  # fmt: skip
+            cams.append(
+                CameraConfig(
+                    f"bench_e{e:.0f}_a{k}",
+                    eye=tuple(eye),
+                    target=tuple(centre),
+                    fov_deg=s.fov_deg,
+                    width=s.image_size,
+                    height=s.image_size,
+                    up=(0.0, 0.0, 1.0),
+                )
+            )
     return cams
 
 
@@ -132,8 +154,16 @@ def mesh_predictions(meshes: dict, cams) -> tuple[np.ndarray, dict[int, np.ndarr
     return together.depth, per, together.masks
 
 
-def score(pred_scene, pred_inst, pred_ids, gt_scene, gt_inst, gt_ids, pred_meshes: dict | None = None,
-          gt_samples: dict[int, np.ndarray] | None = None) -> dict[str, float]:  # fmt: skip
+def score(
+    pred_scene,
+    pred_inst,
+    pred_ids,
+    gt_scene,
+    gt_inst,
+    gt_ids,
+    pred_meshes: dict | None = None,
+    gt_samples: dict[int, np.ndarray] | None = None,
+) -> dict[str, float]:
     """All metrics of one scene: predicted instances matched to ground truth by IoU.
 
     With `pred_meshes` (id -> mesh, the ids of `pred_ids`) and `gt_samples` (true id -> surface points) the
@@ -204,8 +234,9 @@ def visual_hull_meshes(given, step: float = HULL_STEP_M) -> dict:
     return out
 
 
-def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: Path | None = None,
-              split: str | None = None) -> list[dict]:  # fmt: skip
+def run_scene(
+    preset: str, objects: int, seed: int, s: BenchSettings, pictures: Path | None = None, split: str | None = None
+) -> list[dict]:
     """Rows (one per prediction source) for one scene of `split` (the settings' first); a failure is a row with its
     error."""
     import gymnasium as gym
@@ -215,8 +246,13 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
     t0 = time.perf_counter()
     split = split or s.scene_splits[0]
     base = {"preset": preset, "split": split, "objects": objects, "seed": seed}
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=objects, image_size=s.input_size,
-                   object_split="test" if split == "easy" else split, obs_mode=s.obs_mode)  # fmt: skip
+    env = gym.make(
+        "DreamGrasp/ShelfDeclutter-v0",
+        num_objects=objects,
+        image_size=s.input_size,
+        object_split="test" if split == "easy" else split,
+        obs_mode=s.obs_mode,
+    )
     try:
         obs, info = env.reset(seed=seed)
         gt = env.unwrapped.ground_truth()
@@ -263,8 +299,9 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
             meshes_of["mesh"] = kept
             n_inst, lost = len(kept), sum(i.lost for i in result.instances)
         for source, (p_scene, p_inst, p_ids) in sources.items():
-            scored = score(p_scene, p_inst, p_ids, gt_all.depth, gt_inst, gt_all.masks, meshes_of.get(source),
-                           gt_samples)  # fmt: skip
+            scored = score(
+                p_scene, p_inst, p_ids, gt_all.depth, gt_inst, gt_all.masks, meshes_of.get(source), gt_samples
+            )
             row = {**base, "source": source, **scored}
             row.update(instances=n_inst, lost=lost, recon_s=round(recon_s, 2), error="" if n_inst else "no instance")
             rows.append(row)
@@ -278,8 +315,9 @@ def run_scene(preset: str, objects: int, seed: int, s: BenchSettings, pictures: 
                 meshes_of.get("mesh") or {},
             )
     except Exception as err:  # recorded, and the benchmark goes on
-        rows.append({**base, "source": "-", "error": f"{type(err).__name__}: {err}",
-                     "traceback": traceback.format_exc(limit=3)})  # fmt: skip
+        rows.append(
+            {**base, "source": "-", "error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc(limit=3)}
+        )
     for row in rows:
         row["scene_s"] = round(time.perf_counter() - t0, 2)
     return rows
@@ -303,8 +341,11 @@ def save_scene_pictures(
 
     folder.mkdir(parents=True, exist_ok=True)
     # Elevation 20 degrees, four azimuths (with the default 4 x 20 cameras); spread over fewer cameras otherwise.
-    picks = [20 + k for k in (0, 5, 10, 15)] if len(cams) >= 40 else sorted(
-        {int(k) for k in np.linspace(0, len(cams) - 1, min(4, len(cams)))})  # fmt: skip
+    picks = (
+        [20 + k for k in (0, 5, 10, 15)]
+        if len(cams) >= 40
+        else sorted({int(k) for k in np.linspace(0, len(cams) - 1, min(4, len(cams)))})
+    )
     n_src = len(sources)
     fig, axes = plt.subplots(len(picks), 2 + 3 * n_src, figsize=(2.0 * (2 + 3 * n_src), 2.0 * len(picks)))
     vmax = float(gt.depth[gt.depth > 0].max()) if (gt.depth > 0).any() else 2.0
@@ -313,8 +354,11 @@ def save_scene_pictures(
         cols = [("GT depth", gt.depth[v], "depth"), ("GT masks", colourise(gt.masks[v]), None)]
         for name, (p_scene, _, p_ids) in sources.items():
             err = np.where((gt.depth[v] > 0) | (p_scene[v] > 0), np.abs(p_scene[v] - gt.depth[v]), np.nan)
-            cols += [(f"{name} depth", p_scene[v], "depth"), (f"{name} |error| m", err, "err"),
-                     (f"{name} masks", colourise(p_ids[v]), None)]  # fmt: skip
+            cols += [
+                (f"{name} depth", p_scene[v], "depth"),
+                (f"{name} |error| m", err, "err"),
+                (f"{name} masks", colourise(p_ids[v]), None),
+            ]
         for c, (title, img, kind) in enumerate(cols):
             ax = axes[r, c]
             if kind == "depth":
@@ -373,9 +417,13 @@ def summarize(rows: list[dict]) -> tuple[str, dict]:
         name = f"{r['preset']} [{_split(r)}]" if several else r["preset"]
         groups.setdefault((name, r["source"]), []).append(r)
     head = "| method | source | scenes | failed | scene d0.05 | d0.10 | d0.20 | inst d0.05 | d0.10 | d0.20 | mask IoU |"
-    lines = ["Depth accuracy (relative threshold |d - d_gt| / d_gt < delta), mask IoU; means over scenes "
-             "(a failed scene counts as 0).", "",
-             head, "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "Depth accuracy (relative threshold |d - d_gt| / d_gt < delta), mask IoU; means over scenes "
+        "(a failed scene counts as 0).",
+        "",
+        head,
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     table = {}
     for (preset, source), rs in sorted(groups.items()):
         means = [_mean(rs, k) for k in METRIC_KEYS]
@@ -385,12 +433,16 @@ def summarize(rows: list[dict]) -> tuple[str, dict]:
     for name, vals in PAPER_ROWS.items():
         lines.append(f"| {name} | - | 80 | - | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
     cap_mm = 1e3 * CHAMFER_CAP_M
-    lines += ["", "Tight metrics: per true instance Chamfer-L1 (mm) and F-score at 1 / 2 cm between surface samples of "
-              f"the predicted and true meshes (unmatched or lost: F 0, {cap_mm:.0f} mm), and absolute depth accuracy "
-              "(|d - d_gt| < delta metres):", "",
-              "| method | source | scenes | inst Chamfer-L1 mm | inst F@1cm | inst F@2cm | scene 1 cm | 2 cm | 5 cm "
-              "| inst 1 cm | 2 cm | 5 cm |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "",
+        "Tight metrics: per true instance Chamfer-L1 (mm) and F-score at 1 / 2 cm between surface samples of "
+        f"the predicted and true meshes (unmatched or lost: F 0, {cap_mm:.0f} mm), and absolute depth accuracy "
+        "(|d - d_gt| < delta metres):",
+        "",
+        "| method | source | scenes | inst Chamfer-L1 mm | inst F@1cm | inst F@2cm | scene 1 cm | 2 cm | 5 cm "
+        "| inst 1 cm | 2 cm | 5 cm |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     tight_abs = [f"{w}_abs_{t:.2f}m" for w in ("scene", "inst") for t in (0.01, 0.02, 0.05)]
     for (preset, source), rs in sorted(groups.items()):
         surf = [_mean(rs, k) for k in SURFACE_KEYS]
@@ -398,17 +450,25 @@ def summarize(rows: list[dict]) -> tuple[str, dict]:
         table[f"{preset}/{source}"].update(dict(zip(SURFACE_KEYS, surf, strict=True)))
         cells = [f"{surf[0]:.1f}", f"{surf[1]:.3f}", f"{surf[2]:.3f}"] if source == "mesh" else ["-"] * 3
         lines.append(f"| {preset} | {source} | {len(rs)} | " + " | ".join(cells + [f"{m:.3f}" for m in ab]) + " |")
-    lines += ["", "Absolute thresholds, wide (|d - d_gt| < delta metres):", "",
-              "| method | source | scene 10 cm | 20 cm | inst 10 cm | 20 cm |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "",
+        "Absolute thresholds, wide (|d - d_gt| < delta metres):",
+        "",
+        "| method | source | scene 10 cm | 20 cm | inst 10 cm | 20 cm |",
+        "|---|---|---|---|---|---|",
+    ]
     wide_abs = [f"{w}_abs_{t:.2f}m" for w in ("scene", "inst") for t in (0.10, 0.20)]
     for (preset, source), rs in sorted(groups.items()):
         table[f"{preset}/{source}"].update({k: _mean(rs, k) for k in ABS_KEYS})
         lines.append(f"| {preset} | {source} | " + " | ".join(f"{_mean(rs, k):.3f}" for k in wide_abs) + " |")
-    lines += ["", "Per object count (Appendix E layout, with the tight instance metrics):", "",
-              "| method | source | objects | scene d0.05 | d0.10 | d0.20 | inst d0.05 | d0.10 | d0.20 | mask IoU "
-              "| Chamfer mm | F@1cm | F@2cm | s/scene |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "",
+        "Per object count (Appendix E layout, with the tight instance metrics):",
+        "",
+        "| method | source | objects | scene d0.05 | d0.10 | d0.20 | inst d0.05 | d0.10 | d0.20 | mask IoU "
+        "| Chamfer mm | F@1cm | F@2cm | s/scene |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for (preset, source), rs in sorted(groups.items()):
         for n in sorted({int(r["objects"]) for r in rs}):
             sub = [r for r in rs if int(r["objects"]) == n]
@@ -417,12 +477,20 @@ def summarize(rows: list[dict]) -> tuple[str, dict]:
             if source == "mesh":
                 surf[0] = f"{_mean(sub, 'chamfer_mm'):.1f}"
             secs = _mean(sub, "scene_s")
-            lines.append(f"| {preset} | {source} | {n} | " + " | ".join(f"{m:.3f}" for m in means) + " | "
-                         + " | ".join(surf) + f" | {secs:.1f} |")  # fmt: skip
+            lines.append(
+                f"| {preset} | {source} | {n} | "
+                + " | ".join(f"{m:.3f}" for m in means)
+                + " | "
+                + " | ".join(surf)
+                + f" | {secs:.1f} |"
+            )
     failed = [r for r in rows if r.get("source") in ("-", None, "")]
     if failed:
-        lines += ["", f"{len(failed)} scene(s) failed (counted as 0): " + "; ".join(
-            f"{_split(r)} {r['objects']}/{r['seed']}: {r['error']}" for r in failed[:5])]  # fmt: skip
+        lines += [
+            "",
+            f"{len(failed)} scene(s) failed (counted as 0): "
+            + "; ".join(f"{_split(r)} {r['objects']}/{r['seed']}: {r['error']}" for r in failed[:5]),
+        ]
     return "\n".join(lines), table
 
 
@@ -456,8 +524,16 @@ def read_rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, settings: BenchSettings,
-              pictures_per_count: int = 1, overwrite: bool = False, progress: bool = True) -> str:  # fmt: skip
+def run_bench(
+    preset: str,
+    object_counts: list[int],
+    scenes: int,
+    out: Path,
+    settings: BenchSettings,
+    pictures_per_count: int = 1,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> str:
     """Run (or resume) the benchmark into `out`: scenes.csv, summary.md/json, pictures/. The folder is locked
     while the run writes it; config.json records the settings, the versions and the source commit."""
     from agents.evaluation.results import RunLock
@@ -493,13 +569,23 @@ def run_bench(preset: str, object_counts: list[int], scenes: int, out: Path, set
         if (out / "scenes.csv").exists():
             with (out / "scenes.csv").open() as f:
                 if f.readline().strip().split(",") != ROW_FIELDS:
-                    raise ValueError(f"{out / 'scenes.csv'} has other columns (an older recon-bench); use another "
-                                     "folder or --overwrite")  # fmt: skip
+                    raise ValueError(
+                        f"{out / 'scenes.csv'} has other columns (an older recon-bench); use another "
+                        "folder or --overwrite"
+                    )
         return _run_locked(preset, object_counts, scenes, out, settings, config, pictures_per_count, progress)
 
 
-def _run_locked(preset: str, object_counts: list[int], scenes: int, out: Path, settings: BenchSettings,
-                config: dict, pictures_per_count: int, progress: bool) -> str:  # fmt: skip
+def _run_locked(
+    preset: str,
+    object_counts: list[int],
+    scenes: int,
+    out: Path,
+    settings: BenchSettings,
+    config: dict,
+    pictures_per_count: int,
+    progress: bool,
+) -> str:
     from tqdm import tqdm
 
     from agents.evaluation.evaluate import atomic_write_text, versions
@@ -510,8 +596,13 @@ def _run_locked(preset: str, object_counts: list[int], scenes: int, out: Path, s
     done = {(r["preset"], _split(r), int(r["objects"]), int(r["seed"])) for r in rows}
     # Seed-major order: an interrupted run still covers every object count (and split) evenly, and resumes.
     seeds = range(settings.seed0, settings.seed0 + scenes)
-    todo = [(sp, n, s) for s in seeds for sp in settings.scene_splits for n in object_counts
-            if (preset, sp, n, s) not in done]  # fmt: skip
+    todo = [
+        (sp, n, s)
+        for s in seeds
+        for sp in settings.scene_splits
+        for n in object_counts
+        if (preset, sp, n, s) not in done
+    ]
     try:
         for sp, n, s in tqdm(todo, desc=f"recon-bench {preset}", disable=not progress):
             pics = out / "pictures" if s < settings.seed0 + pictures_per_count else None
@@ -528,8 +619,10 @@ def _run_locked(preset: str, object_counts: list[int], scenes: int, out: Path, s
     table += pictures_section(out)
     data["obs_mode"] = settings.obs_mode
     if settings.obs_mode == "rgb":
-        table += ("\n\n*Input: the two RGB images alone (obs_mode rgb): instance masks, cross-view ids and labels "
-                  "from the shelf segmenter, not the simulator.*")  # fmt: skip
+        table += (
+            "\n\n*Input: the two RGB images alone (obs_mode rgb): instance masks, cross-view ids and labels "
+            "from the shelf segmenter, not the simulator.*"
+        )
     atomic_write_text(out / "summary.md", table + "\n")
     atomic_write_text(out / "summary.json", json.dumps(data, indent=1))
     return table

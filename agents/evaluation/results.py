@@ -283,8 +283,9 @@ class RunLock:
         except BlockingIOError:
             owner = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
             os.close(fd)
-            raise RunFolderBusy(f"{self.path.parent} is in use by another run (PID {owner}); wait for it or use "
-                                "another --out") from None  # fmt: skip
+            raise RunFolderBusy(
+                f"{self.path.parent} is in use by another run (PID {owner}); wait for it or use another --out"
+            ) from None
         os.ftruncate(fd, 0)
         os.write(fd, str(os.getpid()).encode())
         self.fd = fd

@@ -11,8 +11,18 @@ from agents.agent import NoPlanStage
 from agents.evaluation.results import TRUE_STRINGS, decision_seconds, is_success, json_list, upgraded
 from agents.evaluation.rows import Failure
 
-__all__ = ["NO_PLAN_STAGES", "TRUE_STRINGS", "dedupe", "failure_cause", "failure_of", "failure_table", "is_success",
-           "plan_s_quantiles", "summarize", "wilson"]  # fmt: skip
+__all__ = [
+    "NO_PLAN_STAGES",
+    "TRUE_STRINGS",
+    "dedupe",
+    "failure_cause",
+    "failure_of",
+    "failure_table",
+    "is_success",
+    "plan_s_quantiles",
+    "summarize",
+    "wilson",
+]
 
 
 def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -84,8 +94,9 @@ def failure_table(rows: list[dict]) -> list[dict]:
             key = failure_cause(r)
             counts[key] = counts.get(key, 0) + 1
     order = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
-    return [{"failure": k, "detail": d, "phase": ph, "episodes": c, "fraction": c / len(rows)}
-            for (k, d, ph), c in order]  # fmt: skip
+    return [
+        {"failure": k, "detail": d, "phase": ph, "episodes": c, "fraction": c / len(rows)} for (k, d, ph), c in order
+    ]
 
 
 def plan_s_quantiles(rows: list[dict]) -> tuple[float, float]:

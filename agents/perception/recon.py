@@ -27,8 +27,14 @@ class ReconPerception:
     the canonical order. `last` and `last_input` keep the canonical ids (`last_input.source_ids` maps them).
     """
 
-    def __init__(self, preset: str = "cgc", overrides: dict | None = None, progress: bool = False,
-                 segmenter=None, unseen_margin: float = UNSEEN_MARGIN) -> None:  # fmt: skip
+    def __init__(
+        self,
+        preset: str = "cgc",
+        overrides: dict | None = None,
+        progress: bool = False,
+        segmenter=None,
+        unseen_margin: float = UNSEEN_MARGIN,
+    ) -> None:
         from recon import load_preset
 
         self.config = load_preset(preset, overrides)  # fails now, with the list of presets, if unknown
@@ -66,8 +72,9 @@ class ReconPerception:
         for i, inst in scene.instances.items():
             faces = seen_faces(inst.mesh, i, given.views)
             hull = with_alternatives(grow_unseen(inst.hull, i, given.views, self.unseen_margin), alternatives.get(i))
-            scene.instances[i] = replace(inst, hull=hull, seen_faces=faces,
-                                         seen_fraction=seen_fraction(inst.mesh, faces))  # fmt: skip
+            scene.instances[i] = replace(
+                inst, hull=hull, seen_faces=faces, seen_fraction=seen_fraction(inst.mesh, faces)
+            )
         for i, gone in scene.lost_instances.items():  # a mesh the planners cannot use: keep out of its hull
             if gone.region is None:
                 scene.lost_instances[i] = self._lost(given, i, gone.reason)

@@ -48,11 +48,15 @@ def load_sam(folder: str | Path, device: str = "cpu"):
     """(SamModel, SamImageProcessor) from a local folder in the Hugging Face layout; one-line errors otherwise."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise SamWeightsError(f"SAM weights folder {folder} does not exist (give a local folder with config.json and "
-                              f"{' or '.join(WEIGHT_FILES)}; nothing is downloaded)")  # fmt: skip
+        raise SamWeightsError(
+            f"SAM weights folder {folder} does not exist (give a local folder with config.json and "
+            f"{' or '.join(WEIGHT_FILES)}; nothing is downloaded)"
+        )
     if not (folder / "config.json").is_file() or not any((folder / f).is_file() for f in WEIGHT_FILES):
-        raise SamWeightsError(f"SAM weights folder {folder} lacks config.json or {' / '.join(WEIGHT_FILES)} "
-                              "(the Hugging Face layout of facebook/sam-vit-*)")  # fmt: skip
+        raise SamWeightsError(
+            f"SAM weights folder {folder} lacks config.json or {' / '.join(WEIGHT_FILES)} "
+            "(the Hugging Face layout of facebook/sam-vit-*)"
+        )
     try:
         from transformers import SamModel
 
@@ -121,8 +125,9 @@ class SamSegmenter:
             embeddings = self.model.get_image_embeddings(inputs["pixel_values"].to(dev))
             for start in range(0, len(points), self.config.batch):
                 pts = torch.as_tensor(points[start : start + self.config.batch]) * scale.flip(0)
-                out = self.model(image_embeddings=embeddings, input_points=pts[None, :, None, :].to(dev),
-                                 multimask_output=True)  # fmt: skip
+                out = self.model(
+                    image_embeddings=embeddings, input_points=pts[None, :, None, :].to(dev), multimask_output=True
+                )
                 logits = self.processor.post_process_masks(
                     out.pred_masks.cpu(), inputs["original_sizes"], inputs["reshaped_input_sizes"], binarize=False
                 )[0]

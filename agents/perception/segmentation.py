@@ -100,8 +100,9 @@ class EmptyShelf:
                 img = render(c, cam)
                 _, inverse = np.unique(
                     np.concatenate([img.body_ids[..., None], img.rgb.astype(np.int32)], -1).reshape(-1, 4),
-                    axis=0, return_inverse=True,
-                )  # fmt: skip
+                    axis=0,
+                    return_inverse=True,
+                )
                 faces.append(inverse.reshape(H, W))
                 region.append(self._inside(img.depth, k, pose, H, W))
         finally:
@@ -243,8 +244,9 @@ def _join_fragments(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, 
     pix = {i: np.argwhere(labels == i) for i in ids}
     trees = {i: cKDTree(p) for i, p in pix.items()}
     fg = ndimage.binary_dilation(labels > 0)  # a line may graze the occluder's outline: one pixel of slack
-    neighbours = {i: set(np.unique(labels[ndimage.binary_dilation(labels == i, iterations=2)]).tolist()) - {0, i}
-                  for i in ids}  # fmt: skip
+    neighbours = {
+        i: set(np.unique(labels[ndimage.binary_dilation(labels == i, iterations=2)]).tolist()) - {0, i} for i in ids
+    }
     for a_k, a in enumerate(ids):
         for b in ids[a_k + 1 :]:
             if root(a) == root(b) or np.linalg.norm(means[a] - means[b]) >= cfg.merge_chroma:

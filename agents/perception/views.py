@@ -85,8 +85,12 @@ def recon_input(obs: dict, info: dict, segmenter=None) -> ReconInput:
         labels = {i: known.get(i, "object") for i in present}
         hidden = sorted(i for i in known if i not in labels)
     names = canonical_names(masks)
-    views = {"rgb": obs["rgb"], "masks": renamed_masks(masks, names), "K": obs["intrinsic_cv"],
-             "cam2world": obs["cam2world"]}  # fmt: skip
+    views = {
+        "rgb": obs["rgb"],
+        "masks": renamed_masks(masks, names),
+        "K": obs["intrinsic_cv"],
+        "cam2world": obs["cam2world"],
+    }
     labels = {names[i]: labels[i] for i in sorted(labels, key=names.get)}
     return ReconInput(views, labels, (lower, upper), hidden, {j: i for i, j in names.items()})
 

@@ -96,14 +96,18 @@ class ContactMonitor:
         for p in self.client.getContactPoints(bodyA=self.robot):
             other, link = p[2], p[3]
             if other in self.static:
-                found.setdefault((f"robot/{self.link_names[link]}", self._name(other)),
-                                 Contact(self._link(link), self._ref(other), self.phase))  # fmt: skip
+                found.setdefault(
+                    (f"robot/{self.link_names[link]}", self._name(other)),
+                    Contact(self._link(link), self._ref(other), self.phase),
+                )
             elif other in self.objects:
                 if self.grasped is None:
                     self.touched.setdefault(other, (self._link(link), self.phase))  # first touch
                 elif other != self.grasped:
-                    found.setdefault((f"robot/{self.link_names[link]}", self._name(other)),
-                                     Contact(self._link(link), self._ref(other), self.phase))  # fmt: skip
+                    found.setdefault(
+                        (f"robot/{self.link_names[link]}", self._name(other)),
+                        Contact(self._link(link), self._ref(other), self.phase),
+                    )
         g = self.grasped
         if g is not None and self.carry:
             for p in self.client.getContactPoints(bodyA=g):
@@ -111,8 +115,9 @@ class ContactMonitor:
                 if other == self.robot or other in self.allowed:
                     continue
                 if other in self.static or other in self.objects:
-                    found.setdefault((self._name(g), self._name(other)),
-                                     Contact(self._ref(g), self._ref(other), self.phase))  # fmt: skip
+                    found.setdefault(
+                        (self._name(g), self._name(other)), Contact(self._ref(g), self._ref(other), self.phase)
+                    )
         if found:
             self._raise(found)
 
@@ -122,8 +127,12 @@ class ContactMonitor:
         self.grasped = body
         late = {b: t for b, t in self.touched.items() if b != body}
         if late:  # touched on the way in, before the grasp: which link, and when
-            self._raise({(f"{link.name} (during {phase})", self._name(b)):
-                         Contact(link, self._ref(b), phase, early=True)
-                         for b, (link, phase) in late.items()}, in_order=True)  # fmt: skip
+            self._raise(
+                {
+                    (f"{link.name} (during {phase})", self._name(b)): Contact(link, self._ref(b), phase, early=True)
+                    for b, (link, phase) in late.items()
+                },
+                in_order=True,
+            )
         self.allowed = {p[2] for p in self.client.getContactPoints(bodyA=body)} | {self.sim.body_id("shelf/board")}
         self.carry = True

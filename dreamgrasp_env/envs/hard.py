@@ -50,8 +50,9 @@ def lay_down(rng: np.random.Generator, library: ObjectLibrary, assets: list[Obje
     return out
 
 
-def turn_handles(rng: np.random.Generator, assets: list[ObjectAsset], placements, cameras: list[CameraConfig],
-                 style: HardStyle) -> None:  # fmt: skip
+def turn_handles(
+    rng: np.random.Generator, assets: list[ObjectAsset], placements, cameras: list[CameraConfig], style: HardStyle
+) -> None:
     """Turn upright mugs so the handle (the mesh's +x) points at a camera, with some jitter."""
     for k, (asset, pl) in enumerate(zip(assets, placements, strict=True)):
         if asset.spec.category != "mug" or style.poses[k] != "upright":

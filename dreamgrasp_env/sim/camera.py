@@ -157,15 +157,24 @@ class Lighting:
     def camera_image_args(self) -> dict:
         """Keyword arguments of `getCameraImage` (the coefficients left at PyBullet's when None)."""
         args = {"lightDirection": list(self.direction)}
-        for key, value in (("lightColor", self.color), ("lightAmbientCoeff", self.ambient),
-                           ("lightDiffuseCoeff", self.diffuse), ("lightSpecularCoeff", self.specular)):  # fmt: skip
+        for key, value in (
+            ("lightColor", self.color),
+            ("lightAmbientCoeff", self.ambient),
+            ("lightDiffuseCoeff", self.diffuse),
+            ("lightSpecularCoeff", self.specular),
+        ):
             if value is not None:
                 args[key] = list(value) if isinstance(value, tuple) else float(value)
         return args
 
     def as_dict(self) -> dict:
-        return {"direction": list(self.direction), "color": None if self.color is None else list(self.color),
-                "ambient": self.ambient, "diffuse": self.diffuse, "specular": self.specular}  # fmt: skip
+        return {
+            "direction": list(self.direction),
+            "color": None if self.color is None else list(self.color),
+            "ambient": self.ambient,
+            "diffuse": self.diffuse,
+            "specular": self.specular,
+        }
 
 
 DEFAULT_LIGHTING = Lighting()
@@ -176,10 +185,18 @@ def random_lighting(rng: np.random.Generator) -> Lighting:
     azimuth, elevation = rng.uniform(-np.pi, np.pi), rng.uniform(np.deg2rad(20), np.deg2rad(80))
     direction = (np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation))
     warmth = rng.uniform(-1, 1)
-    color = (1.0, 1.0 - 0.08 * abs(warmth), 1.0 - 0.2 * max(warmth, 0.0)) if warmth > 0 else (
-        1.0 - 0.15 * abs(warmth), 1.0 - 0.05 * abs(warmth), 1.0)  # fmt: skip
-    return Lighting(tuple(map(float, direction)), tuple(map(float, color)), float(rng.uniform(0.35, 0.75)),
-                    float(rng.uniform(0.25, 0.6)), float(rng.uniform(0.0, 0.15)))  # fmt: skip
+    color = (
+        (1.0, 1.0 - 0.08 * abs(warmth), 1.0 - 0.2 * max(warmth, 0.0))
+        if warmth > 0
+        else (1.0 - 0.15 * abs(warmth), 1.0 - 0.05 * abs(warmth), 1.0)
+    )
+    return Lighting(
+        tuple(map(float, direction)),
+        tuple(map(float, color)),
+        float(rng.uniform(0.35, 0.75)),
+        float(rng.uniform(0.25, 0.6)),
+        float(rng.uniform(0.0, 0.15)),
+    )
 
 
 def render(client, camera: CameraConfig, shadow: bool = False, lighting: Lighting | None = None) -> CameraImages:

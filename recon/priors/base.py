@@ -56,8 +56,9 @@ class Guidance(ABC):
     def loss(self, model: GaussianModel, render: Callable, step: int) -> Tensor:
         """Scene-level loss (0 when the prior has nothing to say at this step)."""
 
-    def instance_loss(self, render_instance: Callable, means: Tensor, instance_id: int, label: str,
-                      step: int) -> Tensor | None:  # fmt: skip
+    def instance_loss(
+        self, render_instance: Callable, means: Tensor, instance_id: int, label: str, step: int
+    ) -> Tensor | None:
         """Instance-level loss; `render_instance(viewmats, Ks, width, height, background=None)` renders it alone."""
         return None
 

@@ -34,35 +34,69 @@ class _Widths:
 
 
 _TINY = _Widths(
-    unet=dict(sample_size=8, layers_per_block=1, block_out_channels=(16, 32),
-              down_block_types=("CrossAttnDownBlock2D", "DownBlock2D"),
-              up_block_types=("UpBlock2D", "CrossAttnUpBlock2D"), attention_head_dim=4, norm_num_groups=8),
-    vae=dict(block_out_channels=(8, 16), layers_per_block=1,
-             down_block_types=("DownEncoderBlock2D", "DownEncoderBlock2D"),
-             up_block_types=("UpDecoderBlock2D", "UpDecoderBlock2D"), norm_num_groups=8, sample_size=32),
-    vision=dict(hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2, image_size=32,
-                patch_size=8),
-    text=dict(hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2,
-              max_position_embeddings=16),
+    unet=dict(
+        sample_size=8,
+        layers_per_block=1,
+        block_out_channels=(16, 32),
+        down_block_types=("CrossAttnDownBlock2D", "DownBlock2D"),
+        up_block_types=("UpBlock2D", "CrossAttnUpBlock2D"),
+        attention_head_dim=4,
+        norm_num_groups=8,
+    ),
+    vae=dict(
+        block_out_channels=(8, 16),
+        layers_per_block=1,
+        down_block_types=("DownEncoderBlock2D", "DownEncoderBlock2D"),
+        up_block_types=("UpDecoderBlock2D", "UpDecoderBlock2D"),
+        norm_num_groups=8,
+        sample_size=32,
+    ),
+    vision=dict(
+        hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2, image_size=32, patch_size=8
+    ),
+    text=dict(
+        hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2, max_position_embeddings=16
+    ),
     cross_dim=16,
     proj_dim=16,
     clip_size=32,
-)  # fmt: skip
+)
 
 _FULL = _Widths(  # Zero123 / SD-1.5: UNet 320-1280, VAE 128-512, ViT-L/14 image encoder, CLIP ViT-L text encoder
-    unet=dict(sample_size=32, layers_per_block=2, block_out_channels=(320, 640, 1280, 1280),
-              down_block_types=("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",),
-              up_block_types=("UpBlock2D",) + ("CrossAttnUpBlock2D",) * 3, attention_head_dim=8),
-    vae=dict(block_out_channels=(128, 256, 512, 512), layers_per_block=2,
-             down_block_types=("DownEncoderBlock2D",) * 4, up_block_types=("UpDecoderBlock2D",) * 4, sample_size=256),
-    vision=dict(hidden_size=1024, intermediate_size=4096, num_hidden_layers=24, num_attention_heads=16,
-                image_size=224, patch_size=14),
-    text=dict(hidden_size=768, intermediate_size=3072, num_hidden_layers=12, num_attention_heads=12,
-              max_position_embeddings=77),
+    unet=dict(
+        sample_size=32,
+        layers_per_block=2,
+        block_out_channels=(320, 640, 1280, 1280),
+        down_block_types=("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",),
+        up_block_types=("UpBlock2D",) + ("CrossAttnUpBlock2D",) * 3,
+        attention_head_dim=8,
+    ),
+    vae=dict(
+        block_out_channels=(128, 256, 512, 512),
+        layers_per_block=2,
+        down_block_types=("DownEncoderBlock2D",) * 4,
+        up_block_types=("UpDecoderBlock2D",) * 4,
+        sample_size=256,
+    ),
+    vision=dict(
+        hidden_size=1024,
+        intermediate_size=4096,
+        num_hidden_layers=24,
+        num_attention_heads=16,
+        image_size=224,
+        patch_size=14,
+    ),
+    text=dict(
+        hidden_size=768,
+        intermediate_size=3072,
+        num_hidden_layers=12,
+        num_attention_heads=12,
+        max_position_embeddings=77,
+    ),
     cross_dim=768,
     proj_dim=768,
     clip_size=224,
-)  # fmt: skip
+)
 
 # Kept for callers that sized things by the tiny models.
 CROSS_DIM = _TINY.cross_dim
@@ -97,16 +131,26 @@ def _cast(module, dtype: torch.dtype):
 def _scheduler(folder: Path) -> None:
     from diffusers import DDIMScheduler
 
-    DDIMScheduler(num_train_timesteps=1000, beta_start=0.00085, beta_end=0.012, beta_schedule="scaled_linear",
-                  clip_sample=False, set_alpha_to_one=False).save_pretrained(folder / "scheduler")  # fmt: skip
+    DDIMScheduler(
+        num_train_timesteps=1000,
+        beta_start=0.00085,
+        beta_end=0.012,
+        beta_schedule="scaled_linear",
+        clip_sample=False,
+        set_alpha_to_one=False,
+    ).save_pretrained(folder / "scheduler")
 
 
 def _index(folder: Path, name: str, parts: dict[str, list[str]]) -> None:
     (folder / "model_index.json").write_text(json.dumps({"_class_name": name, **parts}, indent=1))
 
 
-def build_zero123(folder: Path, projection_name: str = "clip_camera_projection", size: str = "tiny",
-                  dtype: torch.dtype = torch.float32) -> Path:  # fmt: skip
+def build_zero123(
+    folder: Path,
+    projection_name: str = "clip_camera_projection",
+    size: str = "tiny",
+    dtype: torch.dtype = torch.float32,
+) -> Path:
     """A Zero123 folder: 8-channel UNet, VAE, CLIP vision encoder with projection, camera projection.
 
     projection_name: "clip_camera_projection" (diffusers, keys proj.*) or "cc_projection" (keys projection.*).
@@ -123,19 +167,27 @@ def build_zero123(folder: Path, projection_name: str = "clip_camera_projection",
     vision = CLIPVisionConfig(projection_dim=w.proj_dim, **w.vision)
     _cast(CLIPVisionModelWithProjection(vision), dtype).save_pretrained(folder / "image_encoder")
     (folder / "feature_extractor").mkdir(exist_ok=True)
-    (folder / "feature_extractor" / "preprocessor_config.json").write_text(json.dumps({
-        "crop_size": {"height": w.clip_size, "width": w.clip_size}, "size": {"shortest_edge": w.clip_size},
-        "image_mean": [0.48145466, 0.4578275, 0.40821073], "image_std": [0.26862954, 0.26130258, 0.27577711],
-        "image_processor_type": "CLIPImageProcessor",
-    }))  # fmt: skip
+    (folder / "feature_extractor" / "preprocessor_config.json").write_text(
+        json.dumps(
+            {
+                "crop_size": {"height": w.clip_size, "width": w.clip_size},
+                "size": {"shortest_edge": w.clip_size},
+                "image_mean": [0.48145466, 0.4578275, 0.40821073],
+                "image_std": [0.26862954, 0.26130258, 0.27577711],
+                "image_processor_type": "CLIPImageProcessor",
+            }
+        )
+    )
     _scheduler(folder)
     proj = folder / projection_name
     proj.mkdir(exist_ok=True)
     torch.manual_seed(3)
     linear = torch.nn.Linear(w.proj_dim + 4, w.cross_dim)
     prefix = "proj" if projection_name == "clip_camera_projection" else "projection"
-    save_file({f"{prefix}.weight": linear.weight.detach().contiguous(), f"{prefix}.bias": linear.bias.detach()},
-              str(proj / "diffusion_pytorch_model.safetensors"))  # fmt: skip
+    save_file(
+        {f"{prefix}.weight": linear.weight.detach().contiguous(), f"{prefix}.bias": linear.bias.detach()},
+        str(proj / "diffusion_pytorch_model.safetensors"),
+    )
     (proj / "config.json").write_text(json.dumps({"embedding_dim": w.cross_dim, "additional_embeddings": 4}))
     _index(folder, "Zero1to3StableDiffusionPipeline", {"unet": ["diffusers", "UNet2DConditionModel"]})
     return folder
@@ -183,8 +235,9 @@ def build_text_sd(folder: Path, size: str = "tiny", dtype: torch.dtype = torch.f
     vocab_size = len(json.loads((folder / "tokenizer" / "vocab.json").read_text()))
     torch.manual_seed(4)
     bos, eos = vocab_size - 2, vocab_size - 1
-    text = CLIPTextConfig(vocab_size=vocab_size, projection_dim=w.proj_dim, bos_token_id=bos, eos_token_id=eos,
-                          pad_token_id=eos, **w.text)  # fmt: skip
+    text = CLIPTextConfig(
+        vocab_size=vocab_size, projection_dim=w.proj_dim, bos_token_id=bos, eos_token_id=eos, pad_token_id=eos, **w.text
+    )
     _cast(CLIPTextModel(text), dtype).save_pretrained(folder / "text_encoder")
     _scheduler(folder)
     _index(folder, "StableDiffusionPipeline", {"unet": ["diffusers", "UNet2DConditionModel"]})

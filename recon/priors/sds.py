@@ -151,8 +151,15 @@ class LatentDiffusion:
         z = self.vae.encode((images * 2 - 1).to(self.dtype)).latent_dist.mean.float()
         return z * self.scaling if scaled else z
 
-    def noised(self, images: Tensor, call: int, cfg, generator: torch.Generator, noise: Tensor | None = None,
-               stage: Stage | None = None):  # fmt: skip
+    def noised(
+        self,
+        images: Tensor,
+        call: int,
+        cfg,
+        generator: torch.Generator,
+        noise: Tensor | None = None,
+        stage: Stage | None = None,
+    ):
         """Encode `images`, pick t from the schedule (cfg: DiffusionConfig) and noise the latents.
 
         With a `stage` (Guidance.begin_stage), t anneals from t_max to t_min over that stage's iterations

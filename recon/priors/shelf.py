@@ -95,10 +95,16 @@ class Belief:
 
     def as_dict(self) -> dict:
         return {
-            "id": self.instance_id, "kind": self.kind, "axis_xy": self.axis_xy.tolist(),
-            "lower": self.lower.tolist(), "upper": self.upper.tolist(), "slices": self.slices,
-            "samples": len(self.points), "coverage": self.coverage, "alternatives": sorted(self.alternatives or ()),
-        }  # fmt: skip
+            "id": self.instance_id,
+            "kind": self.kind,
+            "axis_xy": self.axis_xy.tolist(),
+            "lower": self.lower.tolist(),
+            "upper": self.upper.tolist(),
+            "slices": self.slices,
+            "samples": len(self.points),
+            "coverage": self.coverage,
+            "alternatives": sorted(self.alternatives or ()),
+        }
 
 
 def _boundary_points(region: np.ndarray, xs: np.ndarray, ys: np.ndarray, stride: int) -> np.ndarray:
@@ -262,21 +268,43 @@ def silhouette_beliefs(views: Views, workspace: Workspace, floor_z: float, cfg: 
         pts = _surface_samples(sections, xs, ys, zs, stride, cfg)
         alternatives = None
         if coverage is not None and len(coverage) > 1:  # what the two views could not rule out, for the planners
-            alternatives = {k: _surface_samples(candidates[k], xs, ys, zs, stride, cfg) for k in candidates
-                            if k != kind and coverage[k] >= coverage[kind] - AUTO_PLAUSIBLE} or None  # fmt: skip
+            alternatives = {
+                k: _surface_samples(candidates[k], xs, ys, zs, stride, cfg)
+                for k in candidates
+                if k != kind and coverage[k] >= coverage[kind] - AUTO_PLAUSIBLE
+            } or None
         spacing = max(cfg.sample_spacing, cell)
         radii = None
         if kind == "rotational":
             radii = np.zeros(len(zs))
             for b in range(top + 1):
                 radii[b] = radius[b] if radius[b] >= cfg.min_radius else radius[solid.min()] if b < solid.min() else 0
-        beliefs[i] = Belief(i, pts, spacing, kind, axis, pts.min(0), pts.max(0), int(usable.sum()), radii,
-                            float(floor_z), cfg.slice_height, coverage, alternatives)  # fmt: skip
+        beliefs[i] = Belief(
+            i,
+            pts,
+            spacing,
+            kind,
+            axis,
+            pts.min(0),
+            pts.max(0),
+            int(usable.sum()),
+            radii,
+            float(floor_z),
+            cfg.slice_height,
+            coverage,
+            alternatives,
+        )
     return beliefs
 
 
-def _surface_samples(sections: list[tuple[int, np.ndarray]], xs: np.ndarray, ys: np.ndarray, zs: np.ndarray,
-                     stride: int, cfg: PriorConfig) -> np.ndarray:  # fmt: skip
+def _surface_samples(
+    sections: list[tuple[int, np.ndarray]],
+    xs: np.ndarray,
+    ys: np.ndarray,
+    zs: np.ndarray,
+    stride: int,
+    cfg: PriorConfig,
+) -> np.ndarray:
     """[P, 3] samples of a believed solid's surface: each slice's boundary ring and the top slice's cap."""
     rows_per_slice = max(1, math.ceil(cfg.slice_height / cfg.sample_spacing))
     samples = []
@@ -291,9 +319,18 @@ def _surface_samples(sections: list[tuple[int, np.ndarray]], xs: np.ndarray, ys:
     return np.concatenate(samples)
 
 
-def _sections(kind: str, regions: list[np.ndarray], radius: np.ndarray, solid: np.ndarray, top: int,
-              axis: np.ndarray, towards: np.ndarray, grid, min_radius: float,
-              eyes_xy: np.ndarray | None = None) -> list:  # fmt: skip
+def _sections(
+    kind: str,
+    regions: list[np.ndarray],
+    radius: np.ndarray,
+    solid: np.ndarray,
+    top: int,
+    axis: np.ndarray,
+    towards: np.ndarray,
+    grid,
+    min_radius: float,
+    eyes_xy: np.ndarray | None = None,
+) -> list:
     """Per height slice from the board to `top`, the believed cross-section of one object (a bool grid).
 
     rotational: the disc of the slice's radius about the axis; mirror: the hull's cross-section cut by its
@@ -310,8 +347,10 @@ def _sections(kind: str, regions: list[np.ndarray], radius: np.ndarray, solid: n
 
     def index(px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cell = xs[1] - xs[0] if len(xs) > 1 else 1.0
-        return (np.clip(np.round((px - xs[0]) / cell).astype(int), 0, len(xs) - 1),
-                np.clip(np.round((py - ys[0]) / cell).astype(int), 0, len(ys) - 1))  # fmt: skip
+        return (
+            np.clip(np.round((px - xs[0]) / cell).astype(int), 0, len(xs) - 1),
+            np.clip(np.round((py - ys[0]) / cell).astype(int), 0, len(ys) - 1),
+        )
 
     def disc(b: int) -> np.ndarray | None:
         r = radius[b] if radius[b] >= min_radius else radius[lowest] if b < lowest else 0.0
@@ -460,8 +499,17 @@ def _prism_sections(regions, radius, solid, top, axis, grid, min_radius: float) 
     return [(b, section) for b in range(top + 1)]
 
 
-def _coverage(sections, zs: np.ndarray, slice_height: float, xs: np.ndarray, ys: np.ndarray, views: Views,
-              instance_id: int, levels: int = 4, min_pixels: int = 50) -> float:  # fmt: skip
+def _coverage(
+    sections,
+    zs: np.ndarray,
+    slice_height: float,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    views: Views,
+    instance_id: int,
+    levels: int = 4,
+    min_pixels: int = 50,
+) -> float:
     """Share of instance_id's mask pixels that the believed sections' silhouette covers, in the view where it
     covers least (views showing fewer than `min_pixels` of it are left out; 1.0 if none shows enough)."""
     pts = []
@@ -561,8 +609,18 @@ class ShelfPrior(Guidance):
             opacity = torch.full((len(pts),), 0.98, device=device)
             self._belief_gaussians[key] = (pts, quats, scale, opacity, torch.zeros_like(pts))
         pts, quats, scale, opacity, color = self._belief_gaussians[key]
-        return rasterize(pts, quats, scale, opacity, color, cams.viewmats.to(device), cams.Ks.to(device), cams.width,
-                         cams.height, backend=self.backend)  # fmt: skip
+        return rasterize(
+            pts,
+            quats,
+            scale,
+            opacity,
+            color,
+            cams.viewmats.to(device),
+            cams.Ks.to(device),
+            cams.width,
+            cams.height,
+            backend=self.backend,
+        )
 
     def _targets(self, beliefs: list[Belief], around: Belief, count: int, device) -> tuple[NovelCameras, _Target]:
         """`count` cameras around `around` and the render of `beliefs` from them (the loss's target).
@@ -581,17 +639,32 @@ class ShelfPrior(Guidance):
             if (around.instance_id, "cams") not in self._bank:
                 self._bank[(around.instance_id, "cams")] = self.cameras_around(around, bank)
             H, W = self.cfg.resolution, self.cfg.resolution
-            self._bank[key] = (torch.zeros(bank, H, W, device=device), torch.zeros(bank, H, W, device=device),
-                               torch.zeros(bank, dtype=torch.bool))  # fmt: skip
+            self._bank[key] = (
+                torch.zeros(bank, H, W, device=device),
+                torch.zeros(bank, H, W, device=device),
+                torch.zeros(bank, dtype=torch.bool),
+            )
         all_cams: NovelCameras = self._bank[(around.instance_id, "cams")]
         alpha, depth, done = self._bank[key]
         idx = torch.as_tensor(self.rng.choice(bank, size=min(count, bank), replace=False))
-        cams = NovelCameras(all_cams.viewmats[idx], all_cams.Ks[idx], all_cams.width, all_cams.height,
-                            all_cams.elevations[idx], all_cams.azimuths[idx])  # fmt: skip
+        cams = NovelCameras(
+            all_cams.viewmats[idx],
+            all_cams.Ks[idx],
+            all_cams.width,
+            all_cams.height,
+            all_cams.elevations[idx],
+            all_cams.azimuths[idx],
+        )
         todo = idx[~done[idx]]
         if len(todo):
-            sub = NovelCameras(all_cams.viewmats[todo], all_cams.Ks[todo], all_cams.width, all_cams.height,
-                               all_cams.elevations[todo], all_cams.azimuths[todo])  # fmt: skip
+            sub = NovelCameras(
+                all_cams.viewmats[todo],
+                all_cams.Ks[todo],
+                all_cams.width,
+                all_cams.height,
+                all_cams.elevations[todo],
+                all_cams.azimuths[todo],
+            )
             out = self._belief_render(beliefs, sub, device)
             alpha[todo.to(alpha.device)], depth[todo.to(depth.device)] = out.alpha, out.depth
             done[todo] = True
@@ -602,8 +675,9 @@ class ShelfPrior(Guidance):
         """Cameras on a hemisphere around the believed solid, at a distance that fits it in view."""
         fov = self.cfg.fov_deg
         distance = self.cfg.camera_margin * belief.radius / math.sin(math.radians(fov) / 2)
-        return hemisphere_cameras(belief.centre, distance, count, self.cfg.resolution, fov, self.rng,
-                                  tuple(self.cfg.elevation_range_deg))  # fmt: skip
+        return hemisphere_cameras(
+            belief.centre, distance, count, self.cfg.resolution, fov, self.rng, tuple(self.cfg.elevation_range_deg)
+        )
 
     def match_terms(self, render: RenderOutput, target: RenderOutput | _Target) -> Tensor:
         """Alpha MSE everywhere plus relative depth L1 where both are opaque."""
@@ -622,8 +696,9 @@ class ShelfPrior(Guidance):
         pix, _, inside = project_points(means.detach(), self.views)
         W, H = self.views.size
         col, row = pix[..., 0].long().clamp(0, W - 1), pix[..., 1].long().clamp(0, H - 1)
-        background = torch.stack([(self.views.masks[v, row[v], col[v]] == 0) & inside[v]
-                                  for v in range(self.views.count)]).any(0)  # fmt: skip
+        background = torch.stack(
+            [(self.views.masks[v, row[v], col[v]] == 0) & inside[v] for v in range(self.views.count)]
+        ).any(0)
         lower = torch.tensor(self.workspace.lower, dtype=means.dtype, device=means.device)
         upper = torch.tensor(self.workspace.upper, dtype=means.dtype, device=means.device)
         lower = torch.cat([lower[:2], lower.new_tensor([self.floor_z])])
@@ -655,8 +730,9 @@ class ShelfPrior(Guidance):
         for belief in targets:
             dev = model.means.device
             cams, target = self._targets(all_beliefs, belief, 1, dev)
-            out = render(model, cams.viewmats.to(dev), cams.Ks.to(dev), cams.width, cams.height, self.backend,
-                         features=False)  # fmt: skip
+            out = render(
+                model, cams.viewmats.to(dev), cams.Ks.to(dev), cams.width, cams.height, self.backend, features=False
+            )
             total = total + self.match_terms(out, target) / len(targets)
         return total
 
@@ -672,8 +748,11 @@ class ShelfPrior(Guidance):
         """Opacity of Gaussians farther than outside_margin from every believed solid (ghosts, floaters)."""
         pts = model.means.detach().cpu().numpy()
         dist = np.min([b.distance_outside(pts) for b in self.beliefs.values()], axis=0)
-        excess = torch.as_tensor(np.maximum(dist - self.cfg.outside_margin, 0.0) / self.cfg.length_unit,
-                                 dtype=model.means.dtype, device=model.means.device)  # fmt: skip
+        excess = torch.as_tensor(
+            np.maximum(dist - self.cfg.outside_margin, 0.0) / self.cfg.length_unit,
+            dtype=model.means.dtype,
+            device=model.means.device,
+        )
         return self.cfg.outside_weight * (model.opacities * excess).mean()
 
     def instance_loss(self, render_instance, means: Tensor, instance_id: int, label: str, step: int) -> Tensor | None:

@@ -33,8 +33,15 @@ class TextGuidance(Guidance):
 
     name = "text"
 
-    def __init__(self, diffusion: LatentDiffusion, tokenizer, text_encoder, cfg: DiffusionConfig, backend: str,
-                 generator: torch.Generator) -> None:  # fmt: skip
+    def __init__(
+        self,
+        diffusion: LatentDiffusion,
+        tokenizer,
+        text_encoder,
+        cfg: DiffusionConfig,
+        backend: str,
+        generator: torch.Generator,
+    ) -> None:
         self.diffusion, self.tokenizer, self.text_encoder = diffusion, tokenizer, text_encoder.eval()
         self.text_encoder.requires_grad_(False)
         limit = int(text_encoder.config.max_position_embeddings)
@@ -47,17 +54,24 @@ class TextGuidance(Guidance):
         self.prompts: dict[int, str] = {}
 
     @classmethod
-    def load(cls, folder, cfg: DiffusionConfig, backend: str, generator: torch.Generator,
-             device: torch.device | str = "cpu") -> TextGuidance:  # fmt: skip
+    def load(
+        cls, folder, cfg: DiffusionConfig, backend: str, generator: torch.Generator, device: torch.device | str = "cpu"
+    ) -> TextGuidance:
         """Load from `folder` (None: $DREAMGRASP_TEXT_SD)."""
-        folder = require_folder(None if folder is None else str(folder), "DREAMGRASP_TEXT_SD", "text_path",
-                                "Text-conditioned guidance", TEXT_LAYOUT)  # fmt: skip
+        folder = require_folder(
+            None if folder is None else str(folder),
+            "DREAMGRASP_TEXT_SD",
+            "text_path",
+            "Text-conditioned guidance",
+            TEXT_LAYOUT,
+        )
         _, transformers = import_diffusion()
         device, dtype = torch.device(device), dtype_of(cfg.dtype)
         diffusion = LatentDiffusion.load(folder, device, dtype)
         tokenizer = transformers.CLIPTokenizer.from_pretrained(folder / "tokenizer", local_files_only=True)
-        encoder = transformers.CLIPTextModel.from_pretrained(folder / "text_encoder", local_files_only=True,
-                                                             dtype=dtype).to(device)  # fmt: skip
+        encoder = transformers.CLIPTextModel.from_pretrained(
+            folder / "text_encoder", local_files_only=True, dtype=dtype
+        ).to(device)
         return cls(diffusion, tokenizer, encoder, cfg, backend, generator)
 
     @classmethod
@@ -68,8 +82,13 @@ class TextGuidance(Guidance):
     def embed(self, text: str) -> Tensor:
         """[1, L, C] last hidden state of the text encoder for `text` (cached)."""
         if text not in self._embeddings:
-            tokens = self.tokenizer([text], padding="max_length", max_length=self.tokenizer.model_max_length,
-                                    truncation=True, return_tensors="pt")  # fmt: skip
+            tokens = self.tokenizer(
+                [text],
+                padding="max_length",
+                max_length=self.tokenizer.model_max_length,
+                truncation=True,
+                return_tensors="pt",
+            )
             ids = tokens.input_ids.to(self.diffusion.device)
             self._embeddings[text] = self.text_encoder(input_ids=ids).last_hidden_state.float()
         return self._embeddings[text]
@@ -104,13 +123,17 @@ class TextGuidance(Guidance):
         lo_e, hi_e = self.cfg.elevation_range_deg
         cams = hemisphere_cameras(centre, distance, 1, self.cfg.resolution, fov, self.rng, (max(lo_e, 0.0), hi_e))
         device = means.device
-        out = render_instance(cams.viewmats.to(device), cams.Ks.to(device), cams.width, cams.height,
-                              torch.ones(3, device=device))  # fmt: skip
+        out = render_instance(
+            cams.viewmats.to(device), cams.Ks.to(device), cams.width, cams.height, torch.ones(3, device=device)
+        )
         self.prompts[instance_id] = self.prompt(label)
         result, _ = self.sds_image(out.rgb.permute(0, 3, 1, 2), label, step)
         return result.loss
 
     def summary(self) -> dict:
-        return {"name": self.name, "guidance_scale": self.cfg.text_guidance_scale,
-                "prompts": {str(k): v for k, v in self.prompts.items()},
-                "timesteps": self.diffusion.timestep_summary()}  # fmt: skip
+        return {
+            "name": self.name,
+            "guidance_scale": self.cfg.text_guidance_scale,
+            "prompts": {str(k): v for k, v in self.prompts.items()},
+            "timesteps": self.diffusion.timestep_summary(),
+        }

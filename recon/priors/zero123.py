@@ -66,8 +66,9 @@ def crop_to_intrinsics(image: Tensor, K: np.ndarray, K_new: np.ndarray, size: in
     gx = (2 * u / W - 1).float()
     gy = (2 * v / H - 1).float()
     grid = torch.stack(torch.meshgrid(gy, gx, indexing="ij")[::-1], -1)[None]  # [1, size, size, 2] (x, y)
-    return F.grid_sample(image[None].float(), grid.to(image.device), mode="bilinear", padding_mode="border",
-                         align_corners=False)[0]  # fmt: skip
+    return F.grid_sample(
+        image[None].float(), grid.to(image.device), mode="bilinear", padding_mode="border", align_corners=False
+    )[0]
 
 
 def spherical(eye: np.ndarray, centre: np.ndarray) -> tuple[float, float, float]:
@@ -144,9 +145,18 @@ class Zero123Guidance(Guidance):
 
     name = "zero123"
 
-    def __init__(self, diffusion: LatentDiffusion, image_encoder, projection: CameraProjection, stats,
-                 views: Views, centre: np.ndarray, cfg: DiffusionConfig, backend: str,
-                 generator: torch.Generator) -> None:  # fmt: skip
+    def __init__(
+        self,
+        diffusion: LatentDiffusion,
+        image_encoder,
+        projection: CameraProjection,
+        stats,
+        views: Views,
+        centre: np.ndarray,
+        cfg: DiffusionConfig,
+        backend: str,
+        generator: torch.Generator,
+    ) -> None:
         self.diffusion, self.image_encoder, self.projection = diffusion, image_encoder.eval(), projection.eval()
         self.image_encoder.requires_grad_(False)
         self.projection.requires_grad_(False)
@@ -158,11 +168,23 @@ class Zero123Guidance(Guidance):
         self.references = self._references(views)
 
     @classmethod
-    def load(cls, folder: str | Path | None, views: Views, workspace: Workspace, cfg: DiffusionConfig, backend: str,
-             generator: torch.Generator) -> Zero123Guidance:  # fmt: skip
+    def load(
+        cls,
+        folder: str | Path | None,
+        views: Views,
+        workspace: Workspace,
+        cfg: DiffusionConfig,
+        backend: str,
+        generator: torch.Generator,
+    ) -> Zero123Guidance:
         """Load from `folder` (None: $DREAMGRASP_ZERO123) and prepare both input views as references."""
-        folder = require_folder(None if folder is None else str(folder), "DREAMGRASP_ZERO123", "zero123_path",
-                                "Zero123 guidance", ZERO123_LAYOUT)  # fmt: skip
+        folder = require_folder(
+            None if folder is None else str(folder),
+            "DREAMGRASP_ZERO123",
+            "zero123_path",
+            "Zero123 guidance",
+            ZERO123_LAYOUT,
+        )
         _, transformers = import_diffusion()
         device, dtype = views.rgb.device, dtype_of(cfg.dtype)
         diffusion = LatentDiffusion.load(folder, device, dtype)
@@ -177,8 +199,9 @@ class Zero123Guidance(Guidance):
         return cls(diffusion, encoder, projection, stats, views, centre, cfg, backend, generator)
 
     @classmethod
-    def from_config(cls, cfg: DiffusionConfig, views: Views, workspace: Workspace, backend: str,
-                    generator: torch.Generator) -> Zero123Guidance:  # fmt: skip
+    def from_config(
+        cls, cfg: DiffusionConfig, views: Views, workspace: Workspace, backend: str, generator: torch.Generator
+    ) -> Zero123Guidance:
         return cls.load(cfg.zero123_path, views, workspace, cfg, backend, generator)
 
     # -- conditioning ---------------------------------------------------------------------------
@@ -203,8 +226,15 @@ class Zero123Guidance(Guidance):
             image = image.to(views.rgb.device)
             latent = self.diffusion.encode(image[None], scaled=False)
             eye = c2w[:3, 3]
-            refs.append(Reference(image, self.embed(image[None]), latent, spherical(eye, self.centre),
-                                  (eye - self.centre) / np.linalg.norm(eye - self.centre)))  # fmt: skip
+            refs.append(
+                Reference(
+                    image,
+                    self.embed(image[None]),
+                    latent,
+                    spherical(eye, self.centre),
+                    (eye - self.centre) / np.linalg.norm(eye - self.centre),
+                )
+            )
         return refs
 
     def novel_camera(self) -> tuple[Tensor, Tensor, tuple[float, float, float], np.ndarray]:
@@ -219,8 +249,14 @@ class Zero123Guidance(Guidance):
         K = torch.tensor(zero123_intrinsics(self.cfg.resolution, self.cfg.zero123_fov_deg), dtype=torch.float32)[None]
         return viewmat, K, spherical(eye, self.centre), direction
 
-    def sds_image(self, image: Tensor, novel: tuple[float, float, float], direction: np.ndarray, step: int,
-                  noise: Tensor | None = None):  # fmt: skip
+    def sds_image(
+        self,
+        image: Tensor,
+        novel: tuple[float, float, float],
+        direction: np.ndarray,
+        step: int,
+        noise: Tensor | None = None,
+    ):
         """SDS of a rendered novel view `image` [1,3,S,S] in [0,1] -> (SDSResult, latents)."""
         d = self.diffusion
         latents, t, noise, z_t = d.noised(image, step, self.cfg, self.noise_generator, noise, self.stage)
@@ -246,17 +282,23 @@ class Zero123Guidance(Guidance):
         viewmat, K, novel, direction = self.novel_camera()
         device = model.means.device
         S = self.cfg.resolution
-        out = render(model, viewmat.to(device), K.to(device), S, S, self.backend,
-                     torch.ones(3, device=device), features=False)  # fmt: skip
+        out = render(
+            model, viewmat.to(device), K.to(device), S, S, self.backend, torch.ones(3, device=device), features=False
+        )
         result, _ = self.sds_image(out.rgb.permute(0, 3, 1, 2), novel, direction, step)
         self.calls += 1
         return result.loss
 
     def summary(self) -> dict:
         cfg = self.cfg
-        return {"name": self.name, "variant": cfg.zero123_variant, "guidance_scale": cfg.zero123_guidance_scale,
-                "centre": self.centre.tolist(), "references": [list(r.camera) for r in self.references],
-                "timesteps": self.diffusion.timestep_summary()}  # fmt: skip
+        return {
+            "name": self.name,
+            "variant": cfg.zero123_variant,
+            "guidance_scale": cfg.zero123_guidance_scale,
+            "centre": self.centre.tolist(),
+            "references": [list(r.camera) for r in self.references],
+            "timesteps": self.diffusion.timestep_summary(),
+        }
 
 
 def _object_centre(views: Views, workspace: Workspace) -> np.ndarray:

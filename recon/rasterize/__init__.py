@@ -113,8 +113,22 @@ def rasterize(
     if background is None:
         background = means.new_zeros(3)
     if name == "gsplat":
-        return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, width, height, features,
-                                 background, near, eps2d, detach_feature_geometry)  # fmt: skip
+        return _rasterize_gsplat(
+            means,
+            quats,
+            scales,
+            opacities,
+            colors,
+            viewmats,
+            Ks,
+            width,
+            height,
+            features,
+            background,
+            near,
+            eps2d,
+            detach_feature_geometry,
+        )
     ext = _cpp.load() if name == "cpp" else None
     values = colors if features is None else torch.cat([colors, features], dim=1)
     rgbs, depths, alphas, feats, means2d_all, radii_all = [], [], [], [], [], []
@@ -139,9 +153,16 @@ def rasterize(
             )
             if geom < chans.shape[1]:
                 acc_f, _ = torch_backend.composite_tiles(
-                    means2d.detach(), conics.detach(), opacities.detach(), chans[:, geom:], z, radii,
-                    width, height, tile_size,
-                )  # fmt: skip
+                    means2d.detach(),
+                    conics.detach(),
+                    opacities.detach(),
+                    chans[:, geom:],
+                    z,
+                    radii,
+                    width,
+                    height,
+                    tile_size,
+                )
                 acc = torch.cat([acc, acc_f], dim=-1)
         alpha = 1 - T
         rgbs.append(acc[..., :3] + T[..., None] * background)
@@ -161,8 +182,22 @@ def rasterize(
     )
 
 
-def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, width, height, features, background,
-                      near, eps2d, detach_feature_geometry) -> RenderOutput:  # fmt: skip
+def _rasterize_gsplat(
+    means,
+    quats,
+    scales,
+    opacities,
+    colors,
+    viewmats,
+    Ks,
+    width,
+    height,
+    features,
+    background,
+    near,
+    eps2d,
+    detach_feature_geometry,
+) -> RenderOutput:
     """gsplat's CUDA rasterizer (quaternions converted to its wxyz order). Not exercised on CPU machines.
 
     `means2d` holds one [V,N,2] tensor (gsplat projects all cameras at once); the densification
@@ -175,9 +210,21 @@ def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, wid
 
     def run(values, bg, m, q, s, o):
         return rasterization(
-            m, q, s, o, values, viewmats, Ks, width, height, near_plane=near, eps2d=eps2d,
-            render_mode="RGB+ED", packed=False, backgrounds=bg.expand(V, -1),
-        )  # fmt: skip
+            m,
+            q,
+            s,
+            o,
+            values,
+            viewmats,
+            Ks,
+            width,
+            height,
+            near_plane=near,
+            eps2d=eps2d,
+            render_mode="RGB+ED",
+            packed=False,
+            backgrounds=bg.expand(V, -1),
+        )
 
     joint = features is not None and not detach_feature_geometry
     values = torch.cat([colors, features], dim=1) if joint else colors
@@ -186,8 +233,14 @@ def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, wid
     feats = render[..., 3:-1] if joint else None
     if features is not None and not joint:
         # A second pass with detached geometry, so feature losses reach only the features.
-        f_render, _, _ = run(features, features.new_zeros(features.shape[1]), means.detach(), wxyz.detach(),
-                             scales.detach(), opacities.detach())  # fmt: skip
+        f_render, _, _ = run(
+            features,
+            features.new_zeros(features.shape[1]),
+            means.detach(),
+            wxyz.detach(),
+            scales.detach(),
+            opacities.detach(),
+        )
         feats = f_render[..., :-1]
     radii = meta["radii"]
     return RenderOutput(

@@ -23,9 +23,17 @@ class _Project(torch.autograd.Function):
     def backward(ctx, v_means2d, v_conics, v_depths, _v_radii):
         means, quats, scales, viewmat, K, radii = ctx.saved_tensors
         v_means, v_quats, v_scales = ctx.ext.project_backward(
-            means, quats, scales, viewmat, K, radii,
-            v_means2d.contiguous(), v_conics.contiguous(), v_depths.contiguous(), ctx.eps2d,
-        )  # fmt: skip
+            means,
+            quats,
+            scales,
+            viewmat,
+            K,
+            radii,
+            v_means2d.contiguous(),
+            v_conics.contiguous(),
+            v_depths.contiguous(),
+            ctx.eps2d,
+        )
         return None, v_means, v_quats, v_scales, None, None, None, None, None, None, None
 
 
@@ -44,9 +52,21 @@ class _Composite(torch.autograd.Function):
         means2d, conics, opacities, values, offsets, ids, final_T, n_contrib = ctx.saved_tensors
         width, height, tile_size = ctx.shape
         v_means2d, v_conics, v_opac, v_values = ctx.ext.composite_backward(
-            means2d, conics, opacities, values, offsets, ids, final_T, n_contrib,
-            v_out.contiguous(), v_T.contiguous(), ctx.geom_channels, width, height, tile_size,
-        )  # fmt: skip
+            means2d,
+            conics,
+            opacities,
+            values,
+            offsets,
+            ids,
+            final_T,
+            n_contrib,
+            v_out.contiguous(),
+            v_T.contiguous(),
+            ctx.geom_channels,
+            width,
+            height,
+            tile_size,
+        )
         return None, v_means2d, v_conics, v_opac, v_values, None, None, None, None, None, None
 
 
@@ -60,7 +80,15 @@ def composite(
 ) -> tuple[Tensor, Tensor]:
     """geom_channels: only the first that many channels send gradients into means2d, conics, opacities."""
     return _Composite.apply(
-        ext, means2d.contiguous(), conics.contiguous(), opacities.contiguous(), values.contiguous(),
-        depths.detach().contiguous(), radii.contiguous(), int(width), int(height), int(tile_size),
+        ext,
+        means2d.contiguous(),
+        conics.contiguous(),
+        opacities.contiguous(),
+        values.contiguous(),
+        depths.detach().contiguous(),
+        radii.contiguous(),
+        int(width),
+        int(height),
+        int(tile_size),
         int(values.shape[1] if geom_channels is None else geom_channels),
-    )  # fmt: skip
+    )

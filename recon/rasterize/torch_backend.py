@@ -23,12 +23,18 @@ def quat_to_rotmat(quats: Tensor) -> Tensor:
     x, y, z, w = q.unbind(-1)
     return torch.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ],
         dim=-1,
-    ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
+    ).reshape(*q.shape[:-1], 3, 3)
 
 
 def covariances(quats: Tensor, scales: Tensor) -> Tensor:
@@ -149,9 +155,15 @@ def composite_tiles(
 
 
 def composite_full(
-    means2d: Tensor, conics: Tensor, opacities: Tensor, values: Tensor, depths: Tensor, radii: Tensor,
-    width: int, height: int,
-) -> tuple[Tensor, Tensor]:  # fmt: skip
+    means2d: Tensor,
+    conics: Tensor,
+    opacities: Tensor,
+    values: Tensor,
+    depths: Tensor,
+    radii: Tensor,
+    width: int,
+    height: int,
+) -> tuple[Tensor, Tensor]:
     """The naive dense reference over the whole image -> [H,W,C], [H,W]."""
     idx = torch.nonzero(radii > 0).squeeze(1)
     idx = idx[torch.argsort(depths.detach()[idx], stable=True)]

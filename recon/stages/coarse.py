@@ -93,18 +93,29 @@ def train_coarse(
         if step >= cfg.feature_losses_start:
             if cfg.contrastive_weight > 0:
                 cc = sum(
-                    contrastive_loss(out.features[v], fit.masks[v], cfg.contrastive_pixels, generator,
-                                     cfg.include_background)
+                    contrastive_loss(
+                        out.features[v], fit.masks[v], cfg.contrastive_pixels, generator, cfg.include_background
+                    )
                     for v in range(fit.count)
-                )  # fmt: skip
+                )
                 terms["contrastive"] = cfg.contrastive_weight * cc
             if cfg.sifr_weight > 0:
                 nb = neighbours.get(model.means, cfg.sifr_neighbours, step)
                 sample = torch.randperm(len(model), generator=generator)[: cfg.sifr_samples]
-                terms["sifr"] = cfg.sifr_weight * cfg.sifr_length_unit**2 * sifr_from_model(
-                    model.means, model.quats, model.scales, model.opacities, model.features, nb, sample,
-                    cfg.sifr_metric_d,
-                )  # fmt: skip
+                terms["sifr"] = (
+                    cfg.sifr_weight
+                    * cfg.sifr_length_unit**2
+                    * sifr_from_model(
+                        model.means,
+                        model.quats,
+                        model.scales,
+                        model.opacities,
+                        model.features,
+                        nb,
+                        sample,
+                        cfg.sifr_metric_d,
+                    )
+                )
             if cfg.spatial_weight > 0:
                 nb = neighbours.get(model.means, cfg.spatial_neighbours + 1, step)[:, 1:]
                 terms["spatial"] = cfg.spatial_weight * spatial_similarity(

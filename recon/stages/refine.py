@@ -66,8 +66,19 @@ def instance_weight(cfg: RefineConfig, step: int) -> float:
 def _render_index(model: GaussianModel, index: torch.Tensor, viewmats, Ks, width, height, backend, background=None):
     """Render the Gaussians at `index` with gradients to the full model's parameters."""
     m = model
-    return rasterize(m.means[index], m.quats[index], m.scales[index], m.opacities[index], m.colors[index],
-                     viewmats, Ks, width, height, background=background, backend=backend)  # fmt: skip
+    return rasterize(
+        m.means[index],
+        m.quats[index],
+        m.scales[index],
+        m.opacities[index],
+        m.colors[index],
+        viewmats,
+        Ks,
+        width,
+        height,
+        background=background,
+        backend=backend,
+    )
 
 
 @dataclass
