@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Literal
 
 import fcl
 import numpy as np
@@ -26,6 +27,32 @@ ARM_LINKS = (4, 5, 6)
 WIDTH_STEP = 0.005  # finger openings are rounded up to this for reuse of the hand's pieces
 
 
+@dataclass(frozen=True, order=True)
+class Body:
+    """A collision world's key: a shelf box by name, or an instance (seen, or lost and kept as its region) by id.
+
+    Typed, so that no module builds or parses "object 2" strings; `str()` is the name people read in reasons.
+    """
+
+    kind: Literal["lost", "object", "shelf"]
+    id: int | str  # the instance id, or the shelf box's name
+
+    @classmethod
+    def object(cls, instance_id: int) -> Body:
+        return cls("object", int(instance_id))
+
+    @classmethod
+    def lost(cls, instance_id: int) -> Body:
+        return cls("lost", int(instance_id))
+
+    @classmethod
+    def shelf(cls, name: str) -> Body:
+        return cls("shelf", str(name))
+
+    def __str__(self) -> str:
+        return {"object": f"object {self.id}", "lost": f"lost object {self.id}", "shelf": f"shelf/{self.id}"}[self.kind]
+
+
 def _convex(vertices: np.ndarray, faces: np.ndarray | None = None) -> fcl.Convex:
     """An fcl convex from points (their hull is computed) or from a hull's vertices and faces."""
     if faces is None:
@@ -40,11 +67,11 @@ class _Manager:
 
     def __init__(self) -> None:
         self.manager = fcl.DynamicAABBTreeCollisionManager()
-        self.names: dict[int, str] = {}
+        self.names: dict[int, Body | str] = {}
         self.objects: list[fcl.CollisionObject] = []
         self._geoms: list = []  # keep geometries alive: names are keyed by their id()
 
-    def add(self, name: str, geom, T: np.ndarray | None = None) -> fcl.CollisionObject:
+    def add(self, name: Body | str, geom, T: np.ndarray | None = None) -> fcl.CollisionObject:
         T = np.eye(4) if T is None else T
         obj = fcl.CollisionObject(geom, fcl.Transform(T[:3, :3], T[:3, 3]))
         self.names[id(geom)] = name
@@ -91,19 +118,19 @@ class CollisionWorld:
     (about a centimetre) does not turn a planned near miss into a contact.
     """
 
-    def __init__(self, shelf: ShelfGeometry, obstacles: dict[str, trimesh.Trimesh], margin: float = 0.012) -> None:
+    def __init__(self, shelf: ShelfGeometry, obstacles: dict[Body, trimesh.Trimesh], margin: float = 0.012) -> None:
         self.shelf = shelf
         self.margin = margin
         self.world = _Manager()
-        self.shelf_parts: set[str] = set()  # names of the shelf's boxes (left to IK by `arm_hits`)
+        self.shelf_parts: set[Body] = set()  # the shelf's boxes (left to IK by `arm_hits`)
         for b in shelf.boxes:
             T = np.eye(4)
             T[:3, 3] = b.center
-            self.world.add(f"shelf/{b.name}", fcl.Box(*(2.0 * np.asarray(b.half_extents) + 2 * margin)), T)
-            self.shelf_parts.add(f"shelf/{b.name}")
-        clash = self.shelf_parts & set(obstacles)
-        if clash:
-            raise ValueError(f"obstacle names {sorted(clash)} are taken by the shelf's parts")
+            self.world.add(Body.shelf(b.name), fcl.Box(*(2.0 * np.asarray(b.half_extents) + 2 * margin)), T)
+            self.shelf_parts.add(Body.shelf(b.name))
+        wrong = [k for k in obstacles if not isinstance(k, Body) or k.kind == "shelf"]
+        if wrong:
+            raise ValueError(f"obstacle keys must be Body.object or Body.lost, got {wrong}")
         for name, hull in obstacles.items():
             self.world.add(name, _convex(inflate(hull, margin)))
         self.world.setup()
@@ -129,11 +156,11 @@ class CollisionWorld:
             self._open[width] = (m, objs)
         return m, objs
 
-    def hits(self, body: GripperBody, poses: Iterable[np.ndarray], ignore: Iterable[str] = ()) -> set[str]:
-        """Names of world objects touched by the body at any of the poses (grasp frame -> world, 4x4)."""
+    def hits(self, body: GripperBody, poses: Iterable[np.ndarray], ignore: Iterable[Body] = ()) -> set[Body]:
+        """World objects touched by the body at any of the poses (grasp frame -> world, 4x4)."""
         m, objs = self._body(body)
         ignore = set(ignore)
-        hit: set[str] = set()
+        hit: set[Body] = set()
         for T in poses:
             tf = fcl.Transform(np.asarray(T[:3, :3], dtype=np.float64), np.asarray(T[:3, 3], dtype=np.float64))
             for o in objs:
@@ -150,7 +177,7 @@ class CollisionWorld:
                         hit.add(name)
         return hit
 
-    def arm_hits(self, link_poses: list[list[np.ndarray]], ignore: Iterable[str] = ()) -> set[str]:
+    def arm_hits(self, link_poses: list[list[np.ndarray]], ignore: Iterable[Body] = ()) -> set[Body]:
         """Obstacles the wrist links touch at any configuration (`link_poses`: per configuration, one
         world pose per `ARM_LINKS` link). Shelf parts are left to IK, which keeps the arm clear of them."""
         if self._arm is None:
@@ -158,7 +185,7 @@ class CollisionWorld:
             self._arm_objects = [self._arm.add("arm", _convex(v)) for v in arm_link_hulls()]
             self._arm.setup()
         ignore = set(ignore)
-        hit: set[str] = set()
+        hit: set[Body] = set()
         for poses in link_poses:
             for o, T in zip(self._arm_objects, poses, strict=True):
                 o.setTransform(
@@ -210,11 +237,11 @@ def line_poses(
 class TrajectoryCheck:
     """Which world parts the approach and the retreat of one grasp touch; C(P) is their number."""
 
-    approach: set[str]
-    retreat: set[str]
+    approach: set[Body]
+    retreat: set[Body]
 
     @property
-    def hits(self) -> set[str]:
+    def hits(self) -> set[Body]:
         return self.approach | self.retreat
 
     @property
@@ -227,7 +254,7 @@ def check_grasp_trajectory(
     grasp: np.ndarray,
     width: float,
     carried_hull: trimesh.Trimesh | None,
-    ignore: Iterable[str] = (),
+    ignore: Iterable[Body] = (),
 ) -> TrajectoryCheck:
     """Approach with the gripper open, then the lifted retreat holding the object's hull (Appendix D)."""
     back = approach_distance(grasp[:3, 3], grasp[:3, 2], world.shelf.interior_bounds[0, 0])  # as the env plans
@@ -253,9 +280,9 @@ def _left_behind(
     grasp: np.ndarray,
     end: np.ndarray,
     carried_hull: trimesh.Trimesh,
-    hits: set[str],
-    ignore: Iterable[str],
-) -> set[str]:
+    hits: set[Body],
+    ignore: Iterable[Body],
+) -> set[Body]:
     """Shelf parts that the held object is within the margin of before it moves, and that the lift and retreat
     move it away from (an object standing by the back wall): a straight move that starts away from a convex
     box only gets farther from it. A reconstruction whose unseen back lies a few mm deeper than the truth put
@@ -265,7 +292,7 @@ def _left_behind(
     c = np.asarray(carried_hull.centroid)
     out = set()
     for b in world.shelf.boxes:
-        name = f"shelf/{b.name}"
+        name = Body.shelf(b.name)
         if name in start:
             lo, hi = np.asarray(b.center) - b.half_extents, np.asarray(b.center) + b.half_extents
             towards = np.clip(c, lo, hi) - c  # to the box's nearest point

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import platform
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +71,37 @@ class Reconstruction:
             if inst.id == instance_id:
                 return inst
         raise KeyError(f"no instance {instance_id}; have {[i.id for i in self.instances]}")
+
+    def renamed(self, ids: dict[int, int]) -> Reconstruction:
+        """This reconstruction with every instance id (instances, segmentation, view masks) mapped through `ids`.
+
+        The one translation from the ids a reconstruction was run on (e.g. canonical ones) to a caller's; an id
+        missing from `ids` raises, so a forgotten translation cannot pass an id through unchanged.
+        """
+        have = set(self.segmentation.instance_ids) | {i.id for i in self.instances}
+        masks = self.views.masks
+        have |= {int(i) for i in torch.unique(masks).tolist() if i != 0}
+        missing = sorted(have - set(ids))
+        if missing:
+            raise ValueError(f"no new id for instance(s) {missing}; the mapping names {sorted(ids)}")
+        lookup = torch.zeros(int(masks.max()) + 1, dtype=masks.dtype)
+        for old, new in ids.items():
+            if old < len(lookup):
+                lookup[old] = new
+        seg = self.segmentation
+        segmentation = replace(
+            seg,
+            instance_ids=[ids[i] for i in seg.instance_ids],
+            labels={ids[i]: label for i, label in seg.labels.items()},
+            matching=[{ids[mask]: ids[i] for mask, i in m.items()} for m in seg.matching],
+            unmatched=[[ids[mask] for mask in u] for u in seg.unmatched],
+        )
+        return replace(
+            self,
+            instances=[replace(inst, id=ids[inst.id]) for inst in self.instances],
+            segmentation=segmentation,
+            views=replace(self.views, masks=lookup[masks]),
+        )
 
     def summary(self) -> dict[str, Any]:
         return {

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 from agents.agent import NoPlan, NoPlanStage
-from agents.collision import CollisionWorld, GripperBody
+from agents.collision import Body, CollisionWorld, GripperBody
 from agents.evaluation import EpisodeSpec, run_episode, run_specs, summarize, wilson
 from agents.grasps import GraspConfig
 from agents.gripper import gripper_pieces
@@ -41,7 +41,7 @@ def test_gripper_collisions_agree_with_pybullet() -> None:
     geometry = ShelfGeometry.from_dict(shelf.as_dict())
     box = trimesh.creation.box((0.06, 0.06, 0.12))
     box.apply_translation([0.62, 0.1, 0.22])
-    world = CollisionWorld(geometry, {"box": box}, margin=0.0)
+    world = CollisionWorld(geometry, {Body.object(1): box}, margin=0.0)
     sim = BulletSim()
     c = sim.client
     shelf.build(sim)
@@ -89,7 +89,7 @@ def test_wrist_collisions_agree_with_pybullet() -> None:
         centre = link_poses[0][int(rng.integers(len(ARM_LINKS)))][:3, 3] + rng.uniform(-0.12, 0.12, 3)
         box = trimesh.creation.box((0.06, 0.06, 0.06))
         box.apply_translation(centre)
-        world = CollisionWorld(ShelfGeometry.from_dict(shelf.as_dict()), {"object 9": box}, margin=0.0)
+        world = CollisionWorld(ShelfGeometry.from_dict(shelf.as_dict()), {Body.object(9): box}, margin=0.0)
         kin._set(q)
         c.resetBasePositionAndOrientation(probe, centre.tolist(), [0, 0, 0, 1])
         c.performCollisionDetection()
@@ -317,12 +317,12 @@ def test_a_retreat_that_leaves_the_wall_an_object_stands_by_is_free_one_that_lif
     r = 0.03
     by_wall = trimesh.creation.cylinder(radius=r, height=0.12)
     by_wall.apply_translation([hi[0] - r - 0.009, 0.0, lo[2] + 0.06])
-    world = CollisionWorld(geometry, {"object 1": by_wall})
-    check = check_grasp_trajectory(world, front_grasp(by_wall.centroid), 0.06, by_wall, ignore={"object 1"})
-    assert "shelf/back" not in check.hits, check
+    world = CollisionWorld(geometry, {Body.object(1): by_wall})
+    check = check_grasp_trajectory(world, front_grasp(by_wall.centroid), 0.06, by_wall, ignore={Body.object(1)})
+    assert Body.shelf("back") not in check.hits, check
 
     tall = trimesh.creation.cylinder(radius=r, height=hi[2] - lo[2] - 0.009)
     tall.apply_translation([0.65, 0.0, lo[2] + (hi[2] - lo[2] - 0.009) / 2])
-    world = CollisionWorld(geometry, {"object 1": tall})
-    check = check_grasp_trajectory(world, front_grasp(tall.centroid), 0.06, tall, ignore={"object 1"})
-    assert "shelf/top" in check.retreat, check
+    world = CollisionWorld(geometry, {Body.object(1): tall})
+    check = check_grasp_trajectory(world, front_grasp(tall.centroid), 0.06, tall, ignore={Body.object(1)})
+    assert Body.shelf("top") in check.retreat, check

@@ -63,6 +63,10 @@ def test_permuting_both_views_ids_changes_neither_reconstruction_nor_plan(shelf_
         for perm in ({1: 1, 2: 2, 3: 3}, *PERMUTATIONS):
             perception = ReconPerception("dreamgrasp_agent_fast", TINY_RECON)
             scene = perception.perceive(*renamed(obs, info, perm))
+            last = perception.last  # the reconstruction is renamed at the boundary too: no canonical id leaks
+            assert {i.id for i in last.instances} == set(scene.instances) | set(scene.lost_instances), perm
+            assert set(last.segmentation.instance_ids) == {i.id for i in last.instances}
+            assert set(np.unique(last.views.masks.numpy())) - {0} <= set(perm.values())
             sequence, _, why = plan_declutter(scene, geometry, motion, np.random.default_rng(0), PlannerConfig())
             runs.append((perm, scene, sequence, why))
     finally:
@@ -91,3 +95,10 @@ def test_without_canonical_names_the_reconstruction_would_follow_the_naming(shel
     first = reconstruct(base.views, base.labels, base.workspace, cfg, progress=False)
     second = reconstruct(views, labels, base.workspace, cfg, progress=False)
     assert not np.allclose(first.model.means.detach().numpy(), second.model.means.detach().numpy())
+
+
+def test_an_unmapped_id_raises_instead_of_passing_through(shelf_scene):
+    obs, info = shelf_scene
+    given = recon_input(obs, info)
+    with pytest.raises(KeyError, match="has no observation id"):
+        given.source_id(max(given.source_ids) + 1)

@@ -137,6 +137,7 @@ def _shelf_scene():
 
 def test_planners_record_a_reason_for_degenerate_instances_instead_of_raising() -> None:
     from agents.agent import NoPlan
+    from agents.collision import Body
     from agents.grasps import GraspConfig
     from agents.planners.common import PlannerConfig, world_of
     from agents.planners.declutter import DeclutterAgent
@@ -146,7 +147,7 @@ def test_planners_record_a_reason_for_degenerate_instances_instead_of_raising() 
     from dreamgrasp_env.sim.shelf import ShelfGeometry
 
     world = world_of(scene.checked(), ShelfGeometry.from_dict(info["shelf"]))
-    assert "lost object 4" in set(world.world.names.values())  # the single point's box is an obstacle
+    assert Body.lost(4) in set(world.world.names.values())  # the single point's box is an obstacle
     planner = PlannerConfig(grasp=GraspConfig(surface_points=200, keep=60, pool=600), max_ik_checks=6)
     agent = DeclutterAgent(_Fixed(scene), planner, seed=0)
     try:

@@ -214,7 +214,7 @@ def run_episode(
                 "backend": recon_result.backend,
                 "guidance": recon_result.guidance,
                 "gaussians": len(recon_result.model),
-                "instances": [_observation_id(agent.perception, i.id) for i in recon_result.instances if not i.lost],
+                "instances": [i.id for i in recon_result.instances if not i.lost],  # the observation's ids
             }
         if agent is not None:
             agent.close()
@@ -230,9 +230,3 @@ def _json_default(o):
     if isinstance(o, np.generic):
         return o.item()
     return str(o)
-
-
-def _observation_id(perception, instance_id: int) -> int:
-    """A reconstruction's (canonical) instance id as the observation names it, like the decisions' ids."""
-    given = getattr(perception, "last_input", None)
-    return given.source_id(instance_id) if given is not None else instance_id

@@ -24,7 +24,8 @@ class ReconPerception:
 
     recon works on canonical ids (`recon_input`), so the same scene named differently is the same reconstruction
     and the same plan; the returned scene is keyed by the observation's ids again (the env's with masks), in
-    the canonical order. `last` and `last_input` keep the canonical ids (`last_input.source_ids` maps them).
+    the canonical order. `last` is the reconstruction renamed the same way (`Reconstruction.renamed`), so no
+    consumer sees a canonical id; `last_input` is recon's input, in canonical ids.
     """
 
     def __init__(
@@ -55,7 +56,7 @@ class ReconPerception:
         given = recon_input(obs, info, self.segmenter)
         self.last_input = given
         result = reconstruct(given.views, given.labels, given.workspace, self.config, progress=self.progress)
-        self.last = result
+        self.last = result.renamed(given.source_ids)
         instances, lost, alternatives = {}, {}, {}
         for inst in result.instances:
             if inst.id not in given.labels:

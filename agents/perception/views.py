@@ -27,8 +27,11 @@ class ReconInput:
     source_ids: dict[int, int] = field(default_factory=dict)  # canonical id -> the observation's id for it
 
     def source_id(self, instance_id: int) -> int:
-        """The observation's id (the env's with masks, the association's from RGB) of a canonical id."""
-        return self.source_ids.get(instance_id, instance_id)
+        """The observation's id (the env's with masks, the association's from RGB) of a canonical id; an id the
+        input does not hold raises, so that a missed translation cannot pass through."""
+        if instance_id not in self.source_ids:
+            raise KeyError(f"instance {instance_id} has no observation id; the input maps {sorted(self.source_ids)}")
+        return self.source_ids[instance_id]
 
 
 def canonical_names(masks: np.ndarray, reference: int = 0) -> dict[int, int]:

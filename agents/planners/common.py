@@ -7,20 +7,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from agents.agent import Lost
-from agents.collision import CollisionWorld, GripperBody, TrajectoryCheck, check_grasp_trajectory
+from agents.collision import Body, CollisionWorld, GripperBody, TrajectoryCheck, check_grasp_trajectory
 from agents.grasps import FingerClearance, Grasp, GraspConfig, sample_antipodal
 from agents.gripper import MAX_OPENING
 from agents.perception import SceneEstimate
 from dreamgrasp_env.sim.panda import HOME_Q
 from dreamgrasp_env.sim.shelf import ShelfGeometry
-
-
-def obstacle_name(instance_id: int) -> str:
-    return f"object {instance_id}"
-
-
-def lost_name(instance_id: int) -> str:
-    return f"lost object {instance_id}"
 
 
 def perceive_checked(perception, obs: dict, info: dict) -> SceneEstimate:
@@ -63,8 +55,8 @@ def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspC
 
 def world_of(scene: SceneEstimate, shelf: ShelfGeometry) -> CollisionWorld:
     """The shelf, every instance's hull, and the box where each lost instance may be (occupied, not free)."""
-    obstacles = {obstacle_name(i): inst.hull for i, inst in scene.instances.items()}
-    obstacles |= {lost_name(i): v.region for i, v in scene.lost_instances.items() if v.region is not None}
+    obstacles = {Body.object(i): inst.hull for i, inst in scene.instances.items()}
+    obstacles |= {Body.lost(i): v.region for i, v in scene.lost_instances.items() if v.region is not None}
     return CollisionWorld(shelf, obstacles)
 
 
@@ -114,11 +106,11 @@ def held_hull(scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray
     return Held(grasp.instance_id, frame, local, np.asarray(hull.faces), grasp.width)
 
 
-def carry_hits(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> set[str]:
+def carry_hits(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> set[Body]:
     """What the gripper holding the object's hull touches along the carry home (retreat's end -> home,
     where the arm hangs over the bin)."""
     held = held_hull(scene, grasp, motion, paths)
-    return world.hits(held.body(), motion.carry_poses(paths), ignore={obstacle_name(grasp.instance_id)})
+    return world.hits(held.body(), motion.carry_poses(paths), ignore={Body.object(grasp.instance_id)})
 
 
 def carry_clear(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, motion, paths: list[np.ndarray]) -> bool:
@@ -135,13 +127,13 @@ class PlaceCheck:
     why: str = ""  # what it would touch, when not ok
 
 
-def support_of(shelf: ShelfGeometry, hull_bottom: np.ndarray) -> str | None:
+def support_of(shelf: ShelfGeometry, hull_bottom: np.ndarray) -> Body | None:
     """The shelf part (world name) an object whose lowest point is `hull_bottom` would stand on."""
     for b in shelf.boxes:
         c, h = np.asarray(b.center), np.asarray(b.half_extents)
         top = c[2] + h[2]
         if np.all(np.abs(hull_bottom[:2] - c[:2]) <= h[:2]) and -0.005 <= hull_bottom[2] - top <= 0.03:
-            return f"shelf/{b.name}"
+            return Body.shelf(b.name)
     return None
 
 
@@ -157,7 +149,7 @@ def place_check(
     start, in and down onto the spot (the support it lands on excepted), upright at release; the open
     hand backing out past the object where it now stands; the wrist against the other objects along
     the place paths. The shelf's own clearance of the arm is IK's (`AgentMotion.place_paths`)."""
-    own = obstacle_name(grasp.instance_id)
+    own = Body.object(grasp.instance_id)
     held = held_hull(scene, grasp, motion, grasp_paths)
     release = motion.frame(place_paths[1][-1])
     move = release @ np.linalg.inv(held.frame)
@@ -175,12 +167,12 @@ def place_check(
     hit = world.hits(body, into, ignore={own})
     hit |= world.hits(body, motion.path_poses(place_paths[1:2]), ignore={own, support})
     if hit:
-        return PlaceCheck(False, move, "carried object touches " + ", ".join(sorted(hit)))
+        return PlaceCheck(False, move, "carried object touches " + ", ".join(map(str, sorted(hit))))
     # The placed object itself is ignored (the fingers open around it), so the current world serves.
     hit = world.hits(GripperBody(MAX_OPENING), motion.path_poses(place_paths[2:3]), ignore={own})
     hit |= world.arm_hits(motion.arm_link_poses(place_paths), ignore={own})
     if hit:
-        return PlaceCheck(False, move, "hand or wrist touches " + ", ".join(sorted(hit)))
+        return PlaceCheck(False, move, "hand or wrist touches " + ", ".join(map(str, sorted(hit))))
     return PlaceCheck(True, move)
 
 
@@ -188,10 +180,10 @@ def check(world: CollisionWorld, scene: SceneEstimate, grasp: Grasp, attach_hull
     """C(P) of a grasp trajectory in the scene, ignoring the grasped instance itself."""
     inst = scene.instances[grasp.instance_id]
     return check_grasp_trajectory(
-        world, grasp.pose, grasp.width, inst.hull if attach_hull else None, ignore={obstacle_name(grasp.instance_id)}
+        world, grasp.pose, grasp.width, inst.hull if attach_hull else None, ignore={Body.object(grasp.instance_id)}
     )
 
 
 def arm_clear(world: CollisionWorld, grasp: Grasp, link_poses: list[list[np.ndarray]]) -> bool:
     """True when the wrist links miss every other instance along the grasp's joint paths."""
-    return not world.arm_hits(link_poses, ignore={obstacle_name(grasp.instance_id)})
+    return not world.arm_hits(link_poses, ignore={Body.object(grasp.instance_id)})

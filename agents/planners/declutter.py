@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from agents.agent import Agent, Decision, NoPlan, NoPlanStage
+from agents.collision import Body
 from agents.grasps import Grasp
 from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
@@ -23,7 +24,6 @@ from agents.planners.common import (
     carry_clear,
     check,
     lost_of,
-    obstacle_name,
     perceive_checked,
     world_of,
 )
@@ -45,10 +45,10 @@ def plan_declutter(
     plans: dict[int, tuple[list, list] | None] = {}
     # What each grasp's approach and retreat touch, checked once in the full scene: a pick only takes
     # an obstacle away, so later a grasp is free when everything it touched has been picked.
-    touched: dict[int, set[str]] = {}
+    touched: dict[int, set[Body]] = {}
     sequence, decisions = [], []
     remaining = scene
-    gone: set[str] = set()
+    gone: set[Body] = set()
     while remaining.instances:
         t = time.perf_counter()
         world = world_of(remaining, shelf)
@@ -93,7 +93,7 @@ def plan_declutter(
             left = ", ".join(f"{i} ({remaining.instances[i].label})" for i in sorted(remaining.instances))
             return sequence, decisions, NoPlan(NoPlanStage.NO_GRASP, f" for {left}")
         sequence.append(chosen)
-        gone.add(obstacle_name(chosen.instance_id))
+        gone.add(Body.object(chosen.instance_id))
         remaining = remaining.without(chosen.instance_id)
     return sequence, decisions, None
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from agents.agent import Agent, Decision, NoPlan, NoPlanStage
+from agents.collision import Body
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
 from agents.perception.consistency import contradicted
@@ -34,7 +35,6 @@ from agents.planners.common import (
     carry_hits,
     check,
     lost_of,
-    obstacle_name,
     perceive_checked,
     place_check,
     world_of,
@@ -231,7 +231,7 @@ class RetrievalAgent(Agent):
         for k, g in enumerate(self.target_set):
             hits = check(world, scene, g, attach_hull=attach).hits
             if len(hits) < best[0]:
-                hits = hits | world.arm_hits(self.target_arm[k], ignore={obstacle_name(self.target)})
+                hits = hits | world.arm_hits(self.target_arm[k], ignore={Body.object(self.target)})
             if attach and len(hits) < best[0]:
                 hits = hits | carry_hits(world, scene, g, self.motion, self.target_paths[k])
             cost = len(hits)
@@ -362,7 +362,7 @@ class RetrievalAgent(Agent):
         """How many target trajectories have C(P) = 0 (gripper with the target's hull, and the wrist)."""
         world = world_of(scene, self.shelf)
         attach = self.config.planner.check_target_vs_obstacles
-        ignore = {obstacle_name(self.target)}
+        ignore = {Body.object(self.target)}
         return sum(
             1
             for k, g in enumerate(self.target_set)
