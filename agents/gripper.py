@@ -41,15 +41,3 @@ def gripper_pieces(width: float) -> list[np.ndarray]:
         offset = np.array([0.0, sign * width / 2.0, FINGER_JOINT_Z]) + to_grasp
         out += [p @ R.T + offset for p in finger]
     return out
-
-
-def finger_pads(width: float) -> list[trimesh.Trimesh]:
-    """The two finger pieces alone (grasp frame), for checking the fingers against the object grasped."""
-    hand, finger = _pieces()
-    to_grasp = np.array([0.0, 0.0, -HAND_TO_GRASP])
-    flip = np.diag([-1.0, -1.0, 1.0])
-    pads = []
-    for sign, R in ((1.0, np.eye(3)), (-1.0, flip)):
-        offset = np.array([0.0, sign * width / 2.0, FINGER_JOINT_Z]) + to_grasp
-        pads += [trimesh.convex.convex_hull(p @ R.T + offset) for p in finger]
-    return pads

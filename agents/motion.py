@@ -72,11 +72,6 @@ class AgentMotion:
         """
         return self.joint_move_poses(paths[-1][-1], HOME_Q)
 
-    def place_carry_poses(self, place_paths: list[np.ndarray]) -> list[np.ndarray]:
-        """Grasp-frame poses from home to the place's start, then in and down onto the spot (the env's carry
-        after the pick's carry home)."""
-        return self.joint_move_poses(HOME_Q, place_paths[0][0]) + self.path_poses(place_paths[:2])
-
     def arm_link_poses(self, paths: list[np.ndarray], stride: int = 2) -> list[list[np.ndarray]]:
         """World poses (4x4) of the wrist links (`ARM_LINKS`) at every `stride`-th configuration of the paths."""
         from agents.collision import ARM_LINKS

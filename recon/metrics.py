@@ -64,15 +64,6 @@ def instance_ious(pred_ids: np.ndarray, gt_ids: np.ndarray, mapping: dict[int, i
     return out
 
 
-def scene_metrics(pred_depth: np.ndarray, gt_depth: np.ndarray, thresholds=THRESHOLDS) -> dict[str, float]:
-    """Depth accuracy over all views [V,H,W] at each threshold, relative and in metres."""
-    out = {}
-    for t in thresholds:
-        out[f"rel_{t:.2f}"] = depth_accuracy(pred_depth, gt_depth, t, relative=True)
-        out[f"abs_{t:.2f}m"] = depth_accuracy(pred_depth, gt_depth, t, relative=False)
-    return out
-
-
 # -- surface metrics (tight: millimetres, not the relative 7.5 cm of delta 0.05 at 1.5 m) -----------------------
 
 SURFACE_THRESHOLDS = (0.01, 0.02)  # F-score radii, metres

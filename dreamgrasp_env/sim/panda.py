@@ -60,10 +60,6 @@ class Panda:
     def arm_q(self) -> np.ndarray:
         return self.joint_positions()[:7]
 
-    def gripper_width(self) -> float:
-        q = self.joint_positions()
-        return float(q[7] + q[8])
-
     def command_arm(self, q7: np.ndarray, v7: np.ndarray) -> None:
         self.client.setJointMotorControlArray(
             self.body,
