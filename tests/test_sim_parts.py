@@ -265,5 +265,10 @@ def test_a_free_move_blocked_by_a_box_goes_around_it_through_ompl() -> None:
     path = free_path(kin, HOME_Q, goal)
     assert path is not None and len(path) >= 2 and np.allclose(path[-1], goal)
     assert all(kin.joint_path_clear(a, b) for a, b in zip([HOME_Q, *path[:-1]], path, strict=True))
+    other = goal.copy()
+    other[1] -= 0.3
+    free_path(kin, HOME_Q, other)  # an unrelated query in between does not change the next path
+    again = free_path(kin, HOME_Q, goal)
+    assert len(again) == len(path) and all(np.array_equal(a, b) for a, b in zip(again, path, strict=True))
     kin.add_box_obstacles([Box("at the goal", tuple(kin.fk(goal, GRASP_LINK)[0]), (0.05, 0.05, 0.05))])
     assert free_path(kin, HOME_Q, goal) is None  # a goal that is not clear has no path

@@ -8,8 +8,11 @@ near its two ends only `ARM_CLEARANCE`), the path is shortened (OMPL's simplifie
 of the result is checked again at `CHECK_STEP`, as `joint_path_clear` checks a straight move. The
 agents and the env plan with the same planner, so their checks and the executed motion agree.
 
-OMPL's random generator can be seeded only once per process (before it first samples), so it is seeded
-with `OMPL_SEED` at the first query: the same episodes run in the same order give the same paths.
+Every query reseeds OMPL's seed generator with `OMPL_SEED` (`_ompl`), so a query's path depends on the query
+alone, not on what the process planned before: an episode gives the same rows whichever worker runs it and
+after whichever episodes (seeding once per process made declutter-2-dev seed 6 differ between two runs).
+OMPL logs an error when the seed changes after sampling began; that warning is about the old sequence not
+continuing, which is the point here, so it is silenced for the call.
 """
 
 from __future__ import annotations
@@ -24,19 +27,17 @@ CHECK_STEP = 0.05  # rad, as joint_path_clear
 # the board, declutter-6 seed 1002), so detours keep this much more room.
 DETOUR_CLEARANCE = 0.025
 
-_seeded = False
-
 
 def _ompl():
-    global _seeded
+    """OMPL's modules, with the seed generator reset to `OMPL_SEED`: the samplers and the path simplifier
+    that the next query creates draw their seeds from it."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
 
-    if not _seeded:
-        ou.setLogLevel(ou.LogLevel.LOG_WARN)
-        ou.RNG.setSeed(OMPL_SEED)
-        _seeded = True
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ou.RNG.setSeed(OMPL_SEED)
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
     return ob, og
 
 
