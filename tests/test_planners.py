@@ -287,7 +287,7 @@ def test_observed_masks_contradict_a_prediction_only_where_an_instance_moved() -
 
     import dreamgrasp_env  # noqa: F401
     from agents.perception import OraclePerception
-    from agents.perception.consistency import contradicted
+    from agents.perception.consistency import contradicted, inside_fractions
 
     env = gym.make("DreamGrasp/TargetRetrieval-v0", num_objects=4, image_size=64, object_split="test")
     try:
@@ -300,6 +300,22 @@ def test_observed_masks_contradict_a_prediction_only_where_an_instance_moved() -
         for i in scene.instances:
             off = contradicted(scene.moved(i, shift), obs)
             assert set(off) == {i} and off[i] < 0.5, (i, off)
+        # A hull that explains its masks only partly (shrunk about its centre, as a reconstruction may be):
+        # unmoved, it is measured against what recognition explained, and only the moved one is named.
+        shrunk = scene
+        for i, inst in scene.instances.items():
+            c = inst.hull.bounds.mean(0)
+            S = np.eye(4)
+            S[:3, :3] *= 0.8
+            S[:3, 3] = c - 0.8 * c
+            shrunk = shrunk.moved(i, S)
+        explained = inside_fractions(shrunk, obs)
+        assert min(explained.values()) < 0.9, explained  # the absolute check alone would name them all
+        assert set(contradicted(shrunk, obs)) == {i for i, v in explained.items() if v < 0.9}
+        assert contradicted(shrunk, obs, explained=explained) == {}
+        for i in shrunk.instances:
+            off = contradicted(shrunk.moved(i, shift), obs, explained=explained)
+            assert set(off) == {i}, (i, off, explained)
     finally:
         env.close()
 

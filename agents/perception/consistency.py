@@ -3,8 +3,8 @@
 A predicted instance's convex hull projects to a convex polygon in each camera (the projection of a
 convex body is the hull of its projected vertices). Pixels the observation's mask gives that
 instance must fall inside it; occlusion only removes observed pixels, so it cannot raise a false
-alarm. An instance whose observed pixels mostly fall outside its predicted silhouette moved where the
-prediction did not put it.
+alarm. An instance whose observed pixels mostly fall outside its predicted silhouette, by clearly more
+than the reconstruction left outside at recognition, moved where the prediction did not put it.
 """
 
 from __future__ import annotations
@@ -41,9 +41,9 @@ def silhouette(vertices: np.ndarray, K: np.ndarray, world_to_cam: np.ndarray, sh
     return out
 
 
-def contradicted(scene: SceneEstimate, obs: dict, min_inside: float = 0.9, grow_px: int = 1) -> dict[int, float]:
-    """Instances whose observed mask pixels lie mostly (over 1 - `min_inside`) outside their predicted
-    silhouette in some view, with that view's inside fraction. Needs `obs["masks"]`; {} without them."""
+def inside_fractions(scene: SceneEstimate, obs: dict, grow_px: int = 1) -> dict[int, float]:
+    """Per instance, the smallest fraction (over the views that show it) of its observed mask pixels inside its
+    predicted silhouette. Needs `obs["masks"]`; {} without them."""
     masks = obs.get("masks")
     if masks is None:
         return {}
@@ -60,7 +60,30 @@ def contradicted(scene: SceneEstimate, obs: dict, min_inside: float = 0.9, grow_
             sil = silhouette(np.asarray(inst.hull.vertices), K[v], E[v], seen.shape)
             if grow_px:
                 sil = binary_dilation(sil, iterations=grow_px)
-            inside = float(sil[seen].mean())
-            if inside < min_inside:
-                out[i] = min(out.get(i, 1.0), inside)
+            out[i] = min(out.get(i, 1.0), float(sil[seen].mean()))
+    return out
+
+
+def contradicted(
+    scene: SceneEstimate,
+    obs: dict,
+    min_inside: float = 0.9,
+    grow_px: int = 1,
+    explained: dict[int, float] | None = None,
+    drop: float = 0.15,
+) -> dict[int, float]:
+    """Instances whose observed mask pixels lie mostly outside their predicted silhouette in some view, with
+    that view's inside fraction. Needs `obs["masks"]`; {} without them.
+
+    `explained`: each instance's `inside_fractions` at recognition, where the prediction is the reconstruction
+    itself. A reconstructed hull explains its own masks only so well (86 % inside for an object nobody touched,
+    in the demo's retrieval), so an instance contradicts the prediction when its fraction falls below
+    `min_inside` and more than `drop` below what recognition explained; without `explained`, below `min_inside`.
+    """
+    explained = explained or {}
+    out: dict[int, float] = {}
+    for i, inside in inside_fractions(scene, obs, grow_px).items():
+        floor = min_inside if i not in explained else min(min_inside, explained[i] - drop)
+        if inside < floor:
+            out[i] = inside
     return out

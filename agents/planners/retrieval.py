@@ -26,7 +26,7 @@ from agents.agent import Agent, Decision, NoPlan, NoPlanStage
 from agents.collision import Body
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
-from agents.perception.consistency import contradicted
+from agents.perception.consistency import contradicted, inside_fractions
 from agents.planners.common import (
     PlannerConfig,
     arm_clear,
@@ -131,6 +131,7 @@ class RetrievalAgent(Agent):
         instances seen where the prediction put them, except `stale` ones: the last step failed on them)."""
         scene = perceive_checked(self.perception, obs, info)
         self.perceptions += 1
+        self.explained = inside_fractions(scene, obs)  # how well the reconstruction explains its own masks
         if self.target not in scene.instances:
             raise NoPlan(NoPlanStage.TARGET_LOST, f" (instance {self.target})", lost_of(scene))
         unmoved = self._unmoved(scene) - stale
@@ -202,7 +203,7 @@ class RetrievalAgent(Agent):
             return f"the step failed ({info['reason']})"
         if info.get("grasped") != self.pending.grasp.instance_id:
             return f"the gripper held {info.get('grasped')}, not {self.pending.grasp.instance_id}"
-        off = contradicted(self.predicted, obs)
+        off = contradicted(self.predicted, obs, explained=self.explained)
         if off:
             return "observed outside the prediction: " + ", ".join(
                 f"{i} ({v:.0%} inside)" for i, v in sorted(off.items())
