@@ -119,3 +119,33 @@ def test_the_checks_can_fail(tmp_path) -> None:
     edges = import_graph(project_modules(tmp_path))
     assert circles(edges) == [["agents.a", "agents.b"]]
     assert layering_breaks(edges) == ["recon.c -> dreamgrasp_env"]
+
+
+MAX_FUNCTION_LINES = 80  # a function longer than a screen does several jobs: split it along its seams
+
+
+def long_functions(root: Path = ROOT, limit: int = MAX_FUNCTION_LINES) -> list[str]:
+    """`path:line name (N lines)` of every function (methods and nested ones too) over `limit` lines in the
+    packages and the tests; benchmarks/ (scripts) are left out."""
+    out = []
+    for top in (*PACKAGES, "tests"):
+        for p in sorted((root / top).rglob("*.py")):
+            for node in ast.walk(ast.parse(p.read_text())):
+                if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                    n = node.end_lineno - node.lineno + 1
+                    if n > limit:
+                        out.append(f"{p.relative_to(root)}:{node.lineno} {node.name} ({n} lines)")
+    return out
+
+
+def test_no_function_over_a_screen() -> None:
+    found = long_functions()
+    assert not found, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(found)
+
+
+def test_the_length_check_can_fail(tmp_path) -> None:
+    for pkg in (*PACKAGES, "tests"):
+        (tmp_path / pkg).mkdir()
+    body = "\n".join(f"    x{i} = {i}" for i in range(MAX_FUNCTION_LINES))
+    (tmp_path / "agents" / "long.py").write_text(f"def short():\n    pass\n\n\ndef long():\n{body}\n")
+    assert long_functions(tmp_path) == [f"agents/long.py:5 long ({MAX_FUNCTION_LINES + 1} lines)"]
