@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.evaluation.run_folder import atomic_write
 from recon.report import (
     ViewerMesh,
     array_image_html,
@@ -26,7 +27,6 @@ from recon.report import (
     page_html,
     table_html,
     viewer_html,
-    write_text_atomic,
 )
 
 
@@ -141,13 +141,15 @@ def write_eval_report(out: str | Path, scene: bool = True) -> Path:
         f'{len(rows)} episodes in {esc(out.resolve())}; files: <a href="episodes.csv">episodes.csv</a>, '
         '<a href="summary.md">summary.md</a>, <a href="summary.json">summary.json</a>'
     )
-    return write_text_atomic(out / "index.html", page_html(title, meta, sections))
+    return atomic_write(out / "index.html", page_html(title, meta, sections))
 
 
 def write_bench_report(out: str | Path) -> Path:
     """`out/index.html` for a recon-bench run folder (config.json, scenes.csv, summary.json, pictures/)."""
     out = Path(out)
-    config, data, rows = _json(out / "config.json"), _json(out / "summary.json"), _rows(out / "scenes.csv")
+    from agents.evaluation.bench.rows import read_rows
+
+    config, data, rows = _json(out / "config.json"), _json(out / "summary.json"), read_rows(out / "scenes.csv")
     keys = [
         k
         for k in (
@@ -178,10 +180,8 @@ def write_bench_report(out: str | Path) -> Path:
         for name, v in data.items()
         if isinstance(v, dict) and "scenes" in v
     ]
-    try:
-        from agents.evaluation.recon_bench import PAPER_ROWS
-    except ImportError:
-        PAPER_ROWS = {}
+    from agents.evaluation.bench.tables import PAPER_ROWS
+
     table += [[name, 80, *vals, *["-"] * len(extra)] for name, vals in PAPER_ROWS.items()]
     sections = [
         "<h2>Recognition metrics (means over scenes)</h2>",
@@ -189,8 +189,24 @@ def write_bench_report(out: str | Path) -> Path:
         '<p class="note">Depth accuracy: share of pixels (where the truth or the prediction has an object) '
         "with |d - d_gt| / d_gt < δ, over 80 cameras on a 1.5 m sphere; the paper's rows for reference.</p>",
     ]
-    failed = [r for r in rows if r.get("error") or r.get("source") == "-" or r.get("lost") not in ("", "0", None)]
-    sections.append("<h2>Failures</h2>")
+    sections += _bench_failures(rows) + _bench_pictures(out / "pictures")
+    cols = ["objects", "seed", "source", *keys, "instances", "lost", "recon_s"]
+    sections += ["<h2>Scenes</h2>", table_html(cols, [[_num(r.get(k, "")) for k in cols] for r in rows], 3)]
+    title = f"recon-bench {config.get('preset', '?')}"
+    meta = (
+        f"{len({(r['objects'], r['seed']) for r in rows})} scenes in {esc(out.resolve())}; files: "
+        '<a href="scenes.csv">scenes.csv</a>, <a href="summary.md">summary.md</a>, '
+        '<a href="summary.json">summary.json</a>'
+    )
+    return atomic_write(out / "index.html", page_html(title, meta, sections))
+
+
+def _bench_failures(rows: list[dict]) -> list[str]:
+    """The failed scenes, and the scenes that lost an instance or scored none."""
+    from agents.evaluation.bench.rows import is_failed
+
+    failed = [r for r in rows if is_failed(r) or r.get("error") or r.get("lost") not in ("", "0", None)]
+    sections = ["<h2>Failures</h2>"]
     if failed:
         sections.append(
             table_html(
@@ -199,7 +215,7 @@ def write_bench_report(out: str | Path) -> Path:
                     [
                         r["objects"],
                         r["seed"],
-                        r.get("source"),
+                        r.get("source") or "-",
                         r.get("instances"),
                         r.get("lost"),
                         _short(r.get("error") or ""),
@@ -211,7 +227,12 @@ def write_bench_report(out: str | Path) -> Path:
         )
     else:
         sections.append('<p class="note">None: every scene scored, no instance lost.</p>')
-    pictures = out / "pictures"
+    return sections
+
+
+def _bench_pictures(pictures: Path) -> list[str]:
+    """Per picture scene: the predicted and true meshes in 3D above its depth picture; pictures without meshes."""
+    sections = []
     for glb in sorted(pictures.glob("*.glb")) if pictures.is_dir() else []:
         meshes = load_meshes_glb(glb)
         sections += [
@@ -230,15 +251,7 @@ def write_bench_report(out: str | Path) -> Path:
     for png in sorted(pictures.glob("*.png")) if pictures.is_dir() else []:
         if png.stem not in shown:
             sections += [f"<h2>{esc(png.stem)}</h2>", image_html(png)]
-    cols = ["objects", "seed", "source", *keys, "instances", "lost", "recon_s"]
-    sections += ["<h2>Scenes</h2>", table_html(cols, [[_num(r.get(k, "")) for k in cols] for r in rows], 3)]
-    title = f"recon-bench {config.get('preset', '?')}"
-    meta = (
-        f"{len({(r['objects'], r['seed']) for r in rows})} scenes in {esc(out.resolve())}; files: "
-        '<a href="scenes.csv">scenes.csv</a>, <a href="summary.md">summary.md</a>, '
-        '<a href="summary.json">summary.json</a>'
-    )
-    return write_text_atomic(out / "index.html", page_html(title, meta, sections))
+    return sections
 
 
 def _num(x: str):

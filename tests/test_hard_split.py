@@ -141,7 +141,7 @@ def test_recon_bench_locks_its_folder_records_the_commit_and_drops_a_torn_line(t
     import subprocess
 
     from agents.evaluation.recon_bench import BenchSettings, read_rows, run_bench
-    from agents.evaluation.results import RunFolderBusy, RunLock
+    from agents.evaluation.run_folder import RunFolderBusy, RunLock
 
     s = BenchSettings(image_size=32, azimuths=4, elevations_deg=(20.0,), input_size=64, seed0=3)
     run_bench("oracle_bbox_cylinders", [2], 2, tmp_path, s, pictures_per_count=0, progress=False)
