@@ -74,7 +74,7 @@ def _pin_config(args, config, out: Path) -> str:
 
     import yaml
 
-    from agents.evaluation.results import RunFolderBusy, RunLock
+    from agents.evaluation.run_folder import RunFolderBusy, RunLock, differing_keys
     from recon.config import PRESET_PATH_ENV, dump_config
 
     if out.is_dir():
@@ -90,8 +90,7 @@ def _pin_config(args, config, out: Path) -> str:
     path = folder / f"{name}.yaml"
     if path.is_file() and not args.overwrite:
         old = yaml.safe_load(path.read_text()) or {}
-        new = config.to_dict()
-        differ = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        differ = differing_keys(old, config.to_dict())
         if differ:
             args.subparser.error(
                 f"--set: {out} holds a run with another recon config (differs in "
@@ -129,9 +128,9 @@ EVAL_SCENE_DEFAULTS = {"env": None, "objects": [2, 4], "episodes": 20, "seed0": 
 
 
 def cmd_eval(args) -> int:
-    from agents.evaluation.evaluate import EvalSettings, RunFolderError, run_eval, summary_table
+    from agents.evaluation.evaluate import EvalSettings, run_eval, summary_table
     from agents.evaluation.protocols import ProtocolError
-    from agents.evaluation.results import RunFolderBusy
+    from agents.evaluation.run_folder import RunFolderBusy, RunFolderError
     from agents.registry import RECON_PREFIX, is_factory, preset_of
 
     given = [k for k in EVAL_SCENE_DEFAULTS if hasattr(args, k)]
@@ -269,7 +268,7 @@ def cmd_capture(args) -> int:
 
 def cmd_recon_bench(args) -> int:
     from agents.evaluation.recon_bench import PSEUDO_PRESETS, BenchSettings, run_bench
-    from agents.evaluation.results import RunFolderBusy
+    from agents.evaluation.run_folder import RunFolderBusy
     from recon.config import dump_config
 
     overrides = _overrides(args)

@@ -117,7 +117,7 @@ def test_set_values_are_yaml_scalars_merged_over_the_preset() -> None:
 def test_set_into_a_folder_another_run_is_writing_stops_before_its_preset_is_rewritten(tmp_path: Path) -> None:
     """The workers of the run in the folder load its pinned preset by name: a second run's --set (even with
     --overwrite) must not rewrite that file before it finds the folder busy."""
-    from agents.evaluation.results import RunLock
+    from agents.evaluation.run_folder import RunLock
 
     out = tmp_path / "run"
     out.mkdir()

@@ -16,7 +16,8 @@ import pytest
 
 from agents.evaluation import ROW_FIELDS, EpisodeSpec, summarize, wilson
 from agents.evaluation.evaluate import EvalSettings, plot_success, run_eval
-from agents.evaluation.results import RunFolderBusy, RunLock, read_rows, repair
+from agents.evaluation.results import read_rows, repair
+from agents.evaluation.run_folder import RunFolderBusy, RunLock
 from dreamgrasp_env import ENV_IDS
 
 DECLUTTER = ENV_IDS[0]
@@ -93,7 +94,7 @@ def test_wilson_matches_the_textbook() -> None:
 def test_a_second_run_into_a_locked_folder_is_refused_with_the_owner(tmp_path) -> None:
     with RunLock(tmp_path):
         code = (
-            "from pathlib import Path; from agents.evaluation.results import RunLock\n"
+            "from pathlib import Path; from agents.evaluation.run_folder import RunLock\n"
             f"with RunLock(Path({str(tmp_path)!r})): pass\n"
         )
         other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -282,7 +283,7 @@ def test_episode_spec_rows_name_the_failure_kind() -> None:
 def test_outcome_columns_are_json_cells_that_survive_the_csv(tmp_path) -> None:
     """A row is one CSV line: the JSON cells (commas, quotes, brackets) are quoted by the csv module and read
     back as they were; a row torn inside a JSON cell is dropped."""
-    from agents.evaluation.results import RowWriter, decision_seconds, json_list
+    from agents.evaluation.results import EPISODES, decision_seconds, json_list
 
     pairs = [["robot/panda_leftfinger", 'a "quoted", label', "approach"], ["mug", "shelf/board", "close"]]
     row = _row(0, success=False) | {
@@ -293,9 +294,8 @@ def test_outcome_columns_are_json_cells_that_survive_the_csv(tmp_path) -> None:
         "phase": "close",
     }
     path = tmp_path / "episodes.csv"
-    with RowWriter(path) as w:
-        w.write(row)
-        w.write(_row(1))
+    EPISODES.append(path, [row])
+    EPISODES.append(path, [_row(1)])
     back = read_rows(path)
     assert path.read_text().count("\n") == 3  # the header and one line per row
     assert json_list(back[0]["pairs"]) == pairs and decision_seconds(back[0]) == [3.4, 0.2]

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from agents.evaluation.results import RunLock, read_rows
+from agents.evaluation.results import read_rows
+from agents.evaluation.run_folder import RunLock
 from dreamgrasp_env import ENV_IDS
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="process groups are read from /proc")

@@ -1,7 +1,8 @@
-"""Rollouts and measurement: one episode (`episode`), where episodes run (`backends`), rows on disk
-(`results`), success statistics (`stats`), the `eval` run folder (`evaluate`), step pictures
-(`pictures`), the recognition benchmark (`recon_bench`) and the named evaluation protocols with their
-published scenes (`protocols`)."""
+"""Rollouts and measurement: one episode (`episode`), where episodes run (`backends`), the run folder both
+`eval` and `recon-bench` write (`run_folder`: lock, identity check, resume, row repair, atomic writes, versions),
+what an episode row is (`rows`, `results`), success statistics (`stats`), the `eval` run (`evaluate`), step
+pictures (`pictures`), the recognition benchmark (`recon_bench`, its parts in `bench`) and the named evaluation
+protocols with their published scenes (`protocols`)."""
 
 from agents.evaluation.backends import BACKENDS, run_specs
 from agents.evaluation.episode import ROW_FIELDS, TIMING_FIELDS, EpisodeSpec, Failure, run_episode

@@ -5,8 +5,7 @@ scenes (`EvalSettings.for_protocol`), checked against the env before anything ru
 
 from __future__ import annotations
 
-import json
-import platform
+import io
 import textwrap
 import time
 from dataclasses import dataclass, field
@@ -14,18 +13,16 @@ from pathlib import Path
 
 from agents.evaluation.backends import run_specs
 from agents.evaluation.episode import EpisodeSpec
-from agents.evaluation.results import RowWriter, RunLock, read_rows, repair
+from agents.evaluation.results import EPISODES
+from agents.evaluation.run_folder import RunFolder, atomic_write, atomic_write_json
 from agents.evaluation.stats import summarize
 from agents.interrupt import Interrupted
 from dreamgrasp_env.objects.library import OBJECT_SPLITS
 
-IDENTITY_KEYS = ("env", "agent", "object_split", "image_size", "protocol", "obs_mode")  # a run folder holds one
 IDENTITY_DEFAULTS = {"obs_mode": "rgb+masks"}  # for run folders written before the key existed
 
 
 SPLITS = OBJECT_SPLITS
-
-OBS_MODES = ("rgb+masks", "rgb")  # the env's (dreamgrasp_env.envs.shelf_env.OBS_MODES)
 
 
 @dataclass
@@ -91,6 +88,7 @@ class EvalSettings:
         """Raise ValueError naming the first bad setting, before anything is written."""
         from agents.evaluation.backends import BACKENDS
         from agents.registry import check_agent_name
+        from dreamgrasp_env.envs.shelf_env import OBS_MODES  # here: importing the env module loads pybullet
 
         lo, hi = object_range(self.env)
         check_agent_name(self.agent)
@@ -135,58 +133,6 @@ def object_range(env_id: str) -> tuple[int, int]:
     return int(getattr(mod, cls).min_objects), int(mod.MAX_OBJECTS)
 
 
-class RunFolderError(ValueError):
-    """The run folder holds another run's results."""
-
-
-def source_commit() -> str:
-    """The git commit of the checkout this code runs from ("-dirty" with uncommitted changes to tracked files),
-    or "unknown" for an installed wheel or without git: which code made a run's numbers."""
-    import subprocess
-
-    root = Path(__file__).resolve().parents[2]
-    if not (root / "pyproject.toml").is_file() or not (root / ".git").exists():
-        return "unknown"
-    try:
-        rev = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, timeout=10
-        )
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    if rev.returncode != 0 or not rev.stdout.strip():
-        return "unknown"
-    return rev.stdout.strip() + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
-
-
-def versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-    out = {"python": platform.python_version(), "commit": source_commit()}
-    for pkg in (
-        "dreamgrasp",
-        "gymnasium",
-        "pybullet",
-        "numpy",
-        "scipy",
-        "trimesh",
-        "coacd",
-        "python-fcl",
-        "ruckig",
-        "torch",
-    ):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = "missing"
-    return out
-
-
 def run_eval(s: EvalSettings) -> list[dict]:
     """Run (or resume) the episodes of `s` into `s.out`; returns the per-(env, object count) summary.
 
@@ -196,12 +142,9 @@ def run_eval(s: EvalSettings) -> list[dict]:
     first resets its first scene and raises `ProtocolError` (nothing written) when the env no longer
     gives the published instances.
     """
-    from tqdm import tqdm
-
     s.check()
     image_size = s.image_size or (64 if s.agent == "oracle" else 256)
-    out = s.out
-    config = {
+    identity = {  # a run folder holds one run: these must match for a rerun to resume
         "env": s.env,
         "agent": s.agent,
         "object_split": s.split,
@@ -209,73 +152,53 @@ def run_eval(s: EvalSettings) -> list[dict]:
         "protocol": s.protocol,
         "obs_mode": s.obs_mode,
     }
-    cfg_path, csv_path = out / "config.json", out / "episodes.csv"
-    if cfg_path.exists() and not s.overwrite:
-        old = json.loads(cfg_path.read_text())
-        was = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
-        differ = [f"{k} {was[k]!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if was[k] != config[k]]
-        if differ:
-            raise RunFolderError(
-                f"{out} holds results of another run ({'; '.join(differ)}); use --overwrite or another --out"
-            )
+    folder = RunFolder(s.out, identity, EPISODES, overwrite=s.overwrite, defaults=IDENTITY_DEFAULTS)
+    folder.check()  # another run's folder is refused before the protocol's scene is even reset
     seeds = s.seed_list
     if s.protocol:
         from agents.evaluation.protocols import check_published, get_protocol
 
         check_published(get_protocol(s.protocol), seeds[0])
-    with RunLock(out):
-        if s.overwrite:
-            csv_path.unlink(missing_ok=True)
-        record = config | {
+    with folder:
+        settings = {
             "objects": s.objects,
             "episodes": s.episodes,
             "seed0": s.seed0,
             "backend": s.backend,
             "workers": s.workers,
             "time_limit_s": s.time_limit_s,
-            "versions": versions(),
         }
-        if s.seeds is not None:
-            record["seeds"] = seeds
-        atomic_write_text(cfg_path, json.dumps(record, indent=2))
-        done = {(int(r["objects"]), int(r["seed"])) for r in repair(csv_path)}
-        specs = [
-            EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode)
-            for n in s.objects
-            for seed in seeds
-            if (n, seed) not in done
-        ]
-        if done:
-            print(f"resuming: {len(done)} episodes already in {csv_path}, {len(specs)} to run")
+        record = folder.write_config(identity | settings | ({"seeds": seeds} if s.seeds is not None else {}))
         t = time.perf_counter()
-        try:
-            with (
-                RowWriter(csv_path) as writer,
-                tqdm(total=len(specs), desc=f"{s.env} {s.agent}", disable=not s.progress) as bar,
-            ):
-
-                def on_row(row: dict) -> None:
-                    writer.write(row)
-                    bar.update(1)
-
-                run_specs(specs, s.backend, s.workers, image_size, on_row, s.time_limit_s)
-        except Interrupted as stop:  # the rows written so far stay; the same command runs the rest
-            wanted = {(n, seed) for n in s.objects for seed in seeds}
-            got = {(int(r["objects"]), int(r["seed"])) for r in read_rows(csv_path)} & wanted
-            stop.progress = f"{len(got)} of {len(wanted)} episodes done; run the same command to resume"
-            raise
-        rows = [r for r in read_rows(csv_path) if int(r["objects"]) in s.objects]
+        _run_episodes(s, folder, image_size)
+        rows = [r for r in folder.rows() if int(r["objects"]) in s.objects]
         if s.seeds is not None:  # a protocol's scenes only (an earlier --limit run into this folder included)
             rows = [r for r in rows if int(r["seed"]) in set(seeds)]
         summary = summarize(rows)
-        write_summary(out, record, summary, time.perf_counter() - t, s.title())
+        write_summary(s.out, record, summary, time.perf_counter() - t, s.title())
     return summary
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+def _run_episodes(s: EvalSettings, folder: RunFolder, image_size: int) -> None:
+    """The episodes not yet in the folder, each row appended as it finishes."""
+    from tqdm import tqdm
+
+    folder.resume()
+    wanted = [(n, seed) for n in s.objects for seed in s.seed_list]
+    specs = [EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode) for n, seed in folder.todo(wanted)]
+    if folder.done:
+        print(f"resuming: {len(folder.done)} episodes already in {folder.rows_path}, {len(specs)} to run")
+    try:
+        with tqdm(total=len(specs), desc=f"{s.env} {s.agent}", disable=not s.progress) as bar:
+
+            def on_row(row: dict) -> None:
+                folder.append([row])
+                bar.update(1)
+
+            run_specs(specs, s.backend, s.workers, image_size, on_row, s.time_limit_s)
+    except Interrupted as stop:  # the rows written so far stay; the same command runs the rest
+        stop.progress = folder.progress(wanted)
+        raise
 
 
 PLAN_S_NOTE = (
@@ -321,9 +244,9 @@ def summary_table(summary: list[dict]) -> str:
 def write_summary(out: Path, config: dict, summary: list[dict], wall_s: float, title: str) -> None:
     """summary.md, summary.json and success_rate.png in the run folder."""
     table = summary_table(summary)
-    atomic_write_text(out / "summary.md", f"# {title}\n\n{table}\n")
+    atomic_write(out / "summary.md", f"# {title}\n\n{table}\n")
     data = {"config": config, "rows": summary, "wall_s": wall_s, "notes": {"plan_s_per_decision": PLAN_S_NOTE}}
-    atomic_write_text(out / "summary.json", json.dumps(data, indent=2))
+    atomic_write_json(out / "summary.json", data)
     plot_success(summary, out / "success_rate.png", title)
 
 
@@ -346,6 +269,7 @@ def plot_success(summary: list[dict], path: Path, title: str) -> None:
     ax.set_title("\n".join(textwrap.wrap(title, 60)), fontsize=7)  # protocol titles run past the figure's width
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path.with_name(path.stem + ".tmp.png"), dpi=120)
-    path.with_name(path.stem + ".tmp.png").replace(path)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=120)
     plt.close(fig)
+    atomic_write(path, png.getvalue())
