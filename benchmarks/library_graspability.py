@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from tqdm import tqdm
 
 import dreamgrasp_env  # noqa: F401 - registers the envs
 from agents.evaluation.library_check import ACCEPT_RATE, Trial, check_object, rate
+from agents.evaluation.run_folder import atomic_write_json
 from agents.registry import make_agent
 from dreamgrasp_env.objects.library import default_library
 
@@ -70,9 +70,7 @@ def main() -> None:
         "overall": rate(trials),
         "seconds": round(time.perf_counter() - t0, 1),
     }
-    tmp = args.out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    tmp.replace(args.out / "summary.json")
+    atomic_write_json(args.out / "summary.json", summary)
     print(f"\n{sum(t.ok for t in trials)}/{len(trials)} trials ok; below {ACCEPT_RATE}: {below or 'none'}")
 
 

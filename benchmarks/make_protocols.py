@@ -30,6 +30,7 @@ from agents.evaluation.protocols import (  # noqa: E402
     make_env,
     published_folder,
 )
+from agents.evaluation.run_folder import atomic_write  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,9 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                     if diff:
                         stale.append(p.name)
                     continue
-                tmp = path.with_name(path.name + ".tmp")
-                tmp.write_text(dumps(record))
-                tmp.replace(path)
+                atomic_write(path, dumps(record))
                 print(f"{p.name}: {p.describe()} -> {path} ({took:.0f} s)", flush=True)
         finally:
             env.close()

@@ -11,7 +11,6 @@ issue 13 (declutter <= 2 s, retrieval <= 5 s) and writes the table and every dec
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 from agents.evaluation.episode import EpisodeSpec, run_episode
 from agents.evaluation.protocols import get_protocol
 from agents.evaluation.results import decision_seconds
+from agents.evaluation.run_folder import atomic_write_json
 
 BARS = {"ShelfDeclutter-v0": 2.0, "TargetRetrieval-v0": 5.0}
 
@@ -64,9 +64,7 @@ def main() -> None:
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"machine": platform.processor() or platform.machine(), "seconds": round(time.perf_counter() - t0, 1)}
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"table": table, **meta}, indent=2))
-    tmp.replace(args.out)
+    atomic_write_json(args.out, {"table": table, **meta})
 
 
 if __name__ == "__main__":

@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
-import json
-import platform
-import sys
-from importlib import metadata
 from pathlib import Path
 
+from agents.evaluation.run_folder import atomic_write, atomic_write_json, versions
 
-def versions() -> dict[str, str]:
-    """Python and the libraries whose speed the benchmarks measure."""
-    out = {"python": sys.version.split()[0], "machine": platform.machine()}
-    for name in ("numpy", "pybullet", "python-fcl", "torch"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
+BENCH_PACKAGES = ("numpy", "pybullet", "python-fcl", "torch")  # the libraries whose speed the benchmarks measure
 
 
 def save_measures(name: str, rows: dict, settings: dict | None = None, out: Path = Path("runs/bench")) -> str:
@@ -25,7 +14,7 @@ def save_measures(name: str, rows: dict, settings: dict | None = None, out: Path
     table = "\n".join(["| measure | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows.items()])
     print(table)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.md").write_text(table + "\n")
-    record = {"measures": rows, "settings": settings or {}, "versions": versions()}
-    (out / f"{name}.json").write_text(json.dumps(record, indent=2))
+    atomic_write(out / f"{name}.md", table + "\n")
+    record = {"measures": rows, "settings": settings or {}, "versions": versions(BENCH_PACKAGES)}
+    atomic_write_json(out / f"{name}.json", record)
     return table
