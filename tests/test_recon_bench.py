@@ -200,3 +200,25 @@ def test_visual_hull_row_from_rgb_alone_matches_the_mask_given_row(tmp_path):
         run_bench("oracle", [2], 1, tmp_path, BenchSettings(image_size=32, azimuths=4, obs_mode="rgb"))
     with pytest.raises(ValueError, match="unknown obs_mode 'depth'"):
         run_bench("oracle", [2], 1, tmp_path / "x", BenchSettings(obs_mode="depth"))
+
+
+def test_a_scenes_csv_from_before_the_status_column_is_migrated_on_read(tmp_path):
+    """Old rows marked a failed scene with source "-": they read with status failed (and no source), count as
+    failed in the means, and a resume rewrites the file with today's header."""
+    import csv
+
+    from agents.evaluation.bench.rows import OLD_FIELDS, SCENES
+    from agents.evaluation.recon_bench import METRIC_KEYS, ROW_FIELDS, read_rows, summarize
+
+    path = tmp_path / "scenes.csv"
+    good = {"preset": "p", "source": "mesh", "split": "easy", "objects": 2, "seed": 0} | dict.fromkeys(METRIC_KEYS, 0.8)
+    failed = {"preset": "p", "source": "-", "split": "easy", "objects": 2, "seed": 1, "error": "RuntimeError: boom"}
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(OLD_FIELDS), extrasaction="ignore")
+        w.writeheader()
+        w.writerows([good, failed])
+    rows = read_rows(path)
+    assert [(r["status"], r["source"]) for r in rows] == [("ok", "mesh"), ("failed", "")]
+    assert summarize(rows)[1]["p/mesh"]["failed"] == 1
+    assert [r["status"] for r in SCENES.repair(path)] == ["ok", "failed"]
+    assert next(csv.reader(path.open())) == ROW_FIELDS and read_rows(path) == rows
