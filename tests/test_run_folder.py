@@ -117,6 +117,20 @@ def test_a_torn_last_line_and_an_invalid_middle_row_are_dropped_with_a_warning(t
     assert [r["seed"] for r in ROWS.read(path)] == ["0", "1"]
 
 
+def test_a_rows_file_of_other_columns_is_refused_and_a_torn_first_write_is_not(tmp_path) -> None:
+    strict = RowFormat("rows.csv", ROWS.fields, ROWS.key, _valid, old_headers=(("seed", "value"),), what="scene")
+    path = tmp_path / "rows.csv"
+    path.write_text("seed,valu")  # killed inside the first append: the header itself is torn
+    with RunFolder(tmp_path, {"env": "a"}, strict) as run:
+        assert run.resume() == [] and path.read_text() == "seed,value,note\n"
+    path.write_text("seed,value\n0,1.0\n")  # an older header this format migrates
+    with RunFolder(tmp_path, {"env": "a"}, strict) as run:
+        assert [r["seed"] for r in run.resume()] == ["0"]
+    path.write_text("seed,other\n0,1.0\n")
+    with pytest.raises(RunFolderError, match="has other columns"):
+        RunFolder(tmp_path, {"env": "a"}, strict).check()
+
+
 def test_a_whole_file_is_not_rewritten(tmp_path) -> None:
     path = tmp_path / "rows.csv"
     ROWS.append(path, [{"seed": 0, "value": 1.0}])

@@ -312,7 +312,8 @@ class RunFolder:
                 raise RunFolderError(f"{self.path} holds results of another run ({said}); {OVERWRITE_HINT}")
         if self.rows_path.exists():
             with self.rows_path.open(newline="") as f:
-                header = next(csv.reader(f), None)
+                first = f.readline()
+            header = next(csv.reader([first]), None) if first.endswith("\n") else None  # None: a torn first write
             if not self.format.header_ok(header):
                 raise RunFolderError(f"{self.rows_path} has other columns (an older run); {OVERWRITE_HINT}")
 
