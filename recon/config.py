@@ -3,6 +3,11 @@
 Every hyperparameter of the paper's Appendices B and C (coarse and refinement stages) has a named field. A preset is a
 YAML file inside the package, `recon/presets/<name>.yaml` (by name, read with importlib.resources so that a built wheel
 carries them), or any path; unknown keys are errors that name the key.
+
+The dataclasses are the one description of a config: a field's type is what a value must be (a `Literal[...]` lists
+the allowed strings), its `range` metadata (`bounded`) the interval a number must lie in (finite and >= 0 when a
+numeric field names none), and a section's `HINTS` the keys people reach for that it spells otherwise. The loader and
+`--set` read them from the fields.
 """
 
 from __future__ import annotations
@@ -11,11 +16,11 @@ import dataclasses
 import difflib
 import os
 import typing
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field
 from importlib import resources
 from importlib.resources.abc import Traversable
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 import yaml
 
@@ -27,19 +32,41 @@ def preset_dir() -> Traversable:
     return resources.files("recon").joinpath("presets")
 
 
+DEFAULT_RANGE = (0, None, False)  # a numeric field without `bounded`: finite and >= 0
+
+
+def bounded(
+    lo: float | None = 0,
+    hi: float | None = None,
+    *,
+    default: Any = MISSING,
+    default_factory: Any = MISSING,
+    above: bool = False,
+    pair: bool = False,
+) -> Any:
+    """A numeric field (or list of numbers) that must lie in lo..hi (None: unbounded that side; above: > lo, not
+    >= lo); pair: a [low, high] list with low <= high. The range is the field's `metadata["range"]`."""
+    meta = {"range": (lo, hi, above), "pair": pair}
+    if default_factory is not MISSING:
+        return field(default_factory=default_factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
 @dataclass
 class ModelConfig:
     """The Gaussian model and how it starts."""
 
-    num_gaussians: int = 30000
-    feature_dim: int = 8  # D_f, the instance-feature dimension
+    num_gaussians: int = bounded(1, default=30000)
+    feature_dim: int = bounded(1, default=8)  # D_f, the instance-feature dimension
     # "visual_hull" (inside every view's masks), "random" (uniform in the workspace) or "belief" (on the built-in
     # prior's believed solids plus the visual hull within belief_band of them; features one direction per instance)
-    init: str = "visual_hull"
-    init_opacity: float = 0.1
+    init: Literal["visual_hull", "random", "belief"] = "visual_hull"
+    init_opacity: float = bounded(0, 1, default=0.1, above=True)
     belief_band: float = 0.015  # metres (= prior.outside_margin): hull points this close outside a solid start too
-    belief_hull_fraction: float = 0.2  # at least this share of the Gaussians start in the visual hull, off the solids
-    init_scale_factor: float = 1.0  # initial scale = factor x mean distance to the 3 nearest neighbours
+    # at least this share of the Gaussians start in the visual hull, off the solids
+    belief_hull_fraction: float = bounded(0, 1, default=0.2)
+    # initial scale = factor x mean distance to the 3 nearest neighbours
+    init_scale_factor: float = bounded(default=1.0, above=True)
 
 
 @dataclass
@@ -60,18 +87,20 @@ class StrategyConfig:
 
     densify_start: int = 100  # first iteration at which Gaussians are cloned, split and pruned
     densify_stop: int = 700  # no densification from this iteration on
-    densify_every: int = 100
+    densify_every: int = bounded(1, default=100)
     grad_threshold: float = 0.0002  # mean screen-space gradient norm (normalised image coordinates)
     clone_scale: float = 0.01  # fraction of the workspace extent: smaller Gaussians clone, larger split
-    prune_opacity: float = 0.005
+    prune_opacity: float = bounded(0, 1, default=0.005)
     prune_scale: float = 0.1  # fraction of the workspace extent
-    max_gaussians: int = 60000
+    max_gaussians: int = bounded(1, default=60000)
     prune_outside_workspace: bool = True
 
 
 @dataclass
 class CoarseConfig:
     """The coarse stage's schedule (Appendix B): render-weight ramp, feature losses switched on late."""
+
+    HINTS: ClassVar[dict[str, str]] = {"steps": "did you mean 'coarse.iterations'?"}  # keys it spells otherwise
 
     iterations: int = 1000
     render_weight_start: float = 500.0
@@ -84,18 +113,18 @@ class CoarseConfig:
     sifr_weight: float = 0.0001
     spatial_weight: float = 0.0  # CGC's spatial-similarity regulariser (the CGC baseline turns it on)
     guidance_weight: float = 0.1  # lambda_Zero123 for a Guidance that is not NoGuidance
-    contrastive_pixels: int = 4096  # pixels sampled per view for the contrastive loss
+    contrastive_pixels: int = bounded(1, default=4096)  # pixels sampled per view for the contrastive loss
     include_background: bool = False  # background pixels as a contrastive class (they render no Gaussians here)
     sifr_metric_d: float = 100.0  # G = R diag(d, 1, 1) R^T
     # SIFR is evaluated in coordinates of this length (metres). The paper's scenes are normalised;
     # in metres dF/dx is ~1/(2 mm) and SIFR swamps the contrastive loss by ~1e4 at the paper's weights.
-    sifr_length_unit: float = 0.01
-    sifr_neighbours: int = 16
-    sifr_samples: int = 2048  # centres per iteration at which SIFR is evaluated
-    spatial_samples: int = 512
-    spatial_neighbours: int = 5
-    knn_every: int = 50  # iterations between neighbour-list rebuilds
-    background: str = "random"  # "random" per iteration, or "black" / "white"
+    sifr_length_unit: float = bounded(default=0.01, above=True)
+    sifr_neighbours: int = bounded(1, default=16)
+    sifr_samples: int = bounded(1, default=2048)  # centres per iteration at which SIFR is evaluated
+    spatial_samples: int = bounded(1, default=512)
+    spatial_neighbours: int = bounded(1, default=5)
+    knn_every: int = bounded(1, default=50)  # iterations between neighbour-list rebuilds
+    background: Literal["random", "black", "white"] = "random"  # "random" per iteration, or "black" / "white"
     # Coarse to fine: the first low_resolution_until iterations fit the views resized to low_resolution (long side).
     low_resolution: int = 0  # 0: every iteration at the full resolution
     low_resolution_until: int = 0
@@ -110,23 +139,26 @@ class CoarseConfig:
 class PriorConfig:
     """The built-in shelf prior (recon.priors.shelf): symmetric belief solids, free space, support."""
 
+    _CHOSEN_AT_TOP = "the scene prior is the top-level key guidance: none, builtin (the shelf prior) or zero123"
+    HINTS: ClassVar[dict[str, str]] = {"kind": _CHOSEN_AT_TOP, "name": _CHOSEN_AT_TOP}
+
     start: int = 100  # iteration (counted across both stages) from which the prior acts
-    views: int = 2  # novel cameras per iteration
-    resolution: int = 64
-    fov_deg: float = 40.0
-    camera_margin: float = 1.15  # camera distance = margin x belief radius / sin(fov / 2)
-    elevation_range_deg: list[float] = field(default_factory=lambda: [0.0, 60.0])
+    views: int = bounded(1, default=2)  # novel cameras per iteration
+    resolution: int = bounded(8, 4096, default=64)
+    fov_deg: float = bounded(0, 180, default=40.0, above=True)
+    camera_margin: float = bounded(default=1.15, above=True)  # camera distance = margin x belief radius / sin(fov / 2)
+    elevation_range_deg: list[float] = bounded(-90, 90, default_factory=lambda: [0.0, 60.0], pair=True)
     alpha_weight: float = 1000.0  # novel-view alpha MSE against the belief render
     depth_weight: float = 100.0  # relative depth L1 where model and belief are both opaque
     free_space_weight: float = 100.0  # opacity of Gaussians an input view sees as background
     support_weight: float = 100.0  # opacity x distance (in length_unit) below the board / outside the walls
-    length_unit: float = 0.01
+    length_unit: float = bounded(default=0.01, above=True)
     # auto (a solid of revolution unless a box explains the silhouettes better), rotational, box, prism, mirror,
     # central or hull: see recon.priors.shelf
-    symmetry: str = "auto"
-    grid_cell: float = 0.002  # metres: cross-sections are computed on this grid
-    slice_height: float = 0.01
-    sample_spacing: float = 0.005  # metres between belief surface samples
+    symmetry: Literal["auto", "rotational", "box", "prism", "mirror", "central", "hull"] = "auto"
+    grid_cell: float = bounded(default=0.002, above=True)  # metres: cross-sections are computed on this grid
+    slice_height: float = bounded(default=0.01, above=True)
+    sample_spacing: float = bounded(default=0.005, above=True)  # metres between belief surface samples
     min_radius: float = 0.004  # a slice whose cross-section holds no circle this large is not solid
     min_unoccluded_slices: int = 3  # fewer slices seen whole by every view: fit the axis to the generous region
     # A cell a view sees as an instance whose mask touches this one's counts as possibly this one (hidden behind
@@ -136,7 +168,7 @@ class PriorConfig:
     outside_margin: float = 0.015
     scene_view: bool = True  # one novel camera per iteration sees all beliefs (catches far ghosts)
     camera_bank: int = 0  # > 0: novel cameras drawn from this many fixed ones per solid, belief renders kept
-    floor_z: float | None = None  # the board height; None = the workspace's lower z
+    floor_z: float | None = bounded(None, None, default=None)  # the board height; None = the workspace's lower z
 
 
 @dataclass
@@ -144,23 +176,27 @@ class DiffusionConfig:
     """Zero123 (view-conditioned) and Stable Diffusion (text) score distillation from local folders."""
 
     zero123_path: str | None = None  # diffusers layout; None = $DREAMGRASP_ZERO123
-    zero123_variant: str = "zero123"  # "zero123": [d polar, sin d azim, cos d azim, d radius]; "stable": 4th = polar
+    # "zero123": [d polar, sin d azim, cos d azim, d radius]; "stable": 4th = polar
+    zero123_variant: Literal["zero123", "stable"] = "zero123"
     zero123_guidance_scale: float = 3.0
-    zero123_fov_deg: float = 20.0  # the camera Zero123 was trained with; inputs are cropped to it
+    # the camera Zero123 was trained with; inputs are cropped to it
+    zero123_fov_deg: float = bounded(0, 180, default=20.0, above=True)
     text_path: str | None = None  # diffusers layout; None = $DREAMGRASP_TEXT_SD
     text_guidance_scale: float = 10.0
     prompt: str = "an image of a single {label}"
-    resolution: int = 256  # novel-view render size fed to the VAE
-    elevation_range_deg: list[float] = field(default_factory=lambda: [-10.0, 80.0])
-    t_min: float = 0.02
-    t_max: float = 0.98
-    schedule_steps: int = 1000  # the deterministic t schedule spans this many calls
-    dtype: str = "float32"  # "float16" on a GPU halves memory
+    resolution: int = bounded(8, 4096, default=256)  # novel-view render size fed to the VAE
+    elevation_range_deg: list[float] = bounded(-90, 90, default_factory=lambda: [-10.0, 80.0], pair=True)
+    t_min: float = bounded(0, 1, default=0.02)
+    t_max: float = bounded(0, 1, default=0.98)
+    schedule_steps: int = bounded(1, default=1000)  # the deterministic t schedule spans this many calls
+    dtype: Literal["float32", "float16", "bfloat16"] = "float32"  # "float16" on a GPU halves memory
 
 
 @dataclass
 class RefineConfig:
     """The instance-wise refinement stage (Section 3.2, Appendix C); iterations 0 = no refinement."""
+
+    HINTS: ClassVar[dict[str, str]] = {"steps": "did you mean 'refine.iterations'?"}
 
     iterations: int = 0
     render_weight: float = 1000.0  # scene-level RGB render loss
@@ -170,11 +206,11 @@ class RefineConfig:
     instance_guidance_weight_start: float = 0.1  # lambda_instance_SDS for the first `..._switch` iterations
     instance_guidance_weight_end: float = 0.01
     instance_guidance_switch: int = 100
-    dbscan_every: int = 500
-    dbscan_eps: float = 0.04
-    dbscan_min_samples: int = 1
+    dbscan_every: int = bounded(1, default=500)
+    dbscan_eps: float = bounded(default=0.04, above=True)
+    dbscan_min_samples: int = bounded(1, default=1)
     lr_scale: float = 1.0  # learning rates of the coarse stage times this
-    background: str = "random"
+    background: Literal["random", "black", "white"] = "random"
     plateau_window: int = 0  # as in CoarseConfig: 0 = always run all iterations
     plateau_tolerance: float = 0.01
     plateau_min_iterations: int = 0
@@ -185,8 +221,8 @@ class SegmentationConfig:
     """3D instance segmentation (Section 3.2) and cross-view mask matching (Appendix C)."""
 
     representative_view: int = 0
-    similarity_threshold: float = 0.9  # delta
-    min_opacity: float = 0.05
+    similarity_threshold: float = bounded(-1, 1, default=0.9)  # delta
+    min_opacity: float = bounded(0, 1, default=0.05)
     match_max_distance: float = 1.0  # ||f_k - f_jl|| above this leaves a mask unmatched
 
 
@@ -194,12 +230,12 @@ class SegmentationConfig:
 class ExportConfig:
     """TSDF fusion of depth renders from views around each instance."""
 
-    views: int = 32
-    resolution: int = 96
-    voxel_size: float = 0.003
-    truncation: float = 0.012
-    alpha_threshold: float = 0.5
-    scene_voxel_size: float = 0.005
+    views: int = bounded(1, default=32)
+    resolution: int = bounded(8, 4096, default=96)
+    voxel_size: float = bounded(default=0.003, above=True)
+    truncation: float = bounded(default=0.012, above=True)
+    alpha_threshold: float = bounded(0, 1, default=0.5)
+    scene_voxel_size: float = bounded(default=0.005, above=True)
 
 
 @dataclass
@@ -208,11 +244,13 @@ class ReconConfig:
 
     name: str = "custom"
     seed: int = 0
-    resolution: int = 256  # long side of the training images (inputs are resized)
-    backend: str = "auto"  # rasterizer: auto, cpp, torch, gsplat
-    device: str = "auto"  # auto (CUDA when available), cpu, cuda
-    guidance: str = "none"  # scene-level prior: "none", "builtin" (recon.priors.shelf) or "zero123"
-    instance_guidance: str = "none"  # refinement prior per instance: "none", "builtin" or "text"
+    resolution: int = bounded(16, 4096, default=256)  # long side of the training images (inputs are resized)
+    backend: Literal["auto", "cpp", "torch", "gsplat"] = "auto"  # rasterizer: auto, cpp, torch, gsplat
+    device: Literal["auto", "cpu", "cuda"] = "auto"  # auto (CUDA when available), cpu, cuda
+    # scene-level prior: "none", "builtin" (recon.priors.shelf) or "zero123"
+    guidance: Literal["none", "builtin", "zero123"] = "none"
+    # refinement prior per instance: "none", "builtin" or "text"
+    instance_guidance: Literal["none", "builtin", "text"] = "none"
     model: ModelConfig = field(default_factory=ModelConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     strategy: StrategyConfig = field(default_factory=StrategyConfig)
@@ -236,81 +274,13 @@ class ConfigError(KeyError, TypeError, ValueError):
         return str(self.args[0]) if self.args else ""
 
 
-# Allowed strings, per dotted key (relative to ReconConfig).
-CHOICES: dict[str, tuple[str, ...]] = {
-    "backend": ("auto", "cpp", "torch", "gsplat"),
-    "device": ("auto", "cpu", "cuda"),
-    "guidance": ("none", "builtin", "zero123"),
-    "instance_guidance": ("none", "builtin", "text"),
-    "model.init": ("visual_hull", "random", "belief"),
-    "coarse.background": ("random", "black", "white"),
-    "refine.background": ("random", "black", "white"),
-    "prior.symmetry": ("auto", "rotational", "box", "prism", "mirror", "central", "hull"),
-    "diffusion.zero123_variant": ("zero123", "stable"),
-    "diffusion.dtype": ("float32", "float16", "bfloat16"),
-}
-# Numbers are finite and >= 0 unless named here: (low, high, low is exclusive); None = unbounded that side.
-RANGES: dict[str, tuple[float | None, float | None, bool]] = {
-    "resolution": (16, 4096, False),
-    "model.num_gaussians": (1, None, False),
-    "model.feature_dim": (1, None, False),
-    "model.init_opacity": (0, 1, True),
-    "model.belief_hull_fraction": (0, 1, False),
-    "model.init_scale_factor": (0, None, True),
-    "strategy.densify_every": (1, None, False),
-    "strategy.max_gaussians": (1, None, False),
-    "strategy.prune_opacity": (0, 1, False),
-    "coarse.contrastive_pixels": (1, None, False),
-    "coarse.sifr_length_unit": (0, None, True),
-    "coarse.sifr_neighbours": (1, None, False),
-    "coarse.sifr_samples": (1, None, False),
-    "coarse.spatial_samples": (1, None, False),
-    "coarse.spatial_neighbours": (1, None, False),
-    "coarse.knn_every": (1, None, False),
-    "prior.views": (1, None, False),
-    "prior.resolution": (8, 4096, False),
-    "prior.fov_deg": (0, 180, True),
-    "prior.camera_margin": (0, None, True),
-    "prior.length_unit": (0, None, True),
-    "prior.grid_cell": (0, None, True),
-    "prior.slice_height": (0, None, True),
-    "prior.sample_spacing": (0, None, True),
-    "prior.floor_z": (None, None, False),
-    "prior.elevation_range_deg": (-90, 90, False),
-    "diffusion.zero123_fov_deg": (0, 180, True),
-    "diffusion.resolution": (8, 4096, False),
-    "diffusion.elevation_range_deg": (-90, 90, False),
-    "diffusion.t_min": (0, 1, False),
-    "diffusion.t_max": (0, 1, False),
-    "diffusion.schedule_steps": (1, None, False),
-    "refine.dbscan_every": (1, None, False),
-    "refine.dbscan_eps": (0, None, True),
-    "refine.dbscan_min_samples": (1, None, False),
-    "segmentation.similarity_threshold": (-1, 1, False),
-    "segmentation.min_opacity": (0, 1, False),
-    "export.views": (1, None, False),
-    "export.resolution": (8, 4096, False),
-    "export.voxel_size": (0, None, True),
-    "export.truncation": (0, None, True),
-    "export.alpha_threshold": (0, 1, False),
-    "export.scene_voxel_size": (0, None, True),
-}
-PAIRS = ("prior.elevation_range_deg", "diffusion.elevation_range_deg")  # [low, high] lists
-# Keys people reach for that the config spells otherwise.
-HINTS = {
-    "prior.kind": "the scene prior is the top-level key guidance: none, builtin (the shelf prior) or zero123",
-    "prior.name": "the scene prior is the top-level key guidance: none, builtin (the shelf prior) or zero123",
-    "coarse.steps": "did you mean 'coarse.iterations'?",
-    "refine.steps": "did you mean 'refine.iterations'?",
-}
-
-
 def _show(value: Any) -> str:
     return f"{type(value).__name__} {value!r}"
 
 
-def _number(value: Any, kind: type, key: str) -> int | float:
-    """`value` as `kind` (int or float), refusing bools, non-numbers and non-finite floats."""
+def _number(value: Any, kind: type, key: str, bounds: tuple) -> int | float:
+    """`value` as `kind` (int or float) within `bounds` (a field's range), refusing bools, non-numbers and
+    non-finite floats."""
     if isinstance(value, str) and kind is float:
         try:  # PyYAML reads 1e-3 (no dot) as a string
             value = float(value)
@@ -323,26 +293,32 @@ def _number(value: Any, kind: type, key: str) -> int | float:
         value = float(value)
         if value != value or value in (float("inf"), float("-inf")):
             raise ConfigError(f"{key}: expected a finite number, got {value!r}")
-    bounds = RANGES.get(key.split(".", 1)[1] if key.startswith("recon.") else key, (0, None, False))
-    lo, hi, open_low = bounds
-    if lo is not None and (value <= lo if open_low else value < lo) or hi is not None and value > hi:
-        want = " and ".join(
-            part
-            for part in (
-                None if lo is None else f"{'>' if open_low else '>='} {lo}",
-                None if hi is None else f"<= {hi}",
-            )
-            if part
-        )
+    lo, hi, above = bounds
+    if lo is not None and (value <= lo if above else value < lo) or hi is not None and value > hi:
+        low = None if lo is None else f"{'>' if above else '>='} {lo}"
+        want = " and ".join(part for part in (low, None if hi is None else f"<= {hi}") if part)
         raise ConfigError(f"{key}: {value!r} is out of range (must be {want})")
     return value
 
 
-def check_value(kind: Any, value: Any, key: str) -> Any:
-    """`value` checked against the field type `kind` and the key's choices and range; ConfigError if not."""
-    short = key.split(".", 1)[1] if key.startswith("recon.") else key
+def _choice(kind: Any, value: Any, key: str) -> str:
+    """A string field's value; for a `Literal[...]` field, one of its strings (with a did-you-mean)."""
+    if not isinstance(value, str):
+        raise ConfigError(f"{key}: expected a string, got {_show(value)}")
+    choices = typing.get_args(kind) if typing.get_origin(kind) is Literal else ()
+    if choices and value not in choices:
+        close = difflib.get_close_matches(value, choices, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(f"{key}: {value!r} is not one of {', '.join(choices)}{hint}")
+    return value
+
+
+def check_value(kind: Any, value: Any, key: str, meta: typing.Mapping[str, Any] | None = None) -> Any:
+    """`value` checked against the field type `kind` (a `Literal`'s strings, an `X | None`, a list's items) and the
+    field's metadata (`bounded`: its range, a [low, high] pair); ConfigError if not."""
+    meta = meta or {}
     args = typing.get_args(kind)
-    if type(None) in args:  # X | None
+    if typing.get_origin(kind) is not Literal and type(None) in args:  # X | None
         if value is None:
             return None
         kind = next(a for a in args if a is not type(None))
@@ -351,22 +327,15 @@ def check_value(kind: Any, value: Any, key: str) -> Any:
             raise ConfigError(f"{key}: expected true or false, got {_show(value)}")
         return value
     if kind in (int, float):
-        return _number(value, kind, key)
-    if kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {_show(value)}")
-        choices = CHOICES.get(short)
-        if choices and value not in choices:
-            close = difflib.get_close_matches(value, choices, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(f"{key}: {value!r} is not one of {', '.join(choices)}{hint}")
-        return value
+        return _number(value, kind, key, meta.get("range", DEFAULT_RANGE))
+    if kind is str or typing.get_origin(kind) is Literal:
+        return _choice(kind, value, key)
     if typing.get_origin(kind) is list:
         (item,) = typing.get_args(kind)
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{key}: expected a list, got {_show(value)}")
-        out = [check_value(item, v, key) for v in value]
-        if short in PAIRS and (len(out) != 2 or out[0] > out[1]):
+        out = [check_value(item, v, key, meta) for v in value]
+        if meta.get("pair") and (len(out) != 2 or out[0] > out[1]):
             raise ConfigError(f"{key}: expected [low, high] with low <= high, got {value!r}")
         return out
     return value
@@ -378,10 +347,10 @@ def from_dict(cls: type, data: dict[str, Any], where: str = "config") -> Any:
     if not isinstance(data, dict):
         raise ConfigError(f"{where} must be a mapping, got {_show(data)}")
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, value in data.items():
-        if key not in names:
+        if key not in fields:
             raise ConfigError(f"unknown config key {where}.{key}{_did_you_mean(cls, str(key))}")
         kind = hints[key]
         if dataclasses.is_dataclass(kind):
@@ -389,7 +358,7 @@ def from_dict(cls: type, data: dict[str, Any], where: str = "config") -> Any:
                 raise ConfigError(f"{where}.{key} is a section ({kind.__name__}), got {_show(value)}")
             kwargs[key] = from_dict(kind, value, f"{where}.{key}")
         else:
-            kwargs[key] = check_value(kind, value, f"{where}.{key}")
+            kwargs[key] = check_value(kind, value, f"{where}.{key}", fields[key].metadata)
     return cls(**kwargs)
 
 
@@ -432,7 +401,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
             fields = {f.name: f for f in dataclasses.fields(cls)}
             where = ".".join(parts[:depth]) or "the config"
             if part not in fields:
-                hint = HINTS.get(".".join(parts[: depth + 1]))
+                hint = getattr(cls, "HINTS", {}).get(part)
                 hint = f" ({hint})" if hint else _did_you_mean(cls, part)
                 raise ConfigError(f"--set {item}: {where} has no key {part!r}{hint}")
             kind = typing.get_type_hints(cls)[part]
@@ -448,7 +417,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
                     f"{dataclasses.fields(kind)[0].name}=..."
                 )
             try:
-                node[part] = check_value(kind, value, key)
+                node[part] = check_value(kind, value, key, fields[part].metadata)
             except ConfigError as error:
                 raise ConfigError(f"--set {item}: {str(error).removeprefix(key + ': ')}") from None
     return out
@@ -481,6 +450,12 @@ def available_presets() -> list[str]:
     return sorted(names)
 
 
+def preset_hint(name: str) -> str:
+    """' (did you mean ...?)' with the packaged preset closest to `name`, or ''."""
+    close = difflib.get_close_matches(name, available_presets(), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def _packaged(name: str) -> Traversable:
     """The preset file of a name: the package's, else the first in $DREAMGRASP_PRESET_PATH's folders."""
     packaged = preset_dir().joinpath(f"{name}.yaml")
@@ -495,7 +470,10 @@ def load_preset(name_or_path: str | Path, overrides: dict[str, Any] | None = Non
     if path.suffix not in PRESET_SUFFIXES:
         path = _packaged(str(name_or_path))
     if not path.is_file():
-        raise FileNotFoundError(f"no recon preset {str(name_or_path)!r}; available: {', '.join(available_presets())}")
+        name = str(name_or_path)
+        raise FileNotFoundError(
+            f"no recon preset {name!r}{preset_hint(name)}; available: {', '.join(available_presets())}"
+        )
     data = _preset_data(path, set())
     stem = path.name.rsplit(".", 1)[0]
     data["name"] = stem if "name" not in (yaml.safe_load(path.read_text()) or {}) else data["name"]
