@@ -1,5 +1,6 @@
 """Agents by command-line name: `oracle`, the paper's baselines and DreamGrasp, `recon:<preset>`, or a user's
-factory `my_pkg.my_module:make_agent` (or `path/to/file.py:make_agent`).
+factory `my_pkg.my_module:make_agent` (or `path/to/file.py:make_agent`). `AgentSpec.parse` reads a name (the one
+place that does); `make_agent(name, env, seed, recon)` builds the agent, with a resolved recon config when given.
 
 The Zero123* and DreamGrasp agents use the built-in prior and the CPU-fast presets: no weights needed. A factory
 is called as `factory(env, seed)` and returns an object with `reset(obs, info)` and `act(obs, info) -> action`
@@ -17,7 +18,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from agents.agent import Agent
 from agents.perception import OraclePerception, Perception, ReconPerception
@@ -28,31 +29,63 @@ AGENTS = ("oracle", *AGENT_PRESETS)
 RECON_PREFIX = "recon:"
 
 
-def is_factory(name: str) -> bool:
-    """`module:function` or `file.py:function`, a user's agent factory (not `recon:<preset>`)."""
-    return ":" in name and not name.startswith(RECON_PREFIX)
+@dataclass(frozen=True)
+class AgentSpec:
+    """An agent's command-line name, parsed once (every caller goes through `AgentSpec.parse`).
+
+    kind "oracle"; "recon" (a built-in agent's preset, or `recon:<preset>` with a preset name or YAML path in
+    `preset`); or "factory" (`module:function` or `file.py:function` in `factory`, imported by `check` and
+    `make_agent`, not by `parse`). `name` is the name as given: the rows' agent column."""
+
+    name: str
+    kind: Literal["oracle", "recon", "factory"]
+    preset: str | None = None
+    factory: str | None = None
+
+    @classmethod
+    def parse(cls, name: str) -> AgentSpec:
+        """The spec of `name`; a one-line ValueError (with the known names, and the nearest) if it names none."""
+        if name == "oracle":
+            return cls(name, "oracle")
+        if name in AGENT_PRESETS:
+            return cls(name, "recon", preset=AGENT_PRESETS[name])
+        if name.startswith(RECON_PREFIX):
+            from recon import available_presets
+            from recon.config import preset_hint
+
+            preset = name[len(RECON_PREFIX) :]
+            if preset in available_presets() or (preset.endswith((".yaml", ".yml")) and Path(preset).is_file()):
+                return cls(name, "recon", preset=preset)
+            raise ValueError(
+                f"unknown recon preset {preset!r}{preset_hint(preset)}; available: {', '.join(available_presets())}, "
+                "or a YAML path"
+            )
+        if ":" in name:
+            return cls(name, "factory", factory=name)
+        close = difflib.get_close_matches(name, AGENTS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(
+            f"unknown agent {name!r}{hint}; known: {', '.join(AGENTS)}, {RECON_PREFIX}<preset>, "
+            "or a factory my_pkg.my_module:make_agent"
+        )
+
+    def check(self) -> None:
+        """A factory's module imports and names a callable (a one-line ValueError otherwise)."""
+        if self.kind == "factory":
+            load_factory(self.factory)
+
+    def recon_config(self, overrides: dict | None = None):
+        """The resolved `ReconConfig` of a recon agent (its preset with `overrides` merged); None for the others."""
+        if self.kind != "recon":
+            return None
+        from recon import load_preset
+
+        return load_preset(self.preset, overrides or None)
 
 
 def check_agent_name(name: str) -> None:
     """Refuse an unknown agent name (with the list), or a factory that does not import, before any episode starts."""
-    if name in AGENTS:
-        return
-    if name.startswith(RECON_PREFIX):
-        from recon import available_presets
-
-        preset = name[len(RECON_PREFIX) :]
-        if preset in available_presets() or (preset.endswith((".yaml", ".yml")) and Path(preset).is_file()):
-            return
-        raise ValueError(
-            f"unknown recon preset {preset!r}; available: {', '.join(available_presets())}, or a YAML path"
-        )
-    if is_factory(name):
-        load_factory(name)
-        return
-    raise ValueError(
-        f"unknown agent {name!r}; known: {', '.join(AGENTS)}, {RECON_PREFIX}<preset>, "
-        "or a factory my_pkg.my_module:make_agent"
-    )
+    AgentSpec.parse(name).check()
 
 
 def load_factory(spec: str) -> Callable[..., Any]:
@@ -149,43 +182,52 @@ class FactoryAgent(Agent):
             self.inner.close()
 
 
-def preset_of(name: str) -> str:
-    """The recon preset behind a reconstruction-based agent name."""
-    return AGENT_PRESETS.get(name, name[len(RECON_PREFIX) :] if name.startswith(RECON_PREFIX) else name)
+def preset_of(name: str) -> str | None:
+    """The recon preset behind a reconstruction-based agent name (None for the oracle and factories)."""
+    return AgentSpec.parse(name).preset
 
 
-def make_perception(name: str, env) -> Perception:
-    check_agent_name(name)
-    if name == "oracle":
+def make_perception(name: str, env, recon=None) -> Perception:
+    """The agent's perception: the oracle's, or a reconstruction with `recon` (a resolved `ReconConfig`, as an
+    `EpisodeSpec` carries it) or else the agent's preset."""
+    spec = AgentSpec.parse(name)
+    if spec.kind == "oracle":
         return OraclePerception(env)
-    return ReconPerception(preset_of(name))
+    if spec.kind != "recon":
+        raise ValueError(f"agent {name!r} is a factory: it makes its own perception")
+    return ReconPerception(recon if recon is not None else spec.preset)
 
 
-def checks_target_vs_obstacles(name: str) -> bool:
+def checks_target_vs_obstacles(name: str, recon=None) -> bool:
     """The paper's setting: the oracle and methods with the refinement stage check the carried target
     against the other objects; the baselines (no refinement, noisy instances) do not."""
-    if name == "oracle":
+    spec = AgentSpec.parse(name)
+    if spec.kind == "oracle":
         return True
-    from recon import load_preset
-
-    return load_preset(preset_of(name)).refine.iterations > 0
+    return (recon if recon is not None else spec.recon_config()).refine.iterations > 0
 
 
-def make_agent(name: str, env, seed: int) -> Agent:
-    """An agent by command-line name (or a user's `module:factory`), for the env's task.
+def make_agent(name: str, env, seed: int, recon=None) -> Agent:
+    """An agent by command-line name (or a user's `module:factory`), for the env's task; a recon agent
+    reconstructs with `recon` (a resolved `ReconConfig`) when given, else with its preset.
 
     Baselines without a refinement stage plan without target-vs-obstacle checks (the paper's setting:
     their noisy instances collide falsely); the oracle and DreamGrasp check them. The setting is in
     the agent's `config` and in every decision log.
     """
-    if is_factory(name):
-        return FactoryAgent(name, load_factory(name)(env, seed), seed)
+    spec = AgentSpec.parse(name)
+    if spec.kind == "factory":
+        if recon is not None:
+            raise ValueError(f"agent {name!r} is a factory: it takes no recon config")
+        return FactoryAgent(name, load_factory(spec.factory)(env, seed), seed)
     from agents.planners.common import PlannerConfig
     from agents.planners.declutter import DeclutterAgent
     from agents.planners.retrieval import RetrievalAgent, RetrievalConfig
 
-    perception = make_perception(name, env)
-    planner = PlannerConfig(check_target_vs_obstacles=checks_target_vs_obstacles(name))
+    if spec.kind == "recon" and recon is None:
+        recon = spec.recon_config()
+    perception = make_perception(name, env, recon)
+    planner = PlannerConfig(check_target_vs_obstacles=checks_target_vs_obstacles(name, recon))
     if env.unwrapped.task_name == "declutter":
         return DeclutterAgent(perception, planner, seed=seed)
     return RetrievalAgent(perception, RetrievalConfig(planner=planner), seed=seed)

@@ -25,19 +25,28 @@ class ReconPerception:
     recon works on canonical ids (`recon_input`), so the same scene named differently is the same reconstruction
     and the same plan; the returned scene is keyed by the observation's ids again (the env's with masks), in
     the canonical order. `last` and `last_input` keep the canonical ids (`last_input.source_ids` maps them).
+
+    `preset`: a preset name or YAML path (with `overrides` merged), or a resolved `recon.ReconConfig`.
     """
 
     def __init__(
         self,
-        preset: str = "cgc",
+        preset="cgc",
         overrides: dict | None = None,
         progress: bool = False,
         segmenter=None,
         unseen_margin: float = UNSEEN_MARGIN,
     ) -> None:
-        from recon import load_preset
+        import copy
 
-        self.config = load_preset(preset, overrides)  # fails now, with the list of presets, if unknown
+        from recon import ReconConfig, load_preset
+
+        if isinstance(preset, ReconConfig):  # resolved already (an EpisodeSpec's): overrides belong in it
+            if overrides:
+                raise ValueError("ReconPerception: overrides go with a preset name, not a resolved ReconConfig")
+            self.config = copy.deepcopy(preset)
+        else:
+            self.config = load_preset(preset, overrides)  # fails now, with the list of presets, if unknown
         self.name = f"recon:{self.config.name}"
         self.progress = progress
         self.segmenter = segmenter  # used only when the observation has no masks (obs_mode="rgb")
