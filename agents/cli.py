@@ -66,16 +66,10 @@ RUN_CONFIG = "recon_config.yaml"  # the resolved recon config that eval / recon-
 
 
 def _pin_config(args, config, out: Path) -> str:
-    """A run with --set: the resolved config as preset `<preset>+set` in out/presets/ (on $DREAMGRASP_PRESET_PATH
-    for this process and the workers it starts), so the episodes' agents and the scenes load it by name. A folder
-    that holds a run with another resolved config is refused unless --overwrite, and a folder another run is
-    writing is refused before the preset file is touched (its workers load that file). Returns the preset name."""
-    import os
-
-    import yaml
-
+    """A recon-bench run with --set: a folder another run is writing is refused before anything else, and one that
+    holds a run with another resolved recon config (its config.json's "recon") unless --overwrite. The scenes get
+    the config itself (run_bench's `recon`); returns the rows' label `<preset>+set`."""
     from agents.evaluation.results import RunFolderBusy, RunLock
-    from recon.config import PRESET_PATH_ENV, dump_config
 
     if out.is_dir():
         try:
@@ -85,20 +79,16 @@ def _pin_config(args, config, out: Path) -> str:
             raise SystemExit(f"dreamgrasp {args.command}: {error}") from None
 
     name = f"{Path(config.name).stem}+set"
-    config.name = name
-    folder = (out / "presets").resolve()
-    path = folder / f"{name}.yaml"
+    path = out / "config.json"
     if path.is_file() and not args.overwrite:
-        old = yaml.safe_load(path.read_text()) or {}
+        old = json.loads(path.read_text()).get("recon") or {}
         new = config.to_dict()
-        differ = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        differ = sorted(k for k in set(old) | set(new) if old and old.get(k) != new.get(k))
         if differ:
             args.subparser.error(
                 f"--set: {out} holds a run with another recon config (differs in "
                 f"{', '.join(differ)}); use --overwrite or another --out"
             )
-    dump_config(config, path)
-    os.environ[PRESET_PATH_ENV] = os.pathsep.join(p for p in (str(folder), os.environ.get(PRESET_PATH_ENV)) if p)
     return name
 
 
@@ -132,7 +122,7 @@ def cmd_eval(args) -> int:
     from agents.evaluation.evaluate import EvalSettings, RunFolderError, run_eval, summary_table
     from agents.evaluation.protocols import ProtocolError
     from agents.evaluation.results import RunFolderBusy
-    from agents.registry import RECON_PREFIX, is_factory, preset_of
+    from agents.registry import AgentSpec
 
     given = [k for k in EVAL_SCENE_DEFAULTS if hasattr(args, k)]
     if args.protocol is not None and given:
@@ -146,16 +136,19 @@ def cmd_eval(args) -> int:
         args.subparser.error("the following arguments are required: --env (or --protocol)")
     _check_agent(args, args.agent)
     overrides = _overrides(args)
+    agent = AgentSpec.parse(args.agent)
     recon_config = None
-    if args.agent == "oracle" or is_factory(args.agent):
+    if agent.kind != "recon":
         if overrides:
             args.subparser.error(
                 f"--set: agent {args.agent!r} has no recon config; --set is for recon agents "
                 "(cgc, zero123star, dreamgrasp, recon:<preset>)"
             )
-    else:
-        recon_config = _resolved_preset(args, preset_of(args.agent), overrides)
+    else:  # the episodes' workers get the resolved config in their EpisodeSpec; config.json records it
+        recon_config = _resolved_preset(args, agent.preset, overrides)
     common = dict(
+        recon=recon_config,
+        recon_overrides=overrides,
         image_size=args.image_size,
         backend=args.backend,
         workers=args.workers,
@@ -175,9 +168,6 @@ def cmd_eval(args) -> int:
     except ValueError as error:
         named = str(error).startswith("--") or args.protocol is None  # get_protocol's error names no option
         args.subparser.error(str(error) if named else f"--protocol: {error}")
-    if overrides:  # the episodes' agents load the resolved config from the run folder
-        settings.agent = f"{RECON_PREFIX}{_pin_config(args, recon_config, args.out)}"
-        settings.check()
     try:
         summary = run_eval(settings)
     except (RunFolderError, RunFolderBusy, ProtocolError) as error:
@@ -279,11 +269,13 @@ def cmd_recon_bench(args) -> int:
             args.subparser.error(f"--set: {preset} is a ruler row (ground-truth meshes), it has no recon config")
     else:
         config = _resolved_preset(args, preset, overrides)
-        if overrides:  # every scene reconstructs with the resolved config, a preset kept in the run folder
+        if overrides:  # every scene reconstructs with the resolved config; the rows' label says --set
             preset = _pin_config(args, config, args.out)
     try:
         settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode, split=args.split, seed0=args.seed0)
-        table = run_bench(preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
+        table = run_bench(
+            preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite, recon=config
+        )
     except (ValueError, RunFolderBusy) as error:
         raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
     if config is not None:

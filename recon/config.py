@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import os
 import typing
 from dataclasses import MISSING, dataclass, field
 from importlib import resources
@@ -434,20 +433,9 @@ def dump_config(config: ReconConfig, path: str | Path) -> Path:
     return path
 
 
-PRESET_PATH_ENV = "DREAMGRASP_PRESET_PATH"  # more preset folders (os.pathsep-separated), after the package
-
-
-def _extra_dirs() -> list[Path]:
-    return [Path(p) for p in os.environ.get(PRESET_PATH_ENV, "").split(os.pathsep) if p]
-
-
 def available_presets() -> list[str]:
-    """The names of the packaged presets, then those in the folders of $DREAMGRASP_PRESET_PATH."""
-    names = {p.name.rsplit(".", 1)[0] for p in preset_dir().iterdir() if p.name.endswith(".yaml")}
-    for folder in _extra_dirs():
-        if folder.is_dir():
-            names |= {p.stem for p in folder.glob("*.yaml")}
-    return sorted(names)
+    """The names of the packaged presets."""
+    return sorted(p.name.rsplit(".", 1)[0] for p in preset_dir().iterdir() if p.name.endswith(".yaml"))
 
 
 def preset_hint(name: str) -> str:
@@ -457,11 +445,8 @@ def preset_hint(name: str) -> str:
 
 
 def _packaged(name: str) -> Traversable:
-    """The preset file of a name: the package's, else the first in $DREAMGRASP_PRESET_PATH's folders."""
-    packaged = preset_dir().joinpath(f"{name}.yaml")
-    if packaged.is_file():
-        return packaged
-    return next((f / f"{name}.yaml" for f in _extra_dirs() if (f / f"{name}.yaml").is_file()), packaged)
+    """The packaged preset file of a name (it may not exist)."""
+    return preset_dir().joinpath(f"{name}.yaml")
 
 
 def load_preset(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> ReconConfig:

@@ -3,12 +3,18 @@ a wrong key, a wrong type and an out-of-range value are each one clear line (exi
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 
 import pytest
+import torch
 
 from agents.cli import main
+from agents.evaluation.results import read_rows
 from recon.config import ConfigError, load_preset, parse_overrides
+
+REPO = Path(__file__).resolve().parents[1]
 
 BAD = {  # --set item -> what the one line must say
     "coarse.iteratons=200": "coarse has no key 'iteratons' (did you mean 'iterations'?)",
@@ -114,9 +120,9 @@ def test_set_values_are_yaml_scalars_merged_over_the_preset() -> None:
         parse_overrides(["coarse.iterations"])
 
 
-def test_set_into_a_folder_another_run_is_writing_stops_before_its_preset_is_rewritten(tmp_path: Path) -> None:
-    """The workers of the run in the folder load its pinned preset by name: a second run's --set (even with
-    --overwrite) must not rewrite that file before it finds the folder busy."""
+def test_set_into_a_folder_another_run_is_writing_stops_before_anything_is_written(tmp_path: Path) -> None:
+    """A second run's --set (even with --overwrite) into a folder another run is writing stops at the lock: no
+    config.json, no preset file, nothing on $DREAMGRASP_PRESET_PATH (the resolved config travels in the specs)."""
     from agents.evaluation.results import RunLock
 
     out = tmp_path / "run"
@@ -127,4 +133,143 @@ def test_set_into_a_folder_another_run_is_writing_stops_before_its_preset_is_rew
     ):
         with RunLock(out), pytest.raises(SystemExit, match="in use by another run"):
             main([*argv, "--set", "seed=7", "--overwrite", "--out", str(out)])
-        assert not (out / "presets").exists(), argv
+        assert not (out / "presets").exists() and not (out / "config.json").exists(), argv
+        assert "DREAMGRASP_PRESET_PATH" not in os.environ
+
+
+def test_the_dataclass_fields_are_the_one_source_of_choices_and_ranges() -> None:
+    """Choices are the fields' Literal types and ranges their `bounded` metadata: the checks read them there
+    (no table beside the dataclasses), so a field's own declaration decides what a value may be."""
+    import dataclasses
+    import typing
+
+    import recon.config as config
+
+    assert not any(hasattr(config, name) for name in ("CHOICES", "RANGES", "PAIRS", "HINTS"))
+    hints = typing.get_type_hints(config.ModelConfig)
+    assert typing.get_args(hints["init"]) == ("visual_hull", "random", "belief")
+    fov = next(f for f in dataclasses.fields(config.PriorConfig) if f.name == "fov_deg")
+    assert fov.metadata["range"] == (0, 180, True)
+    with pytest.raises(ConfigError, match="x: 0.0 is out of range \\(must be > 0 and <= 180\\)"):
+        config.check_value(float, 0.0, "x", fov.metadata)
+    assert config.check_value(float, 0.0, "x") == 0.0  # no metadata: finite and >= 0
+    with pytest.raises(ConfigError, match="'blak' is not one of random, black, white \\(did you mean 'black'\\?\\)"):
+        parse_overrides(["refine.background=blak"])
+    with pytest.raises(ConfigError, match="expected \\[low, high\\] with low <= high"):
+        parse_overrides(["diffusion.elevation_range_deg=[50, 10]"])
+    with pytest.raises(ConfigError, match="refine has no key 'steps' \\(did you mean 'refine.iterations'\\?\\)"):
+        parse_overrides(["refine.steps=3"])
+    for name in config.available_presets():  # every preset's values fit the fields they set
+        loaded = load_preset(name)
+        assert config.from_dict(config.ReconConfig, loaded.to_dict(), "recon") == loaded
+
+
+def test_a_preset_or_agent_typo_suggests_the_nearest_name(tmp_path: Path, capsys) -> None:
+    line = _error_line(
+        capsys, ["reconstruct", "--input", str(tmp_path), "--preset", "cgc_fats", "--out", str(tmp_path / "r")]
+    )
+    assert line.startswith(
+        "dreamgrasp reconstruct: error: --preset: no recon preset 'cgc_fats' (did you mean "
+        "'cgc_fast'?); available: cgc, cgc_fast, "
+    ), line
+    env = ["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--out", str(tmp_path / "e")]
+    line = _error_line(capsys, [*env, "--agent", "recon:dreamgrasp_fats"])
+    assert line.startswith(
+        "dreamgrasp eval: error: --agent: unknown recon preset 'dreamgrasp_fats' (did you mean 'dreamgrasp_fast'?); "
+    ), line
+    line = _error_line(capsys, [*env, "--agent", "dreamgrap"])
+    assert line.startswith("dreamgrasp eval: error: --agent: unknown agent 'dreamgrap' (did you mean 'dreamgrasp'?)")
+    assert not (tmp_path / "e").exists() and not (tmp_path / "r").exists()
+
+
+def test_agent_names_are_parsed_in_one_place() -> None:
+    from agents.registry import AgentSpec, preset_of
+
+    assert AgentSpec.parse("oracle") == AgentSpec("oracle", "oracle")
+    assert AgentSpec.parse("dreamgrasp") == AgentSpec("dreamgrasp", "recon", preset="dreamgrasp_agent_fast")
+    assert AgentSpec.parse("recon:cgc_fast").preset == "cgc_fast" and preset_of("zero123star") == (
+        "zero123star_builtin_fast"
+    )
+    spec = AgentSpec.parse("examples/custom_agent.py:make_agent")  # parsing imports nothing
+    assert (spec.kind, spec.factory, spec.recon_config()) == ("factory", "examples/custom_agent.py:make_agent", None)
+    assert AgentSpec.parse("recon:cgc_fast").recon_config({"coarse": {"iterations": 7}}).coarse.iterations == 7
+    with pytest.raises(ValueError, match="unknown agent 'psychic'; known: oracle, cgc, zero123star, dreamgrasp"):
+        AgentSpec.parse("psychic")
+
+
+def test_a_specs_recon_config_survives_pickling_and_builds_the_agent() -> None:
+    """What the process and Ray backends send: the spec with its resolved config, the agent built from that."""
+    import pickle
+    from types import SimpleNamespace
+
+    from agents.evaluation.episode import EpisodeSpec
+    from agents.registry import make_agent
+
+    recon = load_preset("dreamgrasp_agent_fast", parse_overrides(["coarse.iterations=7", "refine.iterations=0"]))
+    spec = pickle.loads(pickle.dumps(EpisodeSpec("DreamGrasp/ShelfDeclutter-v0", "dreamgrasp", 2, 0, recon=recon)))
+    assert spec.recon == recon and spec.agent == "dreamgrasp"
+    env = SimpleNamespace(unwrapped=SimpleNamespace(task_name="declutter"))
+    agent = make_agent(spec.agent, env, 0, spec.recon)
+    assert agent.perception.config.coarse.iterations == 7 and agent.perception.name == "recon:dreamgrasp_agent_fast"
+    assert not agent.config.check_target_vs_obstacles  # refine.iterations=0 from the config, not the preset's
+    assert make_agent("dreamgrasp", env, 0).config.check_target_vs_obstacles  # the preset refines
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="device=cuda must fail in the worker to be seen")
+def test_eval_set_reaches_a_process_backend_worker_through_the_spec(tmp_path: Path, monkeypatch) -> None:
+    """--set device=cuda on a machine without CUDA: the preset itself runs (device auto), so the episode's error
+    can only come from the override, which the spawned worker got in its EpisodeSpec (no environment variable,
+    no preset file). The agent column keeps the name; config.json records the resolved config and the overrides."""
+    monkeypatch.delenv("DREAMGRASP_PRESET_PATH", raising=False)
+    out = tmp_path / "run"
+    agent = f"recon:{REPO / 'examples' / 'tiny_cpu.yaml'}"
+    argv = ["eval", "-q", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", agent, "--objects", "1"]
+    argv += ["--episodes", "1", "--image-size", "32", "--backend", "process", "--workers", "1", "--out", str(out)]
+    assert main([*argv, "--set", "device=cuda"]) == 0
+    (row,) = read_rows(out / "episodes.csv")
+    assert row["agent"] == agent and row["failure"] == "error", row
+    assert "device 'cuda' requested but CUDA is not available" in row["reason"], row["reason"]
+    config = json.loads((out / "config.json").read_text())
+    assert config["agent"] == agent and config["recon_overrides"] == {"device": "cuda"}
+    assert config["recon"]["device"] == "cuda" and config["recon"]["coarse"]["iterations"] == 60  # tiny_cpu's
+    assert not (out / "presets").exists() and "DREAMGRASP_PRESET_PATH" not in os.environ
+    with pytest.raises(SystemExit, match="recon.device 'cuda' here, 'cpu' now\\); use --overwrite"):
+        main([*argv, "--set", "device=cpu"])  # another --set is another run: the folder's identity says so
+
+
+def test_a_changed_recon_config_is_another_run(tmp_path: Path) -> None:
+    from agents.evaluation.evaluate import EvalSettings, RunFolderError, run_eval
+
+    settings = EvalSettings("DreamGrasp/ShelfDeclutter-v0", "dreamgrasp", tmp_path, objects=[2], episodes=1)
+    recon = load_preset("dreamgrasp_agent_fast").to_dict()
+    recon["coarse"]["iterations"] = 3
+    old = {"env": settings.env, "agent": "dreamgrasp", "object_split": "test", "image_size": 256, "protocol": None}
+    (tmp_path / "config.json").write_text(json.dumps(old | {"recon": recon}))
+    now = load_preset("dreamgrasp_agent_fast").coarse.iterations
+    with pytest.raises(RunFolderError, match=f"recon.coarse.iterations 3 here, {now} now"):
+        run_eval(settings)
+    assert not (tmp_path / "episodes.csv").exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="device=cuda must fail in the worker to be seen")
+@pytest.mark.parametrize("backend", ["serial", "ray"])
+def test_the_serial_and_ray_backends_get_the_config_through_the_spec(backend: str) -> None:
+    """As the process backend (above): the worker's agent reconstructs with the spec's config, not the preset's."""
+    if backend == "ray":
+        pytest.importorskip("ray")
+    from agents.evaluation.backends import run_specs
+    from agents.evaluation.episode import EpisodeSpec
+
+    preset = str(REPO / "examples" / "tiny_cpu.yaml")
+    recon = load_preset(preset, {"device": "cuda"})
+    spec = EpisodeSpec("DreamGrasp/ShelfDeclutter-v0", f"recon:{preset}", 1, 0, recon=recon)
+    rows: list[dict] = []
+    try:
+        run_specs([spec], backend, 1, 32, rows.append)
+    finally:
+        if backend == "ray":
+            import ray
+
+            ray.shutdown()
+    (row,) = rows
+    assert row["agent"] == f"recon:{preset}" and "device 'cuda' requested" in row["reason"], row["reason"]

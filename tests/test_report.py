@@ -14,7 +14,7 @@ import trimesh
 from PIL import Image
 
 from agents.cli import main
-from recon.config import PRESET_PATH_ENV, load_preset
+from recon.config import load_preset
 from recon.report import VIEWER_BACKGROUND, ViewerMesh, simplify, viewer_data
 
 REPO = Path(__file__).resolve().parents[1]
@@ -125,8 +125,7 @@ def test_reconstruction_report_shows_the_meshes_in_chromium(recon_run: Path, tmp
 
 
 @needs_chromium
-def test_recon_bench_report_shows_the_meshes_in_chromium(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setenv(PRESET_PATH_ENV, "")  # --set puts the run's preset folder on it; undone after the test
+def test_recon_bench_report_shows_the_meshes_in_chromium(tmp_path: Path) -> None:
     out = tmp_path / "bench"
     assert (
         main(
@@ -150,7 +149,8 @@ def test_recon_bench_report_shows_the_meshes_in_chromium(tmp_path: Path, monkeyp
         == 0
     )
     rows = (out / "scenes.csv").read_text()
-    assert "tiny_cpu+set" in rows and (out / "presets" / "tiny_cpu+set.yaml").is_file()
+    assert "tiny_cpu+set" in rows and not (out / "presets").exists()  # the scenes got the config itself
+    assert json.loads((out / "config.json").read_text())["recon"]["seed"] == 1
     assert load_preset(out / "recon_config.yaml").seed == 1
     assert list((out / "pictures").glob("*.glb"))
     stats = assert_meshes_drawn(screenshot(out / "index.html", tmp_path / "bench.png", tmp_path), "recon-bench")

@@ -12,11 +12,15 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agents.evaluation.pictures import save_step
 from agents.evaluation.rows import JSON_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, TIMING_FIELDS, Failure, clean_outcome
+
+if TYPE_CHECKING:
+    from recon.config import ReconConfig
 
 __all__ = [
     "JSON_FIELDS",
@@ -54,12 +58,17 @@ class EpisodeTimeout(Exception):
 
 @dataclass
 class EpisodeSpec:
+    """One episode, everything a worker needs to run it: picklable, so the process (spawn) and Ray backends send
+    it as it is. `agent` is the agent's name (the rows' agent column); `recon`, for a recon agent, the resolved
+    `ReconConfig` it reconstructs with (its preset with any `--set` overrides), None: the name's preset as it is."""
+
     env_id: str
     agent: str
     objects: int
     seed: int
     object_split: str = "test"
     obs_mode: str = "rgb+masks"  # "rgb": the agent sees the two images alone (its perception segments them)
+    recon: ReconConfig | None = None
 
 
 def empty_row(spec: EpisodeSpec) -> dict:
@@ -133,58 +142,20 @@ def run_episode(
         env = RecordVideo(env, str(out), episode_trigger=lambda _: True, name_prefix="rollout")
     agent = None
     row = empty_row(spec)
-    log: dict = {"spec": spec.__dict__, "steps": []}
+    log: dict = {"spec": dataclasses.asdict(spec), "steps": []}
     try:
         obs, info = env.reset(seed=spec.seed)
         log["labels"] = info["labels"]
         if out:
             save_step(out, 0, obs, env.render(), None)
-        agent = make_agent(spec.agent, env, spec.seed)
+        agent = make_agent(spec.agent, env, spec.seed, spec.recon)
         log["perception"] = agent.perception.name
         if progress and hasattr(agent.perception, "progress"):
             agent.perception.progress = True  # the reconstruction's own stage bars
         say = _progress_logger(spec, progress)
         log["planner_config"] = dataclasses.asdict(agent.config)
-        done = False
-        t = time.perf_counter()
         try:
-            say(f"perceiving ({agent.perception.name}) and planning")
-            agent.reset(obs, info)
-            row["planning_s"] += time.perf_counter() - t
-            while not done:
-                t = time.perf_counter()
-                action = agent.act(obs, info)  # info: reset's, updated by the last step's (its outcome)
-                row["planning_s"] += time.perf_counter() - t
-                k = row["steps"]  # decisions are numbered by step (declutter plans them all at reset)
-                chosen = agent.decisions[k].instance_id if k < len(agent.decisions) else None
-                say(f"step {k + 1}: executing the pick of object {chosen if chosen is not None else '?'}")
-                t = time.perf_counter()
-                obs, reward, terminated, truncated, step_info = env.step(action)
-                info = {**info, **step_info}
-                row["execution_s"] += time.perf_counter() - t
-                outcome = step_info["detail"] or step_info["reason"] or "ok"
-                say(f"step {row['steps'] + 1}: {outcome}; removed {step_info['removed']}")
-                row["sim_s"] += step_info["sim_time"]
-                row["steps"] += 1
-                row["collisions"] += int(step_info["collision"])
-                row["success"] = bool(step_info["is_success"])
-                row.update(clean_outcome(), failure="", last_step=step_info["reason"] or "")
-                row["reason"] = row["last_step"]
-                if step_info["collision"]:
-                    pairs = [list(p) for p in collision_pairs(step_info["contacts"])]
-                    row.update(failure=Failure.COLLISION.value, phase=step_info["phase"], pairs=json.dumps(pairs))
-                    row["reason"] = f"collision: {step_info['detail']}"  # the executor's words, from its contacts
-                if truncated and not terminated:
-                    row["failure"] = Failure.STEP_LIMIT.value
-                    row["reason"] = f"step limit ({row['last_step'] or 'ok'})"
-                logged = ("reason", "detail", "grasped", "removed", "collision_bodies", "phase", "contacts")
-                log["steps"].append(
-                    {k: step_info[k] for k in logged}
-                    | {"action": {k: np.asarray(v).round(5).tolist() for k, v in action.items()}}
-                )
-                if out:
-                    save_step(out, row["steps"], obs, env.render(), action["grasp"])
-                done = terminated or truncated
+            _play(env, agent, obs, info, row, log, out, say)
         except NoPlan as err:
             row.update(failure=Failure.NO_PLAN.value, stage=str(err.stage), lost=json.dumps(err.lost_kinds))
             row["reason"] = f"no plan: {err}"  # NoPlan's sentence, made from its stage, detail and lost instances
@@ -222,6 +193,54 @@ def run_episode(
     if out:
         (out / "episode.json").write_text(json.dumps(log, indent=2, default=_json_default))
     return row
+
+
+def _play(env, agent, obs: dict, info: dict, row: dict, log: dict, out: Path | None, say) -> None:
+    """The agent's reset and its steps until the episode ends, into `row` and `log` (a NoPlan goes on up)."""
+    t = time.perf_counter()
+    say(f"perceiving ({agent.perception.name}) and planning")
+    agent.reset(obs, info)
+    row["planning_s"] += time.perf_counter() - t
+    done = False
+    while not done:
+        t = time.perf_counter()
+        action = agent.act(obs, info)  # info: reset's, updated by the last step's (its outcome)
+        row["planning_s"] += time.perf_counter() - t
+        k = row["steps"]  # decisions are numbered by step (declutter plans them all at reset)
+        chosen = agent.decisions[k].instance_id if k < len(agent.decisions) else None
+        say(f"step {k + 1}: executing the pick of object {chosen if chosen is not None else '?'}")
+        t = time.perf_counter()
+        obs, reward, terminated, truncated, step_info = env.step(action)
+        info = {**info, **step_info}
+        row["execution_s"] += time.perf_counter() - t
+        outcome = step_info["detail"] or step_info["reason"] or "ok"
+        say(f"step {row['steps'] + 1}: {outcome}; removed {step_info['removed']}")
+        _score_step(row, step_info, terminated, truncated)
+        logged = ("reason", "detail", "grasped", "removed", "collision_bodies", "phase", "contacts")
+        log["steps"].append(
+            {k: step_info[k] for k in logged}
+            | {"action": {k: np.asarray(v).round(5).tolist() for k, v in action.items()}}
+        )
+        if out:
+            save_step(out, row["steps"], obs, env.render(), action["grasp"])
+        done = terminated or truncated
+
+
+def _score_step(row: dict, step_info: dict, terminated: bool, truncated: bool) -> None:
+    """A step's outcome into the row: counts, success, and the failure it ended on (if it did)."""
+    row["sim_s"] += step_info["sim_time"]
+    row["steps"] += 1
+    row["collisions"] += int(step_info["collision"])
+    row["success"] = bool(step_info["is_success"])
+    row.update(clean_outcome(), failure="", last_step=step_info["reason"] or "")
+    row["reason"] = row["last_step"]
+    if step_info["collision"]:
+        pairs = [list(p) for p in collision_pairs(step_info["contacts"])]
+        row.update(failure=Failure.COLLISION.value, phase=step_info["phase"], pairs=json.dumps(pairs))
+        row["reason"] = f"collision: {step_info['detail']}"  # the executor's words, from its contacts
+    if truncated and not terminated:
+        row["failure"] = Failure.STEP_LIMIT.value
+        row["reason"] = f"step limit ({row['last_step'] or 'ok'})"
 
 
 def _json_default(o):

@@ -11,6 +11,7 @@ import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from agents.evaluation.backends import run_specs
 from agents.evaluation.episode import EpisodeSpec
@@ -18,6 +19,9 @@ from agents.evaluation.results import RowWriter, RunLock, read_rows, repair
 from agents.evaluation.stats import summarize
 from agents.interrupt import Interrupted
 from dreamgrasp_env.objects.library import OBJECT_SPLITS
+
+if TYPE_CHECKING:
+    from recon.config import ReconConfig
 
 IDENTITY_KEYS = ("env", "agent", "object_split", "image_size", "protocol", "obs_mode")  # a run folder holds one
 IDENTITY_DEFAULTS = {"obs_mode": "rgb+masks"}  # for run folders written before the key existed
@@ -46,6 +50,11 @@ class EvalSettings:
     time_limit_s: float | None = None  # per episode; None: none
     seeds: list[int] | None = None  # these seeds instead of `episodes` from `seed0` (a protocol's)
     protocol: str | None = None  # the protocol the seeds come from: its first scene is checked before running
+    # A recon agent's resolved config (None: its preset merged with recon_overrides, resolved by run_eval). The
+    # episodes' workers build the agent from it, and config.json records it; recon_overrides (the --set items,
+    # nested) are recorded beside it as data, the agent keeps its name.
+    recon: ReconConfig | None = None
+    recon_overrides: dict = field(default_factory=dict)
 
     @classmethod
     def for_protocol(cls, name: str, agent: str, out: Path, limit: int | None = None, **kw) -> EvalSettings:
@@ -75,6 +84,8 @@ class EvalSettings:
 
     def title(self) -> str:
         seen = "" if self.obs_mode == "rgb+masks" else ", from RGB alone"
+        if self.recon_overrides:
+            seen = f" (--set {' '.join(flat_overrides(self.recon_overrides))}){seen}"
         if not self.protocol:
             return f"{self.env}, agent {self.agent}{seen}, split {self.split}"
         from agents.evaluation.protocols import get_protocol
@@ -90,10 +101,13 @@ class EvalSettings:
     def check(self) -> None:
         """Raise ValueError naming the first bad setting, before anything is written."""
         from agents.evaluation.backends import BACKENDS
-        from agents.registry import check_agent_name
+        from agents.registry import AgentSpec
 
         lo, hi = object_range(self.env)
-        check_agent_name(self.agent)
+        agent = AgentSpec.parse(self.agent)
+        agent.check()
+        if (self.recon is not None or self.recon_overrides) and agent.kind != "recon":
+            raise ValueError(f"--set: agent {self.agent!r} has no recon config; --set is for recon agents")
         if not self.objects:
             raise ValueError("--objects: name at least one object count")
         for n in self.objects:
@@ -137,6 +151,47 @@ def object_range(env_id: str) -> tuple[int, int]:
 
 class RunFolderError(ValueError):
     """The run folder holds another run's results."""
+
+
+def flat_overrides(overrides: dict, prefix: str = "") -> list[str]:
+    """Nested recon overrides as `--set` items: {"coarse": {"iterations": 3}} -> ["coarse.iterations=3"]."""
+    items = []
+    for key, value in overrides.items():
+        if isinstance(value, dict):
+            items += flat_overrides(value, f"{prefix}{key}.")
+        else:
+            items.append(f"{prefix}{key}={json.dumps(value)}")
+    return items
+
+
+def config_differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """The dotted keys whose values differ between two nested config dicts, with both values."""
+    out = []
+    for key in sorted(set(old) | set(new), key=str):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key} {a!r} here, {b!r} now")
+    return out
+
+
+def check_identity(out: Path, config: dict) -> None:
+    """Refuse `out` when its config.json is another run's: an identity key, or the resolved recon config (a changed
+    `--set`, or a preset changed since), differs. Folders from before a key existed count with its default."""
+    cfg_path = out / "config.json"
+    if not cfg_path.exists():
+        return
+    old = json.loads(cfg_path.read_text())
+    was = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
+    differ = [f"{k} {was[k]!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if was[k] != config[k]]
+    if not differ and old.get("recon") is not None and config.get("recon") is not None:
+        recon = config_differences(old["recon"], config["recon"], "recon.")
+        differ = recon[:3] + ([f"{len(recon) - 3} more recon keys"] if len(recon) > 3 else [])
+    if differ:
+        raise RunFolderError(
+            f"{out} holds results of another run ({'; '.join(differ)}); use --overwrite or another --out"
+        )
 
 
 def source_commit() -> str:
@@ -198,9 +253,12 @@ def run_eval(s: EvalSettings) -> list[dict]:
     """
     from tqdm import tqdm
 
+    from agents.registry import AgentSpec
+
     s.check()
     image_size = s.image_size or (64 if s.agent == "oracle" else 256)
     out = s.out
+    recon = s.recon if s.recon is not None else AgentSpec.parse(s.agent).recon_config(s.recon_overrides)
     config = {
         "env": s.env,
         "agent": s.agent,
@@ -208,16 +266,12 @@ def run_eval(s: EvalSettings) -> list[dict]:
         "image_size": image_size,
         "protocol": s.protocol,
         "obs_mode": s.obs_mode,
+        "recon": None if recon is None else recon.to_dict(),
+        "recon_overrides": s.recon_overrides,
     }
     cfg_path, csv_path = out / "config.json", out / "episodes.csv"
-    if cfg_path.exists() and not s.overwrite:
-        old = json.loads(cfg_path.read_text())
-        was = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
-        differ = [f"{k} {was[k]!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if was[k] != config[k]]
-        if differ:
-            raise RunFolderError(
-                f"{out} holds results of another run ({'; '.join(differ)}); use --overwrite or another --out"
-            )
+    if not s.overwrite:
+        check_identity(out, config)
     seeds = s.seed_list
     if s.protocol:
         from agents.evaluation.protocols import check_published, get_protocol
@@ -226,21 +280,11 @@ def run_eval(s: EvalSettings) -> list[dict]:
     with RunLock(out):
         if s.overwrite:
             csv_path.unlink(missing_ok=True)
-        record = config | {
-            "objects": s.objects,
-            "episodes": s.episodes,
-            "seed0": s.seed0,
-            "backend": s.backend,
-            "workers": s.workers,
-            "time_limit_s": s.time_limit_s,
-            "versions": versions(),
-        }
-        if s.seeds is not None:
-            record["seeds"] = seeds
+        record = config | _run_record(s)
         atomic_write_text(cfg_path, json.dumps(record, indent=2))
         done = {(int(r["objects"]), int(r["seed"])) for r in repair(csv_path)}
         specs = [
-            EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode)
+            EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode, recon)
             for n in s.objects
             for seed in seeds
             if (n, seed) not in done
@@ -270,6 +314,22 @@ def run_eval(s: EvalSettings) -> list[dict]:
         summary = summarize(rows)
         write_summary(out, record, summary, time.perf_counter() - t, s.title())
     return summary
+
+
+def _run_record(s: EvalSettings) -> dict:
+    """What config.json records beside the run's identity: the scenes, the backend, the versions."""
+    record = {
+        "objects": s.objects,
+        "episodes": s.episodes,
+        "seed0": s.seed0,
+        "backend": s.backend,
+        "workers": s.workers,
+        "time_limit_s": s.time_limit_s,
+        "versions": versions(),
+    }
+    if s.seeds is not None:
+        record["seeds"] = s.seed_list
+    return record
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -235,10 +235,16 @@ def visual_hull_meshes(given, step: float = HULL_STEP_M) -> dict:
 
 
 def run_scene(
-    preset: str, objects: int, seed: int, s: BenchSettings, pictures: Path | None = None, split: str | None = None
+    preset: str,
+    objects: int,
+    seed: int,
+    s: BenchSettings,
+    pictures: Path | None = None,
+    split: str | None = None,
+    recon=None,
 ) -> list[dict]:
     """Rows (one per prediction source) for one scene of `split` (the settings' first); a failure is a row with its
-    error."""
+    error. `recon`: the resolved ReconConfig to reconstruct with (the rows keep `preset` as their label)."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401
@@ -265,39 +271,7 @@ def run_scene(
     gt_samples = {i: surface_samples(m, seed=i) for i, m in gt.meshes().items()}
     rows = []
     try:
-        from agents.perception import recon_input
-
-        recon_s = 0.0
-        meshes_of: dict[str, dict | None] = {}
-        if preset in PSEUDO_PRESETS:
-            t = time.perf_counter()
-            meshes = gt.meshes()
-            if preset == "oracle_shifted":
-                for m in meshes.values():
-                    m.apply_translation(SHIFT_M)
-            elif preset == "oracle_bbox_cylinders":
-                meshes = bbox_cylinders(meshes)
-            elif preset == "visual_hull":
-                given = recon_input(obs, info)
-                meshes = {given.source_id(i): m for i, m in visual_hull_meshes(given).items()}
-            recon_s = time.perf_counter() - t
-            sources = {"mesh": mesh_predictions(meshes, cams)}
-            meshes_of["mesh"] = meshes
-            n_inst, lost = len(meshes), 0
-        else:
-            from recon import reconstruct
-
-            given = recon_input(obs, info)
-            t = time.perf_counter()
-            result = reconstruct(given.views, given.labels, given.workspace, preset, progress=False)
-            recon_s = time.perf_counter() - t
-            # Named as the observation names them (the env's ids with masks): pictures colour each object as the
-            # ground truth does. Scoring matches instances by overlap, so it does not depend on names.
-            result.instances = [replace(i, id=given.source_id(i.id)) for i in result.instances]
-            kept = {i.id: i.mesh for i in result.instances if not i.lost}
-            sources = {"gaussians": gaussian_predictions(result, cams), "mesh": mesh_predictions(kept, cams)}
-            meshes_of["mesh"] = kept
-            n_inst, lost = len(kept), sum(i.lost for i in result.instances)
+        sources, meshes_of, n_inst, lost, recon_s = _predict(preset, recon, obs, info, gt, cams)
         for source, (p_scene, p_inst, p_ids) in sources.items():
             scored = score(
                 p_scene, p_inst, p_ids, gt_all.depth, gt_inst, gt_all.masks, meshes_of.get(source), gt_samples
@@ -321,6 +295,39 @@ def run_scene(
     for row in rows:
         row["scene_s"] = round(time.perf_counter() - t0, 2)
     return rows
+
+
+def _predict(preset: str, recon, obs: dict, info: dict, gt, cams) -> tuple[dict, dict, int, int, float]:
+    """A scene's predictions: (sources, meshes per source, instances, lost, seconds). A pseudo-preset's meshes, or
+    a reconstruction with `recon` (a resolved ReconConfig) or else the preset."""
+    from agents.perception import recon_input
+
+    if preset in PSEUDO_PRESETS:
+        t = time.perf_counter()
+        meshes = gt.meshes()
+        if preset == "oracle_shifted":
+            for m in meshes.values():
+                m.apply_translation(SHIFT_M)
+        elif preset == "oracle_bbox_cylinders":
+            meshes = bbox_cylinders(meshes)
+        elif preset == "visual_hull":
+            given = recon_input(obs, info)
+            meshes = {given.source_id(i): m for i, m in visual_hull_meshes(given).items()}
+        recon_s = time.perf_counter() - t
+        return {"mesh": mesh_predictions(meshes, cams)}, {"mesh": meshes}, len(meshes), 0, recon_s
+    from recon import reconstruct
+
+    given = recon_input(obs, info)
+    t = time.perf_counter()
+    config = recon if recon is not None else preset
+    result = reconstruct(given.views, given.labels, given.workspace, config, progress=False)
+    recon_s = time.perf_counter() - t
+    # Named as the observation names them (the env's ids with masks): pictures colour each object as the
+    # ground truth does. Scoring matches instances by overlap, so it does not depend on names.
+    result.instances = [replace(i, id=given.source_id(i.id)) for i in result.instances]
+    kept = {i.id: i.mesh for i in result.instances if not i.lost}
+    sources = {"gaussians": gaussian_predictions(result, cams), "mesh": mesh_predictions(kept, cams)}
+    return sources, {"mesh": kept}, len(kept), sum(i.lost for i in result.instances), recon_s
 
 
 def picture_stem(preset: str, split: str, objects: int, seed: int) -> str:
@@ -461,7 +468,20 @@ def summarize(rows: list[dict]) -> tuple[str, dict]:
     for (preset, source), rs in sorted(groups.items()):
         table[f"{preset}/{source}"].update({k: _mean(rs, k) for k in ABS_KEYS})
         lines.append(f"| {preset} | {source} | " + " | ".join(f"{_mean(rs, k):.3f}" for k in wide_abs) + " |")
-    lines += [
+    lines += _per_count_lines(groups)
+    failed = [r for r in rows if r.get("source") in ("-", None, "")]
+    if failed:
+        lines += [
+            "",
+            f"{len(failed)} scene(s) failed (counted as 0): "
+            + "; ".join(f"{_split(r)} {r['objects']}/{r['seed']}: {r['error']}" for r in failed[:5]),
+        ]
+    return "\n".join(lines), table
+
+
+def _per_count_lines(groups: dict[tuple, list[dict]]) -> list[str]:
+    """The per-object-count table of `summarize`."""
+    lines = [
         "",
         "Per object count (Appendix E layout, with the tight instance metrics):",
         "",
@@ -484,14 +504,7 @@ def summarize(rows: list[dict]) -> tuple[str, dict]:
                 + " | ".join(surf)
                 + f" | {secs:.1f} |"
             )
-    failed = [r for r in rows if r.get("source") in ("-", None, "")]
-    if failed:
-        lines += [
-            "",
-            f"{len(failed)} scene(s) failed (counted as 0): "
-            + "; ".join(f"{_split(r)} {r['objects']}/{r['seed']}: {r['error']}" for r in failed[:5]),
-        ]
-    return "\n".join(lines), table
+    return lines
 
 
 def write_rows(path: Path, rows: list[dict]) -> None:
@@ -533,9 +546,11 @@ def run_bench(
     pictures_per_count: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    recon=None,
 ) -> str:
     """Run (or resume) the benchmark into `out`: scenes.csv, summary.md/json, pictures/. The folder is locked
-    while the run writes it; config.json records the settings, the versions and the source commit."""
+    while the run writes it; config.json records the settings, the versions and the source commit, and `recon` (the
+    resolved ReconConfig the scenes reconstruct with, `preset` their rows' label; None: the preset's own)."""
     from agents.evaluation.results import RunLock
     from recon.config import available_presets
 
@@ -545,7 +560,8 @@ def run_bench(
         raise ValueError(f"--seed0 must be >= 0, got {settings.seed0}")
     if settings.obs_mode not in OBS_MODES:
         raise ValueError(f"unknown obs_mode {settings.obs_mode!r}; known: {', '.join(OBS_MODES)}")
-    if preset not in PSEUDO_PRESETS and preset not in available_presets() and not Path(preset).is_file():
+    known = recon is not None or preset in PSEUDO_PRESETS or preset in available_presets() or Path(preset).is_file()
+    if not known:
         raise ValueError(
             f"unknown preset {preset!r}; available: {', '.join(available_presets() + list(PSEUDO_PRESETS))}"
         )
@@ -553,6 +569,8 @@ def run_bench(
     if settings.split not in (*BENCH_SPLITS, "test"):
         raise ValueError(f"unknown split {settings.split!r}; known: {', '.join(BENCH_SPLITS)}")
     config = {"preset": preset, "settings": settings.__dict__, "kind": "recon-bench"}
+    if recon is not None:
+        config["recon"] = recon.to_dict()
     cfg_path = out / "config.json"
     if cfg_path.exists() and not overwrite:
         try:
@@ -573,7 +591,7 @@ def run_bench(
                         f"{out / 'scenes.csv'} has other columns (an older recon-bench); use another "
                         "folder or --overwrite"
                     )
-        return _run_locked(preset, object_counts, scenes, out, settings, config, pictures_per_count, progress)
+        return _run_locked(preset, object_counts, scenes, out, settings, config, pictures_per_count, progress, recon)
 
 
 def _run_locked(
@@ -585,6 +603,7 @@ def _run_locked(
     config: dict,
     pictures_per_count: int,
     progress: bool,
+    recon=None,
 ) -> str:
     from tqdm import tqdm
 
@@ -606,7 +625,7 @@ def _run_locked(
     try:
         for sp, n, s in tqdm(todo, desc=f"recon-bench {preset}", disable=not progress):
             pics = out / "pictures" if s < settings.seed0 + pictures_per_count else None
-            new = run_scene(preset, n, s, settings, pics, sp)
+            new = run_scene(preset, n, s, settings, pics, sp, recon)
             with interrupt.deferred():  # a scene's rows (one per source) are written together or not at all
                 write_rows(out / "scenes.csv", new)
             rows += new
