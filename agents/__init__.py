@@ -6,7 +6,7 @@ The public surface, imported lazily (so `dreamgrasp --help` does not load PyBull
 
 - the agent interface: `Agent` (`reset(obs, info)`, `act(obs, info) -> action`), `Decision`, `NoPlan` (with its
   `NoPlanStage` and the `Lost` instances it carries)
-- agents by name: `make_agent(name, env, seed)`, `AGENTS`, `check_agent_name`
+- agents by name: `make_agent(name, env, seed, recon=None)`, `AgentSpec`, `AGENTS`, `check_agent_name`
 - perception: `SceneEstimate`, `InstanceEstimate`, `OraclePerception`, `ReconPerception`, `recon_input`
 - planners: `DeclutterAgent`, `RetrievalAgent`, `PlannerConfig`, `RetrievalConfig`
 - evaluation: `EpisodeSpec`, `run_episode`, `run_specs`, `EvalSettings`, `run_eval`, `summarize`, `wilson`
@@ -23,6 +23,7 @@ _EXPORTS = {
     "NoPlan": "agents.agent",
     "NoPlanStage": "agents.agent",
     "AGENTS": "agents.registry",
+    "AgentSpec": "agents.registry",
     "check_agent_name": "agents.registry",
     "make_agent": "agents.registry",
     "InstanceEstimate": "agents.perception",
