@@ -134,12 +134,14 @@ class CoarseConfig:
     plateau_min_iterations: int = 0
 
 
+_PRIOR_IS_GUIDANCE = "the scene prior is the top-level key guidance: none, builtin (the shelf prior) or zero123"
+
+
 @dataclass
 class PriorConfig:
     """The built-in shelf prior (recon.priors.shelf): symmetric belief solids, free space, support."""
 
-    _CHOSEN_AT_TOP = "the scene prior is the top-level key guidance: none, builtin (the shelf prior) or zero123"
-    HINTS: ClassVar[dict[str, str]] = {"kind": _CHOSEN_AT_TOP, "name": _CHOSEN_AT_TOP}
+    HINTS: ClassVar[dict[str, str]] = {"kind": _PRIOR_IS_GUIDANCE, "name": _PRIOR_IS_GUIDANCE}
 
     start: int = 100  # iteration (counted across both stages) from which the prior acts
     views: int = bounded(1, default=2)  # novel cameras per iteration

@@ -217,7 +217,7 @@ def test_a_specs_recon_config_survives_pickling_and_builds_the_agent() -> None:
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="device=cuda must fail in the worker to be seen")
 def test_eval_set_reaches_a_process_backend_worker_through_the_spec(tmp_path: Path, monkeypatch) -> None:
-    """--set device=cuda on a machine without CUDA: the preset itself runs (device auto), so the episode's error
+    """--set device=cuda on a machine without CUDA: tiny_cpu itself runs on the CPU, so the episode's error
     can only come from the override, which the spawned worker got in its EpisodeSpec (no environment variable,
     no preset file). The agent column keeps the name; config.json records the resolved config and the overrides."""
     monkeypatch.delenv("DREAMGRASP_PRESET_PATH", raising=False)
@@ -233,6 +233,7 @@ def test_eval_set_reaches_a_process_backend_worker_through_the_spec(tmp_path: Pa
     assert config["agent"] == agent and config["recon_overrides"] == {"device": "cuda"}
     assert config["recon"]["device"] == "cuda" and config["recon"]["coarse"]["iterations"] == 60  # tiny_cpu's
     assert not (out / "presets").exists() and "DREAMGRASP_PRESET_PATH" not in os.environ
+    assert f"agent {agent} (--set device=cuda)" in (out / "summary.md").read_text()  # the title says it, as data
     with pytest.raises(SystemExit, match="recon.device 'cuda' here, 'cpu' now\\); use --overwrite"):
         main([*argv, "--set", "device=cpu"])  # another --set is another run: the folder's identity says so
 

@@ -160,7 +160,7 @@ def flat_overrides(overrides: dict, prefix: str = "") -> list[str]:
         if isinstance(value, dict):
             items += flat_overrides(value, f"{prefix}{key}.")
         else:
-            items.append(f"{prefix}{key}={json.dumps(value)}")
+            items.append(f"{prefix}{key}={value if isinstance(value, str) else json.dumps(value)}")
     return items
 
 
