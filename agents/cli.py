@@ -65,40 +65,10 @@ def _resolved_preset(args, preset: str, overrides: dict):
 RUN_CONFIG = "recon_config.yaml"  # the resolved recon config that eval / recon-bench ran with, in the run folder
 
 
-def _pin_config(args, config, out: Path) -> str:
-    """A run with --set: the resolved config as preset `<preset>+set` in out/presets/ (on $DREAMGRASP_PRESET_PATH
-    for this process and the workers it starts), so the episodes' agents and the scenes load it by name. A folder
-    that holds a run with another resolved config is refused unless --overwrite, and a folder another run is
-    writing is refused before the preset file is touched (its workers load that file). Returns the preset name."""
-    import os
-
-    import yaml
-
-    from agents.evaluation.run_folder import RunFolderBusy, RunLock, differing_keys
-    from recon.config import PRESET_PATH_ENV, dump_config
-
-    if out.is_dir():
-        try:
-            with RunLock(out):  # only a probe: the run takes the lock itself once it starts
-                pass
-        except RunFolderBusy as error:
-            raise SystemExit(f"dreamgrasp {args.command}: {error}") from None
-
-    name = f"{Path(config.name).stem}+set"
-    config.name = name
-    folder = (out / "presets").resolve()
-    path = folder / f"{name}.yaml"
-    if path.is_file() and not args.overwrite:
-        old = yaml.safe_load(path.read_text()) or {}
-        differ = differing_keys(old, config.to_dict())
-        if differ:
-            args.subparser.error(
-                f"--set: {out} holds a run with another recon config (differs in "
-                f"{', '.join(differ)}); use --overwrite or another --out"
-            )
-    dump_config(config, path)
-    os.environ[PRESET_PATH_ENV] = os.pathsep.join(p for p in (str(folder), os.environ.get(PRESET_PATH_ENV)) if p)
-    return name
+def _set_label(config) -> str:
+    """The rows' label of a recon-bench run with --set: `<preset>+set` (its config.json records the resolved config,
+    and the run folder refuses a rerun whose config differs)."""
+    return f"{Path(config.name).stem}+set"
 
 
 def _write_report(kind: str, out: Path) -> None:
@@ -131,7 +101,7 @@ def cmd_eval(args) -> int:
     from agents.evaluation.evaluate import EvalSettings, run_eval, summary_table
     from agents.evaluation.protocols import ProtocolError
     from agents.evaluation.run_folder import RunFolderBusy, RunFolderError
-    from agents.registry import RECON_PREFIX, is_factory, preset_of
+    from agents.registry import AgentSpec
 
     given = [k for k in EVAL_SCENE_DEFAULTS if hasattr(args, k)]
     if args.protocol is not None and given:
@@ -145,16 +115,19 @@ def cmd_eval(args) -> int:
         args.subparser.error("the following arguments are required: --env (or --protocol)")
     _check_agent(args, args.agent)
     overrides = _overrides(args)
+    agent = AgentSpec.parse(args.agent)
     recon_config = None
-    if args.agent == "oracle" or is_factory(args.agent):
+    if agent.kind != "recon":
         if overrides:
             args.subparser.error(
                 f"--set: agent {args.agent!r} has no recon config; --set is for recon agents "
                 "(cgc, zero123star, dreamgrasp, recon:<preset>)"
             )
-    else:
-        recon_config = _resolved_preset(args, preset_of(args.agent), overrides)
+    else:  # the episodes' workers get the resolved config in their EpisodeSpec; config.json records it
+        recon_config = _resolved_preset(args, agent.preset, overrides)
     common = dict(
+        recon=recon_config,
+        recon_overrides=overrides,
         image_size=args.image_size,
         backend=args.backend,
         workers=args.workers,
@@ -174,9 +147,6 @@ def cmd_eval(args) -> int:
     except ValueError as error:
         named = str(error).startswith("--") or args.protocol is None  # get_protocol's error names no option
         args.subparser.error(str(error) if named else f"--protocol: {error}")
-    if overrides:  # the episodes' agents load the resolved config from the run folder
-        settings.agent = f"{RECON_PREFIX}{_pin_config(args, recon_config, args.out)}"
-        settings.check()
     try:
         summary = run_eval(settings)
     except (RunFolderError, RunFolderBusy, ProtocolError) as error:
@@ -278,11 +248,20 @@ def cmd_recon_bench(args) -> int:
             args.subparser.error(f"--set: {preset} is a ruler row (ground-truth meshes), it has no recon config")
     else:
         config = _resolved_preset(args, preset, overrides)
-        if overrides:  # every scene reconstructs with the resolved config, a preset kept in the run folder
-            preset = _pin_config(args, config, args.out)
+        if overrides:  # every scene reconstructs with the resolved config; the rows' label says --set
+            preset = _set_label(config)
     try:
         settings = BenchSettings(image_size=args.image_size, obs_mode=args.obs_mode, split=args.split, seed0=args.seed0)
-        table = run_bench(preset, args.objects, args.scenes, args.out, settings, args.pictures, args.overwrite)
+        table = run_bench(
+            preset,
+            args.objects,
+            args.scenes,
+            args.out,
+            settings,
+            args.pictures,
+            args.overwrite,
+            recon=config if overrides else None,
+        )
     except (ValueError, RunFolderBusy) as error:
         raise SystemExit(f"dreamgrasp recon-bench: {error}") from None
     if config is not None:

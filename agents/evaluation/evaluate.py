@@ -6,10 +6,12 @@ scenes (`EvalSettings.for_protocol`), checked against the env before anything ru
 from __future__ import annotations
 
 import io
+import json
 import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from agents.evaluation.backends import run_specs
 from agents.evaluation.episode import EpisodeSpec
@@ -19,7 +21,10 @@ from agents.evaluation.stats import summarize
 from agents.interrupt import Interrupted
 from dreamgrasp_env.objects.library import OBJECT_SPLITS
 
-IDENTITY_DEFAULTS = {"obs_mode": "rgb+masks"}  # for run folders written before the key existed
+if TYPE_CHECKING:
+    from recon.config import ReconConfig
+
+IDENTITY_DEFAULTS = {"obs_mode": "rgb+masks", "recon": None}  # for run folders written before the key existed
 
 
 SPLITS = OBJECT_SPLITS
@@ -43,6 +48,11 @@ class EvalSettings:
     time_limit_s: float | None = None  # per episode; None: none
     seeds: list[int] | None = None  # these seeds instead of `episodes` from `seed0` (a protocol's)
     protocol: str | None = None  # the protocol the seeds come from: its first scene is checked before running
+    # A recon agent's resolved config (None: its preset merged with recon_overrides, resolved by run_eval). The
+    # episodes' workers build the agent from it, and config.json records it; recon_overrides (the --set items,
+    # nested) are recorded beside it as data, the agent keeps its name.
+    recon: ReconConfig | None = None
+    recon_overrides: dict = field(default_factory=dict)
 
     @classmethod
     def for_protocol(cls, name: str, agent: str, out: Path, limit: int | None = None, **kw) -> EvalSettings:
@@ -72,6 +82,8 @@ class EvalSettings:
 
     def title(self) -> str:
         seen = "" if self.obs_mode == "rgb+masks" else ", from RGB alone"
+        if self.recon_overrides:
+            seen = f" (--set {' '.join(flat_overrides(self.recon_overrides))}){seen}"
         if not self.protocol:
             return f"{self.env}, agent {self.agent}{seen}, split {self.split}"
         from agents.evaluation.protocols import get_protocol
@@ -87,11 +99,14 @@ class EvalSettings:
     def check(self) -> None:
         """Raise ValueError naming the first bad setting, before anything is written."""
         from agents.evaluation.backends import BACKENDS
-        from agents.registry import check_agent_name
+        from agents.registry import AgentSpec
         from dreamgrasp_env.envs.shelf_env import OBS_MODES  # here: importing the env module loads pybullet
 
         lo, hi = object_range(self.env)
-        check_agent_name(self.agent)
+        agent = AgentSpec.parse(self.agent)
+        agent.check()
+        if (self.recon is not None or self.recon_overrides) and agent.kind != "recon":
+            raise ValueError(f"--set: agent {self.agent!r} has no recon config; --set is for recon agents")
         if not self.objects:
             raise ValueError("--objects: name at least one object count")
         for n in self.objects:
@@ -133,6 +148,17 @@ def object_range(env_id: str) -> tuple[int, int]:
     return int(getattr(mod, cls).min_objects), int(mod.MAX_OBJECTS)
 
 
+def flat_overrides(overrides: dict, prefix: str = "") -> list[str]:
+    """Nested recon overrides as `--set` items: {"coarse": {"iterations": 3}} -> ["coarse.iterations=3"]."""
+    items = []
+    for key, value in overrides.items():
+        if isinstance(value, dict):
+            items += flat_overrides(value, f"{prefix}{key}.")
+        else:
+            items.append(f"{prefix}{key}={value if isinstance(value, str) else json.dumps(value)}")
+    return items
+
+
 def run_eval(s: EvalSettings) -> list[dict]:
     """Run (or resume) the episodes of `s` into `s.out`; returns the per-(env, object count) summary.
 
@@ -142,8 +168,11 @@ def run_eval(s: EvalSettings) -> list[dict]:
     first resets its first scene and raises `ProtocolError` (nothing written) when the env no longer
     gives the published instances.
     """
+    from agents.registry import AgentSpec
+
     s.check()
     image_size = s.image_size or (64 if s.agent == "oracle" else 256)
+    recon = s.recon if s.recon is not None else AgentSpec.parse(s.agent).recon_config(s.recon_overrides)
     identity = {  # a run folder holds one run: these must match for a rerun to resume
         "env": s.env,
         "agent": s.agent,
@@ -151,6 +180,7 @@ def run_eval(s: EvalSettings) -> list[dict]:
         "image_size": image_size,
         "protocol": s.protocol,
         "obs_mode": s.obs_mode,
+        "recon": None if recon is None else recon.to_dict(),  # the resolved config (--set included)
     }
     folder = RunFolder(s.out, identity, EPISODES, overwrite=s.overwrite, defaults=IDENTITY_DEFAULTS)
     folder.check()  # another run's folder is refused before the protocol's scene is even reset
@@ -167,10 +197,11 @@ def run_eval(s: EvalSettings) -> list[dict]:
             "backend": s.backend,
             "workers": s.workers,
             "time_limit_s": s.time_limit_s,
+            "recon_overrides": s.recon_overrides,  # the --set items as data (the agent keeps its name)
         }
         record = folder.write_config(identity | settings | ({"seeds": seeds} if s.seeds is not None else {}))
         t = time.perf_counter()
-        _run_episodes(s, folder, image_size)
+        _run_episodes(s, folder, image_size, recon)
         rows = [r for r in folder.rows() if int(r["objects"]) in s.objects]
         if s.seeds is not None:  # a protocol's scenes only (an earlier --limit run into this folder included)
             rows = [r for r in rows if int(r["seed"]) in set(seeds)]
@@ -179,13 +210,14 @@ def run_eval(s: EvalSettings) -> list[dict]:
     return summary
 
 
-def _run_episodes(s: EvalSettings, folder: RunFolder, image_size: int) -> None:
-    """The episodes not yet in the folder, each row appended as it finishes."""
+def _run_episodes(s: EvalSettings, folder: RunFolder, image_size: int, recon: ReconConfig | None) -> None:
+    """The episodes not yet in the folder, each row appended as it finishes; a recon agent's workers get its
+    resolved config in the spec."""
     from tqdm import tqdm
 
     folder.resume()
     wanted = [(n, seed) for n in s.objects for seed in s.seed_list]
-    specs = [EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode) for n, seed in folder.todo(wanted)]
+    specs = [EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode, recon) for n, seed in folder.todo(wanted)]
     if folder.done:
         print(f"resuming: {len(folder.done)} episodes already in {folder.rows_path}, {len(specs)} to run")
     try:

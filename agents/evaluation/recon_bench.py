@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import time
 import traceback
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -71,10 +70,17 @@ BENCH_SPLITS = ("easy", "hard", "all", "train")  # "all": the easy and the hard 
 
 
 def run_scene(
-    preset: str, objects: int, seed: int, s: BenchSettings, pictures: Path | None = None, split: str | None = None
+    preset: str,
+    objects: int,
+    seed: int,
+    s: BenchSettings,
+    pictures: Path | None = None,
+    split: str | None = None,
+    recon=None,
 ) -> list[dict]:
     """Rows (one per prediction source) for one scene of `split` (the settings' first); a failure is a row with its
-    error (status "failed")."""
+    error (status "failed"). `recon`: the resolved ReconConfig to reconstruct with (the rows keep `preset` as their
+    label); None: the preset's own."""
     t0 = time.perf_counter()
     split = split or s.scene_splits[0]
     base = {"preset": preset, "split": split, "objects": objects, "seed": seed}
@@ -86,7 +92,7 @@ def run_scene(
     gt_samples = {i: surface_samples(m, seed=i) for i, m in gt.meshes().items()}
     rows = []
     try:
-        sources, meshes_of, n_inst, lost, recon_s = _predict(preset, obs, info, gt, cams)
+        sources, meshes_of, n_inst, lost, recon_s = _predict(preset, obs, info, gt, cams, recon)
         for source, (p_scene, p_inst, p_ids) in sources.items():
             scored = score(
                 p_scene, p_inst, p_ids, gt_all.depth, gt_inst, gt_all.masks, meshes_of.get(source), gt_samples
@@ -139,7 +145,7 @@ def _reset(objects: int, seed: int, s: BenchSettings, split: str):
     return obs, info, gt
 
 
-def _predict(preset: str, obs: dict, info: dict, gt, cams) -> tuple[dict, dict, int, int, float]:
+def _predict(preset: str, obs: dict, info: dict, gt, cams, recon=None) -> tuple[dict, dict, int, int, float]:
     """The preset's predictions of the scene: per source (scene depth, per-instance depth, instance ids), the
     meshes per source, the instances kept and lost, the reconstruction's seconds."""
     from agents.perception import recon_input
@@ -166,11 +172,12 @@ def _predict(preset: str, obs: dict, info: dict, gt, cams) -> tuple[dict, dict, 
 
         given = recon_input(obs, info)
         t = time.perf_counter()
-        result = reconstruct(given.views, given.labels, given.workspace, preset, progress=False)
+        config = recon if recon is not None else preset
+        result = reconstruct(given.views, given.labels, given.workspace, config, progress=False)
         recon_s = time.perf_counter() - t
         # Named as the observation names them (the env's ids with masks): pictures colour each object as the
         # ground truth does. Scoring matches instances by overlap, so it does not depend on names.
-        result.instances = [replace(i, id=given.source_id(i.id)) for i in result.instances]
+        result = result.renamed(given.source_ids)
         kept = {i.id: i.mesh for i in result.instances if not i.lost}
         sources = {"gaussians": gaussian_predictions(result, cams), "mesh": mesh_predictions(kept, cams)}
         meshes_of["mesh"] = kept
@@ -178,7 +185,7 @@ def _predict(preset: str, obs: dict, info: dict, gt, cams) -> tuple[dict, dict, 
     return sources, meshes_of, n_inst, lost, recon_s
 
 
-def check_bench(preset: str, scenes: int, settings: BenchSettings) -> None:
+def check_bench(preset: str, scenes: int, settings: BenchSettings, recon=None) -> None:
     """Raise ValueError naming the first bad argument, before anything is written."""
     from dreamgrasp_env.envs.shelf_env import OBS_MODES  # here: importing the env module loads pybullet
     from recon.config import available_presets
@@ -189,7 +196,8 @@ def check_bench(preset: str, scenes: int, settings: BenchSettings) -> None:
         raise ValueError(f"--seed0 must be >= 0, got {settings.seed0}")
     if settings.obs_mode not in OBS_MODES:
         raise ValueError(f"unknown obs_mode {settings.obs_mode!r}; known: {', '.join(OBS_MODES)}")
-    if preset not in PSEUDO_PRESETS and preset not in available_presets() and not Path(preset).is_file():
+    known = recon is not None or preset in PSEUDO_PRESETS or preset in available_presets() or Path(preset).is_file()
+    if not known:
         raise ValueError(
             f"unknown preset {preset!r}; available: {', '.join(available_presets() + list(PSEUDO_PRESETS))}"
         )
@@ -201,7 +209,7 @@ def _recorded_identity(old: dict) -> dict:
     """The identity of the recon-bench run whose config.json is `old` (keys older folders lack at their defaults)."""
     settings = {"obs_mode": "rgb+masks", "seed0": 0, **old.get("settings", {})}
     settings["split"] = "easy" if settings.get("split") == "test" else settings.get("split")
-    return {"kind": old.get("kind"), **settings}
+    return {"kind": old.get("kind"), **settings, "recon": old.get("recon")}
 
 
 def run_bench(
@@ -213,16 +221,20 @@ def run_bench(
     pictures_per_count: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    recon=None,
 ) -> str:
     """Run (or resume) the benchmark into `out`: scenes.csv, summary.md/json, pictures/. The folder is locked
     while the run writes it; config.json records the settings, the versions and the source commit. A folder of
-    another run (another kind, other settings) is refused unless `overwrite`."""
-    check_bench(preset, scenes, settings)
-    identity = {"kind": "recon-bench", **settings.__dict__}
+    another run (another kind, other settings, another resolved `recon` config) is refused unless `overwrite`.
+    `recon`: the resolved ReconConfig the scenes reconstruct with (`preset` their rows' label); None: the preset's."""
+    check_bench(preset, scenes, settings, recon)
+    recon_dict = None if recon is None else recon.to_dict()
+    identity = {"kind": "recon-bench", **settings.__dict__, "recon": recon_dict}
     folder = RunFolder(out, identity, SCENES, overwrite=overwrite, recorded=_recorded_identity)
     with folder:
-        folder.write_config({"preset": preset, "settings": settings.__dict__, "kind": "recon-bench"}, indent=1)
-        _run_scenes(preset, object_counts, scenes, folder, settings, pictures_per_count, progress)
+        record = {"preset": preset, "settings": settings.__dict__, "kind": "recon-bench", "recon": recon_dict}
+        folder.write_config(record, indent=1)
+        _run_scenes(preset, object_counts, scenes, folder, settings, pictures_per_count, progress, recon)
         table, data = summarize(folder.rows())
         table += pictures_section(out)
         data["obs_mode"] = settings.obs_mode
@@ -244,6 +256,7 @@ def _run_scenes(
     settings: BenchSettings,
     pictures_per_count: int,
     progress: bool,
+    recon=None,
 ) -> None:
     """The scenes not yet in the folder, each scene's rows (one per source) appended together."""
     from tqdm import tqdm
@@ -257,7 +270,7 @@ def _run_scenes(
     try:
         for _, sp, n, s in tqdm(folder.todo(wanted), desc=f"recon-bench {preset}", disable=not progress):
             pics = folder.path / "pictures" if s < settings.seed0 + pictures_per_count else None
-            folder.append(run_scene(preset, n, s, settings, pics, sp))
+            folder.append(run_scene(preset, n, s, settings, pics, sp, recon))
     except interrupt.Interrupted as stop:  # the scenes written so far stay; the same command runs the rest
         stop.progress = folder.progress(wanted)
         raise

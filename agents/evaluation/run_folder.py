@@ -171,6 +171,18 @@ def differing_keys(old: dict, new: dict, keys: Iterable[str] | None = None) -> l
     return [k for k in keys if old.get(k) != new.get(k)]
 
 
+def _differences(old: object, new: object, key: str) -> list[str]:
+    """`key old here, new now`, per dotted leaf where both are dicts (a recon config: `recon.coarse.iterations`)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for k in differing_keys(old, new) for d in _differences(old.get(k), new.get(k), f"{key}.{k}")]
+    return [f"{key} {_short(old)} here, {_short(new)} now"]
+
+
+def _short(value: object, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _plain(value: object) -> object:
     """`value` as it reads back from JSON (tuples as lists), so a recorded identity compares equal to today's."""
     return json.loads(json.dumps(value))
@@ -308,8 +320,9 @@ class RunFolder:
             keys = list(self.identity) + [k for k in was if k not in self.identity]
             differ = differing_keys(was, self.identity, keys)
             if differ:
-                said = "; ".join(f"{k} {was.get(k)!r} here, {self.identity.get(k)!r} now" for k in differ)
-                raise RunFolderError(f"{self.path} holds results of another run ({said}); {OVERWRITE_HINT}")
+                said = [d for k in differ for d in _differences(was.get(k), self.identity.get(k), k)]
+                said = said[:3] + ([f"{len(said) - 3} more"] if len(said) > 3 else [])
+                raise RunFolderError(f"{self.path} holds results of another run ({'; '.join(said)}); {OVERWRITE_HINT}")
         if self.rows_path.exists():
             with self.rows_path.open(newline="") as f:
                 first = f.readline()
