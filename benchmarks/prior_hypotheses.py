@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     from agents.perception import recon_input
     from recon.config import load_preset
     from recon.metrics import surface_samples, surface_scores
-    from recon.priors.shelf import silhouette_beliefs
+    from recon.priors.beliefs import silhouette_beliefs
     from recon.views import Workspace, make_views
 
     cfg = load_preset(args.preset, {"prior": {"occlusion_aware": not args.no_occlusion}})

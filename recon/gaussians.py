@@ -173,7 +173,7 @@ def point_colours(points: Tensor, views: Views) -> Tensor:
 
 
 class Solid(Protocol):
-    """What `solid_points` reads of a believed solid (`recon.priors.shelf.Belief` is one)."""
+    """What `solid_points` reads of a believed solid (`recon.priors.beliefs.Belief` is one)."""
 
     points: np.ndarray  # [P, 3] surface samples
 

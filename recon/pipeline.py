@@ -18,7 +18,8 @@ from recon.config import ReconConfig, from_dict, load_preset
 from recon.figures import save_views_figure
 from recon.gaussians import GaussianModel, init_model
 from recon.guidance import make_guidance
-from recon.priors.shelf import ShelfPrior, silhouette_beliefs
+from recon.priors.beliefs import silhouette_beliefs
+from recon.priors.shelf import ShelfPrior
 from recon.render import render_model
 from recon.stages.coarse import CoarseResult, train_coarse
 from recon.stages.refine import RefineResult, train_refine

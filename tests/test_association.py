@@ -10,7 +10,7 @@ from conftest import TINY_RECON
 from recon.association import associate, associate_views
 from recon.config import load_preset
 from recon.pipeline import reconstruct
-from recon.priors.shelf import silhouette_beliefs
+from recon.priors.beliefs import silhouette_beliefs
 from recon.synthetic import SHELF_WORKSPACE, demo_primitives, front_views
 from recon.views import Workspace, make_views
 

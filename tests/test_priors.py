@@ -320,7 +320,7 @@ def test_builtin_prior_brings_the_unseen_back_of_a_symmetric_object_closer_to_th
 
 def test_belief_of_a_cylinder_matches_its_radius_and_rests_on_the_board():
     from recon.config import PriorConfig
-    from recon.priors.shelf import silhouette_beliefs
+    from recon.priors.beliefs import silhouette_beliefs
 
     prims = [Primitive("cylinder", (0.70, 0.05, 0.21), (0.03, 0.05), (0.8, 0.2, 0.2))]
     scene = front_views(prims, size=128)
@@ -337,7 +337,7 @@ def test_belief_axis_stays_inside_the_frames_that_see_the_whole_object():
     """Past a view's frame edge the frame-tolerant region runs on along the other view's rays; its largest
     circle sat there, 4 cm from this cylinder's axis, before the in-frame region was preferred."""
     from recon.config import PriorConfig
-    from recon.priors.shelf import silhouette_beliefs
+    from recon.priors.beliefs import silhouette_beliefs
 
     prims = [Primitive("cylinder", (0.62, 0.22, 0.21), (0.03, 0.05), (0.8, 0.2, 0.2))]
     scene = front_views(prims, size=96, fov_deg=46.0)
@@ -385,7 +385,7 @@ def test_refinement_removes_a_planted_cluster_and_keeps_instances(views):
 def test_two_objects_one_behind_the_other_leave_no_mass_in_the_hull_ghosts():
     """Two views of two objects make four hull regions; two are ghosts (one view sees A, the other B)."""
     from recon.config import PriorConfig
-    from recon.priors.shelf import silhouette_beliefs
+    from recon.priors.beliefs import silhouette_beliefs
 
     truth = {1: (0.62, 0.03), 2: (0.80, -0.03)}
     prims = [
@@ -466,7 +466,7 @@ def test_the_auto_prior_keeps_a_solid_of_revolution_for_a_can_and_a_box_for_a_lo
 
     from recon.config import PriorConfig
     from recon.metrics import surface_samples, surface_scores
-    from recon.priors.shelf import silhouette_beliefs
+    from recon.priors.beliefs import silhouette_beliefs
 
     half, centre = np.array([0.06, 0.02, 0.03]), np.array([0.68, 0.08, 0.19])
     prims = [
@@ -497,7 +497,7 @@ def test_a_can_partly_hidden_behind_another_is_fitted_where_it_stands():
 
     from recon.config import PriorConfig
     from recon.metrics import surface_samples, surface_scores
-    from recon.priors.shelf import silhouette_beliefs
+    from recon.priors.beliefs import silhouette_beliefs
 
     ws = Workspace.from_any(SHELF_WORKSPACE)
     scores = {(symmetry, on): [] for symmetry in ("auto", "rotational") for on in (True, False)}
@@ -529,7 +529,7 @@ def test_shapes_the_views_allow_but_auto_did_not_keep_reach_the_planning_hull():
     from agents.perception.visibility import with_alternatives
     from recon.config import PriorConfig
     from recon.pipeline import _alternative_points
-    from recon.priors.shelf import AUTO_PLAUSIBLE, silhouette_beliefs
+    from recon.priors.beliefs import AUTO_PLAUSIBLE, silhouette_beliefs
 
     ws = Workspace.from_any(SHELF_WORKSPACE)
 

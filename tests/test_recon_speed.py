@@ -12,7 +12,8 @@ from recon import load_preset, reconstruct
 from recon.gaussians import init_model
 from recon.metrics import iou as mask_iou
 from recon.pipeline import believed_solids
-from recon.priors.shelf import ShelfPrior, edge_distance
+from recon.priors.beliefs import edge_distance
+from recon.priors.shelf import ShelfPrior
 from recon.render import render_instance_masks
 from recon.stages.segment import segment
 from recon.synthetic import SHELF_WORKSPACE, Primitive, demo_primitives, front_views, render_primitives
