@@ -89,6 +89,76 @@ class RefineResult:
     iterations: int = 0  # done: fewer than configured when the loss reached a plateau
 
 
+def remove_outliers(
+    model: GaussianModel, optimizer, instance: torch.Tensor, seg: Segmentation, cfg: RefineConfig, step: int
+) -> tuple[torch.Tensor, dict]:
+    """Drop every Gaussian outside its instance's largest DBSCAN cluster (model and optimizer edited in place);
+    returns the instance index of the Gaussians kept and the record {"step", "removed": {instance id: count}}."""
+    keep_all = torch.ones(len(model), dtype=torch.bool)
+    record = {"step": step, "removed": {}}
+    for k in range(len(seg.instance_ids)):
+        idx = torch.nonzero(instance == k).flatten().cpu()
+        if len(idx) == 0:
+            continue
+        kept = largest_cluster(model.means.detach()[idx].cpu().numpy(), cfg.dbscan_eps, cfg.dbscan_min_samples)
+        keep_all[idx[~torch.from_numpy(kept)]] = False
+        record["removed"][seg.instance_ids[k]] = int((~kept).sum())
+    if not keep_all.all():
+        edit_gaussians(model, optimizer, keep_all.to(model.means.device), {})
+        instance = instance[keep_all.to(instance.device)]
+    return instance, record
+
+
+@dataclass
+class _InstanceStep:
+    """What one refinement step's instance terms read: the model, each Gaussian's instance, the views."""
+
+    model: GaussianModel
+    instance: torch.Tensor  # [N] index into seg.instance_ids
+    index_images: torch.Tensor  # [V, H, W] (instance_index_images)
+    views: Views
+    viewmats: torch.Tensor  # [V, 4, 4] the views' world-to-camera matrices (computed once)
+    seg: Segmentation
+    backend: str
+
+
+def _instance_terms(
+    s: _InstanceStep, background: torch.Tensor, instance_guidance: Guidance | None, prior_step: int
+) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Per instance: the error of its Gaussians rendered alone against its matched mask's pixels (transparent over
+    the background, other objects' pixels left out: unknown behind them), and its instance prior's term."""
+    model, views, backend = s.model, s.views, s.backend
+    W, H = views.size
+    viewmats, Ks = s.viewmats, views.K
+    render_terms, prior_terms = [], []
+    use_instance_prior = instance_guidance is not None and not isinstance(instance_guidance, NoGuidance)
+    if use_instance_prior:
+        instance_guidance.prepare(model, prior_step)
+    for k in range(len(s.seg.instance_ids)):
+        idx = torch.nonzero(s.instance == k).flatten()
+        if len(idx) == 0:
+            continue
+        own = s.index_images == k
+        valid = own | (s.index_images == BACKGROUND)  # other objects' pixels: unknown behind them
+        if own.any():
+            out_k = _render_index(model, idx, viewmats, Ks, W, H, backend, background)
+            target_k = torch.where(own[..., None], views.rgb, background.expand_as(views.rgb))
+            err = ((out_k.rgb - target_k) ** 2).mean(-1) + (out_k.alpha - own.float()) ** 2
+            render_terms.append(err[valid].mean())
+        if use_instance_prior:
+
+            def render_instance(vm, ks, w, h, bg=None, _idx=idx):
+                return _render_index(model, _idx, vm, ks, w, h, backend, bg)
+
+            inst_id = s.seg.instance_ids[k]
+            term = instance_guidance.instance_loss(
+                render_instance, model.means[idx], inst_id, s.seg.labels[inst_id], prior_step
+            )
+            if term is not None:
+                prior_terms.append(term)
+    return render_terms, prior_terms
+
+
 def train_refine(
     model: GaussianModel,
     seg: Segmentation,
@@ -115,28 +185,11 @@ def train_refine(
     optimizer = make_optimizer(model, config)
     for group in optimizer.param_groups:
         group["lr"] *= cfg.lr_scale
-    index_images = instance_index_images(views, seg)
+    viewmats = views.viewmats
+    state = _InstanceStep(model, instance, instance_index_images(views, seg), views, viewmats, seg, config.backend)
     W, H = views.size
-    viewmats, Ks = views.viewmats, views.K
     result = RefineResult()
     start = time.perf_counter()
-    K = len(seg.instance_ids)
-
-    def remove_outliers(step: int) -> None:
-        nonlocal instance
-        keep_all = torch.ones(len(model), dtype=torch.bool)
-        record = {"step": step, "removed": {}}
-        for k in range(K):
-            idx = torch.nonzero(instance == k).flatten().cpu()
-            if len(idx) == 0:
-                continue
-            kept = largest_cluster(model.means.detach()[idx].cpu().numpy(), cfg.dbscan_eps, cfg.dbscan_min_samples)
-            keep_all[idx[~torch.from_numpy(kept)]] = False
-            record["removed"][seg.instance_ids[k]] = int((~kept).sum())
-        if not keep_all.all():
-            edit_gaussians(model, optimizer, keep_all.to(model.means.device), {})
-            instance = instance[keep_all.to(instance.device)]
-        result.outlier_removal.append(record)
 
     for prior in {id(p): p for p in (guidance, instance_guidance) if p is not None}.values():
         prior.begin_stage("refine", step_offset, cfg.iterations)  # the SDS t schedule spans this stage
@@ -144,40 +197,15 @@ def train_refine(
     loop = TrainingLoop("refinement", "refine", views, cfg.iterations, cfg.background, generator, progress, plateau)
     for step in loop:
         if step > 0 and step % cfg.dbscan_every == 0:
-            remove_outliers(step)
+            state.instance, record = remove_outliers(model, optimizer, state.instance, seg, cfg, step)
+            result.outlier_removal.append(record)
         background, target = loop.target()
-        out = render_model(model, viewmats, Ks, W, H, config.backend, background, features=False)
+        out = render_model(model, viewmats, views.K, W, H, config.backend, background, features=False)
         terms = {
             "render": cfg.render_weight * render_loss(out.rgb, target),
             "mask": cfg.mask_weight * mask_loss(out.alpha, views.masks),
         }
-        inst_terms = []
-        inst_prior = []
-        use_instance_prior = instance_guidance is not None and not isinstance(instance_guidance, NoGuidance)
-        if use_instance_prior:
-            instance_guidance.prepare(model, step_offset + step)
-        for k in range(K):
-            idx = torch.nonzero(instance == k).flatten()
-            if len(idx) == 0:
-                continue
-            own = index_images == k
-            valid = own | (index_images == BACKGROUND)  # other objects' pixels: unknown behind them
-            if own.any():
-                out_k = _render_index(model, idx, viewmats, Ks, W, H, config.backend, background)
-                target_k = torch.where(own[..., None], views.rgb, background.expand_as(views.rgb))
-                err = ((out_k.rgb - target_k) ** 2).mean(-1) + (out_k.alpha - own.float()) ** 2
-                inst_terms.append(err[valid].mean())
-            if use_instance_prior:
-
-                def render_instance(vm, ks, w, h, bg=None, _idx=idx):
-                    return _render_index(model, _idx, vm, ks, w, h, config.backend, bg)
-
-                inst_id = seg.instance_ids[k]
-                term = instance_guidance.instance_loss(
-                    render_instance, model.means[idx], inst_id, seg.labels[inst_id], step_offset + step
-                )
-                if term is not None:
-                    inst_prior.append(term)
+        inst_terms, inst_prior = _instance_terms(state, background, instance_guidance, step_offset + step)
         if inst_terms:
             terms["instance_render"] = cfg.instance_render_weight * torch.stack(inst_terms).mean()
         if inst_prior:
@@ -187,6 +215,7 @@ def train_refine(
     result.history = loop.history
     result.iterations = loop.ran
     if cfg.iterations > 0:
-        remove_outliers(loop.ran)
+        state.instance, record = remove_outliers(model, optimizer, state.instance, seg, cfg, loop.ran)
+        result.outlier_removal.append(record)
     result.seconds = time.perf_counter() - start
-    return model, instance, result
+    return model, state.instance, result
