@@ -92,23 +92,9 @@ def rasterize(
     detach_feature_geometry: losses on the feature image then reach only the features, not the
     means, shapes or opacities (the paper's rule for its contrastive loss and SIFR).
     """
-    if (viewmats is None) == (cam2worlds is None):
-        raise ValueError("give exactly one of viewmats (world-to-camera) and cam2worlds")
-    if viewmats is None:
-        _check("cam2worlds", cam2worlds, (None, 4, 4))
-        viewmats = torch.linalg.inv(cam2worlds)
-    N = means.shape[0]
-    _check("means", means, (None, 3))
-    _check("quats", quats, (N, 4))
-    _check("scales", scales, (N, 3))
-    _check("opacities", opacities, (N,))
-    _check("colors", colors, (N, 3))
-    _check("viewmats", viewmats, (None, 4, 4))
-    _check("Ks", Ks, (viewmats.shape[0], 3, 3))
-    if features is not None:
-        _check("features", features, (N, None))
-    if width <= 0 or height <= 0:
-        raise ValueError(f"image size must be positive, got {width}x{height}")
+    viewmats = _checked_viewmats(
+        means, quats, scales, opacities, colors, viewmats, Ks, width, height, features, cam2worlds
+    )
     name = resolve_backend(backend, means.device)
     if background is None:
         background = means.new_zeros(3)
@@ -131,39 +117,16 @@ def rasterize(
         )
     ext = _cpp.load() if name == "cpp" else None
     values = colors if features is None else torch.cat([colors, features], dim=1)
+    # Channels composited per Gaussian: RGB, camera depth, then the features; with detach_feature_geometry only the
+    # first `geom` (RGB and depth) carry gradients to the geometry.
+    geom = 4 if (detach_feature_geometry and features is not None) else values.shape[1] + 1
     rgbs, depths, alphas, feats, means2d_all, radii_all = [], [], [], [], [], []
     for v in range(viewmats.shape[0]):
-        if name == "cpp":
-            means2d, conics, z, radii = cpp_backend.project(
-                ext, means, quats, scales, opacities, viewmats[v], Ks[v], width, height, near, eps2d
-            )
-        else:
-            means2d, conics, z, radii = torch_backend.project(
-                means, quats, scales, opacities, viewmats[v], Ks[v], width, height, near, eps2d
-            )
+        means2d, conics, z, radii = _project(
+            name, ext, means, quats, scales, opacities, viewmats[v], Ks[v], width, height, near, eps2d
+        )
         chans = torch.cat([values[:, :3], z[:, None], values[:, 3:]], dim=1)
-        geom = 4 if (detach_feature_geometry and features is not None) else chans.shape[1]
-        if name == "cpp":
-            acc, T = cpp_backend.composite(
-                ext, means2d, conics, opacities, chans, z, radii, width, height, tile_size, geom
-            )
-        else:
-            acc, T = torch_backend.composite_tiles(
-                means2d, conics, opacities, chans[:, :geom], z, radii, width, height, tile_size
-            )
-            if geom < chans.shape[1]:
-                acc_f, _ = torch_backend.composite_tiles(
-                    means2d.detach(),
-                    conics.detach(),
-                    opacities.detach(),
-                    chans[:, geom:],
-                    z,
-                    radii,
-                    width,
-                    height,
-                    tile_size,
-                )
-                acc = torch.cat([acc, acc_f], dim=-1)
+        acc, T = _composite(name, ext, means2d, conics, opacities, chans, z, radii, width, height, tile_size, geom)
         alpha = 1 - T
         rgbs.append(acc[..., :3] + T[..., None] * background)
         depths.append(torch.where(alpha > 1e-6, acc[..., 3] / alpha.clamp(min=1e-6), torch.zeros_like(alpha)))
@@ -180,6 +143,62 @@ def rasterize(
         radii=torch.stack(radii_all),
         backend=name,
     )
+
+
+def _checked_viewmats(
+    means, quats, scales, opacities, colors, viewmats, Ks, width, height, features, cam2worlds
+) -> Tensor:
+    """The world-to-camera matrices [V, 4, 4] (inverted from cam2worlds when given those), after checking every
+    input's shape and the image size; ValueError naming the first bad one."""
+    if (viewmats is None) == (cam2worlds is None):
+        raise ValueError("give exactly one of viewmats (world-to-camera) and cam2worlds")
+    if viewmats is None:
+        _check("cam2worlds", cam2worlds, (None, 4, 4))
+        viewmats = torch.linalg.inv(cam2worlds)
+    N = means.shape[0]
+    _check("means", means, (None, 3))
+    _check("quats", quats, (N, 4))
+    _check("scales", scales, (N, 3))
+    _check("opacities", opacities, (N,))
+    _check("colors", colors, (N, 3))
+    _check("viewmats", viewmats, (None, 4, 4))
+    _check("Ks", Ks, (viewmats.shape[0], 3, 3))
+    if features is not None:
+        _check("features", features, (N, None))
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {width}x{height}")
+    return viewmats
+
+
+def _project(name: str, ext, means, quats, scales, opacities, viewmat, K, width, height, near, eps2d):
+    """One camera's screen means, conics, depths and radii from the cpp or the torch backend."""
+    if name == "cpp":
+        return cpp_backend.project(ext, means, quats, scales, opacities, viewmat, K, width, height, near, eps2d)
+    return torch_backend.project(means, quats, scales, opacities, viewmat, K, width, height, near, eps2d)
+
+
+def _composite(name: str, ext, means2d, conics, opacities, chans, z, radii, width, height, tile_size, geom: int):
+    """(accumulated channels [H, W, C], transmittance [H, W]) of one camera; channels from `geom` on reach only
+    themselves, not the geometry (the cpp backend detaches them itself, the torch one composites them apart)."""
+    if name == "cpp":
+        return cpp_backend.composite(ext, means2d, conics, opacities, chans, z, radii, width, height, tile_size, geom)
+    acc, T = torch_backend.composite_tiles(
+        means2d, conics, opacities, chans[:, :geom], z, radii, width, height, tile_size
+    )
+    if geom < chans.shape[1]:
+        acc_f, _ = torch_backend.composite_tiles(
+            means2d.detach(),
+            conics.detach(),
+            opacities.detach(),
+            chans[:, geom:],
+            z,
+            radii,
+            width,
+            height,
+            tile_size,
+        )
+        acc = torch.cat([acc, acc_f], dim=-1)
+    return acc, T
 
 
 def _rasterize_gsplat(
