@@ -228,6 +228,70 @@ def gaussians_to_mesh(
     return tsdf_fuse(depth, Ks, viewmats, lower, upper, voxel_size, cfg.truncation)
 
 
+def make_priors(config: ReconConfig, fitted: Views, ws: Workspace, generator: torch.Generator):
+    """(scene guidance, instance guidance or None when there is no refinement); one built-in belief serves both
+    roles when both are "builtin"."""
+    guidance = make_guidance(config.guidance, config, fitted, ws, generator, role="scene")
+    if config.refine.iterations <= 0:
+        return guidance, None
+    if config.instance_guidance == config.guidance == "builtin":
+        return guidance, guidance
+    return guidance, make_guidance(config.instance_guidance, config, fitted, ws, generator, role="instance")
+
+
+def _prior_summaries(guidance, instance_guidance) -> dict[str, Any]:
+    """What each prior ran with, by role (priors without a summary left out)."""
+    priors = {}
+    for role, prior in (("scene", guidance), ("instance", instance_guidance)):
+        summary = None if prior is None else prior.summary()
+        if summary is not None:
+            priors[role] = summary
+    return priors
+
+
+def export_instances(
+    model: GaussianModel,
+    seg: Segmentation,
+    assignment: torch.Tensor,
+    ws: Workspace,
+    config: ReconConfig,
+    guidance,
+    beliefs: dict | None,
+    step: int,
+) -> list[ReconInstance]:
+    """Per instance its Gaussians, their fused mesh and its convex hull; an instance the Gaussians lost (a mostly
+    hidden object) takes the prior's fallback mesh (the carved hull), flagged `from_prior`."""
+    instances = []
+    for k, inst_id in enumerate(seg.instance_ids):
+        members = model.subset(assignment.cpu() == k)
+        mesh = hull = None
+        if len(members) > 0:
+            lower, upper = gaussian_box(members, ws, 0.005)
+            mesh = gaussians_to_mesh(members, lower, upper, config.export, config.backend, config.export.voxel_size)
+            hull = mesh.convex_hull if len(mesh.faces) else None
+        lost = mesh is None or len(mesh.faces) == 0
+        fallback = guidance.fallback_mesh(inst_id, model, step) if lost else None
+        from_prior = fallback is not None
+        if from_prior:  # the Gaussians lost it (a mostly hidden object): the carved hull stands in, flagged
+            mesh = fallback
+            hull = mesh.convex_hull
+        instances.append(
+            ReconInstance(
+                inst_id, seg.labels[inst_id], members, mesh, hull, from_prior, _alternative_points(beliefs, inst_id)
+            )
+        )
+    return instances
+
+
+def export_scene(model: GaussianModel, ws: Workspace, config: ReconConfig) -> trimesh.Trimesh | None:
+    """The visible Gaussians' mesh, fused over their box, not the whole (mostly empty) workspace; None without any."""
+    visible = model.subset(model.opacities.detach() > config.segmentation.min_opacity)
+    if not len(visible):
+        return None
+    lower, upper = gaussian_box(visible, ws, 0.0)
+    return gaussians_to_mesh(visible, lower, upper, config.export, config.backend, config.export.scene_voxel_size)
+
+
 def reconstruct(
     views,
     labels: dict[int, str] | None,
@@ -249,13 +313,7 @@ def reconstruct(
     fitted = views_in.resized(config.resolution).to(device)
     generator = torch.Generator().manual_seed(config.seed)
     torch.manual_seed(config.seed)
-    guidance = make_guidance(config.guidance, config, fitted, ws, generator, role="scene")
-    instance_guidance = None
-    if config.refine.iterations > 0:
-        if config.instance_guidance == config.guidance == "builtin":
-            instance_guidance = guidance  # one belief serves both roles
-        else:
-            instance_guidance = make_guidance(config.instance_guidance, config, fitted, ws, generator, role="instance")
+    guidance, instance_guidance = make_priors(config, fitted, ws, generator)
     if progress:
         inst_name = instance_guidance.name if instance_guidance is not None else "-"
         stages = f"coarse {config.coarse.iterations} + refine {config.refine.iterations} iterations"
@@ -277,38 +335,12 @@ def reconstruct(
         )
         seg.assignment = assignment
         clock.lap("refine")
-    priors = {}
-    for role, prior in (("scene", guidance), ("instance", instance_guidance)):
-        summary = None if prior is None else prior.summary()
-        if summary is not None:
-            priors[role] = summary
-    instances = []
+    priors = _prior_summaries(guidance, instance_guidance)
     beliefs = solids if solids is not None else getattr(guidance, "beliefs", None)
     model_cpu = model.to("cpu")
-    for k, inst_id in enumerate(seg.instance_ids):
-        members = model_cpu.subset(assignment.cpu() == k)
-        mesh = hull = None
-        if len(members) > 0:
-            lower, upper = gaussian_box(members, ws, 0.005)
-            mesh = gaussians_to_mesh(members, lower, upper, config.export, config.backend, config.export.voxel_size)
-            hull = mesh.convex_hull if len(mesh.faces) else None
-        lost = mesh is None or len(mesh.faces) == 0
-        fallback = guidance.fallback_mesh(inst_id, model_cpu, coarse.iterations) if lost else None
-        from_prior = fallback is not None
-        if from_prior:  # the Gaussians lost it (a mostly hidden object): the carved hull stands in, flagged
-            mesh = fallback
-            hull = mesh.convex_hull
-        instances.append(
-            ReconInstance(
-                inst_id, seg.labels[inst_id], members, mesh, hull, from_prior, _alternative_points(beliefs, inst_id)
-            )
-        )
+    instances = export_instances(model_cpu, seg, assignment, ws, config, guidance, beliefs, coarse.iterations)
     clock.lap("export_instances")
-    visible = model_cpu.subset(model_cpu.opacities.detach() > config.segmentation.min_opacity)
-    scene = None
-    if len(visible):  # fused over the box of the visible Gaussians, not the whole (mostly empty) workspace
-        lower, upper = gaussian_box(visible, ws, 0.0)
-        scene = gaussians_to_mesh(visible, lower, upper, config.export, config.backend, config.export.scene_voxel_size)
+    scene = export_scene(model_cpu, ws, config)
     clock.lap("export_scene")
     clock.finish()
     return Reconstruction(
