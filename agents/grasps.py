@@ -58,6 +58,20 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+@dataclass
+class _Pairs:
+    """Antipodal contact pairs [P]: first contacts, second contacts, closing axes (unit, p1 -> p2), quality."""
+
+    p1: np.ndarray
+    p2: np.ndarray
+    axis: np.ndarray
+    quality: np.ndarray
+
+    @property
+    def centre(self) -> np.ndarray:
+        return (self.p1 + self.p2) / 2
+
+
 def sample_antipodal(
     mesh: trimesh.Trimesh,
     instance_id: int,
@@ -71,8 +85,26 @@ def sample_antipodal(
     if len(mesh.faces) == 0:
         return []
     cone = np.arctan(cfg.friction)
+    points, faces, normals = _contact_candidates(mesh, rng, cfg)
+    pairs = _antipodal_pairs(
+        mesh, points, faces, normals, _closing_directions(normals, cone, rng), cone, cfg, seen_faces
+    )
+    if pairs is None:
+        return []
+    pair, roll_z = _approaches(pairs.axis, cfg)
+    if not len(pair):
+        return []
+    grasps = _scored_grasps(mesh, instance_id, pairs, pair, roll_z, cfg)
+    grasps.sort(key=lambda g: -g.score)
+    return grasps[: cfg.keep]
+
+
+def _contact_candidates(
+    mesh: trimesh.Trimesh, rng: np.random.Generator, cfg: GraspConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First-contact candidates: (points [P, 3], their faces [P], the faces' normals [P, 3]), sampled over the
+    surface plus the top band of the mesh, where rims and lips let cups and mugs be pinched."""
     points, faces = trimesh.sample.sample_surface(mesh, cfg.surface_points, seed=int(rng.integers(2**31)))
-    # Rims and lips are where cups and mugs can be pinched: add points from the top band of the mesh.
     top = mesh.bounds[1, 2]
     band = np.nonzero(mesh.triangles_center[:, 2] > top - 0.012)[0]
     if len(band):
@@ -83,24 +115,39 @@ def sample_antipodal(
     usable = np.linalg.norm(normals, axis=1) > 0.5  # zero-area faces have zero normals: no closing direction
     if not usable.all():
         points, faces, normals = points[usable], faces[usable], normals[usable]
-    # Closing direction: into the object, tilted at random within the friction cone.
-    tilt = rng.uniform(0, cone * 0.7, len(points))
-    az = rng.uniform(0, 2 * np.pi, len(points))
+    return points, faces, normals
+
+
+def _closing_directions(normals: np.ndarray, cone: float, rng: np.random.Generator) -> np.ndarray:
+    """[P, 3] unit closing directions: into the object, tilted at random within the friction cone."""
+    tilt = rng.uniform(0, cone * 0.7, len(normals))
+    az = rng.uniform(0, 2 * np.pi, len(normals))
     a = _unit(np.cross(normals, rng.normal(size=normals.shape)))
     b = np.cross(normals, a)
-    d = _unit(
+    return _unit(
         -normals * np.cos(tilt)[:, None] + (a * np.cos(az)[:, None] + b * np.sin(az)[:, None]) * np.sin(tilt)[:, None]
     )
+
+
+def _antipodal_pairs(
+    mesh: trimesh.Trimesh,
+    points: np.ndarray,
+    faces: np.ndarray,
+    normals: np.ndarray,
+    d: np.ndarray,
+    cone: float,
+    cfg: GraspConfig,
+    seen_faces: np.ndarray | None,
+) -> _Pairs | None:
+    """The contact pairs whose second contact (where the closing ray leaves the object within the opening) lies in
+    its friction cone too, with their quality (and the seen-surface bonus); None when there are none."""
     origins = points + d * 1e-4
     locs, ray_idx, tri_idx = mesh.ray.intersects_location(origins, d, multiple_hits=True)
-    grasps: list[Grasp] = []
     if len(ray_idx) == 0:
-        return grasps
+        return None
     # The second contact is the farthest exit along the ray within the opening (passes through thin walls).
     dist = np.einsum("ij,ij->i", locs - points[ray_idx], d[ray_idx])
     max_w = MAX_OPENING - cfg.width_margin
-    centre_axis = mesh.bounding_box.centroid
-    com = mesh.center_mass if mesh.is_volume else mesh.convex_hull.center_mass
     best: dict[int, int] = {}
     for k in range(len(ray_idx)):
         r = ray_idx[k]
@@ -109,7 +156,7 @@ def sample_antipodal(
         if r not in best or dist[k] > dist[best[r]]:
             best[r] = k
     if not best:
-        return grasps
+        return None
     rs = np.fromiter(best.keys(), dtype=int)
     ks = np.fromiter(best.values(), dtype=int)
     p1, p2, axis = points[rs], locs[ks], d[rs]  # [P,3]
@@ -117,14 +164,18 @@ def sample_antipodal(
     ok = np.einsum("ij,ij->i", n2, axis) >= np.cos(cone)  # second contact's normal must point along the closing
     p1, p2, axis, n2, n1 = p1[ok], p2[ok], axis[ok], n2[ok], normals[rs[ok]]
     if not len(p1):
-        return grasps
+        return None
     quality = 0.5 * (np.einsum("ij,ij->i", -n1, axis) + np.einsum("ij,ij->i", n2, axis))
     if seen_faces is not None and len(seen_faces) == len(mesh.faces):
         seen = np.asarray(seen_faces, dtype=float)
         quality = quality + cfg.seen_weight * (seen[faces[rs[ok]]] + seen[tri_idx[ks[ok]]])
-    centre = (p1 + p2) / 2
-    y = axis
-    # Approach directions perpendicular to the closing axis.
+    return _Pairs(p1, p2, axis, quality)
+
+
+def _approaches(y: np.ndarray, cfg: GraspConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(pair index [G], approach direction [G, 3]): per closing axis, the `approach_rolls` directions perpendicular
+    to it that enter the shelf from the front within the pitch limits, or come from above; in (pair, roll) order,
+    as the scores tie-break."""
     ref = np.cross(y, [0.0, 0.0, 1.0])
     vertical = np.linalg.norm(ref, axis=1) < 1e-3
     ref[vertical] = np.cross(y[vertical], [1.0, 0.0, 0.0])
@@ -137,18 +188,26 @@ def sample_antipodal(
         (z[..., 0] >= cfg.min_forward) & (pitch_down >= -cfg.max_pitch_up_deg) & (pitch_down <= cfg.max_pitch_down_deg)
     )
     from_above = pitch_down >= cfg.min_top_down_deg  # where the compartment leaves room above
-    pair, roll = np.nonzero(from_front | from_above)  # in (pair, roll) order, as the scores tie-break
-    if not len(pair):
-        return grasps
-    z, y = z[pair, roll], y[pair]
+    pair, roll = np.nonzero(from_front | from_above)
+    return pair, z[pair, roll]
+
+
+def _scored_grasps(
+    mesh: trimesh.Trimesh, instance_id: int, pairs: _Pairs, pair: np.ndarray, z: np.ndarray, cfg: GraspConfig
+) -> list[Grasp]:
+    """One grasp per (pair, approach) and finger depth, scored: contact quality, a frontal or top-down approach,
+    near the object's vertical axis and centre of mass, a horizontal closing axis, not a thin stem."""
+    centre, y = pairs.centre, pairs.axis[pair]
     x = np.cross(y, z)
+    centre_axis = mesh.bounding_box.centroid
+    com = mesh.center_mass if mesh.is_volume else mesh.convex_hull.center_mass
     off_axis = np.linalg.norm((centre[pair] - centre_axis)[:, :2], axis=1)
     lever = np.abs(centre[pair, 2] - com[2])  # grasps far from the centre of mass let the object swing
     # The hand is 0.21 m long along the closing axis: a vertical closing axis rarely fits a shelf.
-    width = np.linalg.norm(p2 - p1, axis=1)[pair]
+    width = np.linalg.norm(pairs.p2 - pairs.p1, axis=1)[pair]
     thin = np.where(width < 0.015, 0.3, 0.0)  # a thin stem leaves no room for the arm's tracking error
     score = (
-        quality[pair]
+        pairs.quality[pair]
         + 0.3 * np.maximum(z[:, 0], -z[:, 2])
         - 2.0 * off_axis
         - 2.0 * lever
@@ -156,6 +215,7 @@ def sample_antipodal(
         - thin
     )
     R = np.stack([x, y, z], axis=2)  # [G,3,3] columns x, y, z
+    grasps: list[Grasp] = []
     for g in range(len(pair)):
         for depth in cfg.finger_depths:
             T = np.eye(4)
@@ -167,11 +227,10 @@ def sample_antipodal(
                     T,
                     float(width[g]),
                     float(score[g] + 2.0 * depth),
-                    {"contacts": (p1[pair[g]], p2[pair[g]])},
+                    {"contacts": (pairs.p1[pair[g]], pairs.p2[pair[g]])},
                 )
             )
-    grasps.sort(key=lambda g: -g.score)
-    return grasps[: cfg.keep]
+    return grasps
 
 
 class FingerClearance:
