@@ -118,6 +118,43 @@ class ShelfEnv(gym.Env):
         self.num_objects_range = self._check_num_objects(
             num_objects if num_objects is not None else self.default_num_objects
         )
+        self._check_arguments(
+            image_size, obs_mode, render_mode, max_steps, object_split, shelf, cameras, library, render_substeps
+        )
+        self.library = library if library is not None else default_library()
+        self.object_pool = self.library.names(object_split)
+        self.object_split = object_split
+        self.hard = object_split == "hard"  # textures, objects on their side, lighting by seed (envs.hard)
+        self.lighting: Lighting = DEFAULT_LIGHTING
+        self.hard_style: HardStyle | None = None
+        self.image_size = int(image_size)
+        self.obs_mode = obs_mode
+        self.render_mode = render_mode
+        self.max_steps_arg = max_steps
+        self.shelf = Shelf(shelf)
+        self.cameras = [
+            c if (c.width, c.height) == (self.image_size,) * 2 else c.with_size(self.image_size, self.image_size)
+            for c in (list(cameras) if cameras is not None else default_cameras(self.image_size))
+        ]
+        b = self.shelf.interior_bounds
+        self.side_table = ShelfBox("side_table", (0.36, -0.72, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
+
+        self.sim = BulletSim(gui=render_mode == "human")
+        self._start_substep_frames(int(render_substeps))
+        self.kin = PandaKinematics()
+        self.kin.add_box_obstacles([*self.shelf.boxes, self.side_table])
+        self._bin_q = BIN_Q
+        self.objects: dict[int, PlacedObject] = {}
+        self.removed: list[int] = []
+        self.steps = 0
+        self._ended = True
+        self.observation_space = self._observation_space()
+        self.action_space = self._action_space()
+
+    def _check_arguments(
+        self, image_size, obs_mode, render_mode, max_steps, object_split, shelf, cameras, library, render_substeps
+    ) -> None:
+        """ValueError, one line naming the argument, for the first constructor argument of a wrong type or value."""
         if not _is_int(image_size) or not 16 <= image_size <= 2048:
             raise ValueError(f"image_size must be an int in [16, 2048], got {image_size!r}")
         if not isinstance(obs_mode, str) or obs_mode not in OBS_MODES:
@@ -147,41 +184,19 @@ class ShelfEnv(gym.Env):
             raise ValueError(f"render_substeps needs render_mode='rgb_array', got {render_mode!r}")
         if library is not None and not isinstance(library, ObjectLibrary):
             raise ValueError(f"library must be an ObjectLibrary or None, got {type(library).__name__} {library!r}")
-        self.library = library if library is not None else default_library()
-        self.object_pool = self.library.names(object_split)
-        self.object_split = object_split
-        self.hard = object_split == "hard"  # textures, objects on their side, lighting by seed (envs.hard)
-        self.lighting: Lighting = DEFAULT_LIGHTING
-        self.hard_style: HardStyle | None = None
-        self.image_size = int(image_size)
-        self.obs_mode = obs_mode
-        self.render_mode = render_mode
-        self.max_steps_arg = max_steps
-        self.shelf = Shelf(shelf)
-        self.cameras = list(cameras) if cameras is not None else default_cameras(self.image_size)
-        self.cameras = [
-            c if (c.width, c.height) == (self.image_size,) * 2 else c.with_size(self.image_size, self.image_size)
-            for c in self.cameras
-        ]
-        b = self.shelf.interior_bounds
-        self.side_table = ShelfBox("side_table", (0.36, -0.72, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
 
-        self.sim = BulletSim(gui=render_mode == "human")
-        # Opt-in video frames inside a step: every `render_substeps` physics steps of the motion, one third-person
-        # frame into `substep_frames` (the last step's; dreamgrasp_env.wrappers.RecordVideo puts them in the video).
-        self.render_substeps = int(render_substeps)
+    def _start_substep_frames(self, every: int) -> None:
+        """Opt-in video frames inside a step: every `every` physics steps of the motion, one third-person frame
+        into `substep_frames` (the last step's; dreamgrasp_env.wrappers.RecordVideo puts them in the video), and
+        `render_fps` becomes the physics rate over `every`. 0: off."""
+        self.render_substeps = every
         self.substep_frames: list[np.ndarray] = []
         if self.render_substeps:
             dt = self.sim.client.getPhysicsEngineParameters()["fixedTimeStep"]
             self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / (dt * self.render_substeps)))}
-        self.kin = PandaKinematics()
-        self.kin.add_box_obstacles([*self.shelf.boxes, self.side_table])
-        self._bin_q = BIN_Q
-        self.objects: dict[int, PlacedObject] = {}
-        self.removed: list[int] = []
-        self.steps = 0
-        self._ended = True
 
+    def _observation_space(self) -> spaces.Dict:
+        """Two views' RGB (and masks with obs_mode "rgb+masks"), their cameras, and the arm's joint positions."""
         H = W = self.image_size
         obs = {
             "rgb": spaces.Box(0, 255, (2, H, W, 3), np.uint8),
@@ -192,10 +207,9 @@ class ShelfEnv(gym.Env):
                 self.kin.lower.astype(np.float32), self.kin.upper.astype(np.float32), (9,), np.float32
             ),
         }
-        if obs_mode == "rgb+masks":
+        if self.obs_mode == "rgb+masks":
             obs["masks"] = spaces.Box(0, MAX_OBJECTS, (2, H, W), np.uint8)
-        self.observation_space = spaces.Dict(obs)
-        self.action_space = self._action_space()
+        return spaces.Dict(obs)
 
     def _action_space(self) -> spaces.Dict:
         raise NotImplementedError
