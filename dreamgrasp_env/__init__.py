@@ -5,7 +5,11 @@ Importing the package registers the environments under the ``DreamGrasp`` namesp
     import gymnasium as gym
     import dreamgrasp_env  # noqa: F401
 
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=4)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=4)
+
+`LATEST_ENV_IDS` names the current version of each env (declutter, retrieval); `ENV_IDS` every registered
+id, out-of-date versions too (as `gym.registry` holds them); `DEPRECATED_ENV_IDS` maps an out-of-date id to
+its env's current one. The env classes' docstrings give each version's history.
 
 The action protocol's types: `ActionMode` (the retrieval action's `mode`: PLACE or CARRY_OUT) and
 `StepReason` (why a step failed; `info["reason"]` is its value).
@@ -15,14 +19,27 @@ from gymnasium.envs.registration import register
 
 from dreamgrasp_env.protocol import ActionMode, StepReason
 
-ENV_IDS: list[str] = []
+# Every registered version, each env's current one first. `gym.make` of an older version still makes its env and,
+# since a newer version is registered, Gymnasium warns (DeprecationWarning): "The environment
+# DreamGrasp/ShelfDeclutter-v0 is out of date. You should consider upgrading to version `v1`."
+_VERSIONS = (
+    ("ShelfDeclutter", 1, "dreamgrasp_env.envs.shelf_env:ShelfDeclutterEnv"),
+    ("TargetRetrieval", 0, "dreamgrasp_env.envs.shelf_env:TargetRetrievalEnv"),
+    # v0's id has made v1's scenes since protocol v2 changed the sampler under it: kept so runs naming it resume.
+    ("ShelfDeclutter", 0, "dreamgrasp_env.envs.shelf_env:ShelfDeclutterEnv"),
+)
 
-for _name, _entry in (
-    ("ShelfDeclutter-v0", "dreamgrasp_env.envs.shelf_env:ShelfDeclutterEnv"),
-    ("TargetRetrieval-v0", "dreamgrasp_env.envs.shelf_env:TargetRetrievalEnv"),
-):
-    _id = f"DreamGrasp/{_name}"
+ENV_IDS: list[str] = []
+DEPRECATED_ENV_IDS: dict[str, str] = {}
+_latest: dict[str, str] = {}  # env name -> its current id
+
+for _name, _version, _entry in _VERSIONS:
+    _id = f"DreamGrasp/{_name}-v{_version}"
     register(id=_id, entry_point=_entry, disable_env_checker=False)
     ENV_IDS.append(_id)
+    if _latest.setdefault(_name, _id) != _id:
+        DEPRECATED_ENV_IDS[_id] = _latest[_name]
 
-__all__ = ["ENV_IDS", "ActionMode", "StepReason"]
+LATEST_ENV_IDS: list[str] = list(_latest.values())
+
+__all__ = ["DEPRECATED_ENV_IDS", "ENV_IDS", "LATEST_ENV_IDS", "ActionMode", "StepReason"]

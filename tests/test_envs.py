@@ -10,17 +10,57 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import dreamgrasp_env
-from dreamgrasp_env import ENV_IDS, ActionMode, StepReason
+from dreamgrasp_env import DEPRECATED_ENV_IDS, ENV_IDS, LATEST_ENV_IDS, ActionMode, StepReason
+
+OUT_OF_DATE = r".*The environment DreamGrasp/\S+ is out of date\. You should consider upgrading to version `v\d+`"
+# gym.make of an out-of-date id warns (a DeprecationWarning, its text coloured: hence the leading .*);
+# test_out_of_date_ids_warn_and_make_the_current_env checks it, the tests over every registered id leave it out.
+pytestmark = pytest.mark.filterwarnings(f"ignore:{OUT_OF_DATE}:DeprecationWarning")
 
 
 @pytest.fixture(scope="module", params=ENV_IDS)
 def env_id(request) -> str:
+    """Every registered id (out-of-date versions too: they must pass the checker as well)."""
     return request.param
 
 
 def test_ids_registered() -> None:
-    assert set(ENV_IDS) == {"DreamGrasp/ShelfDeclutter-v0", "DreamGrasp/TargetRetrieval-v0"}
+    assert ENV_IDS == ["DreamGrasp/ShelfDeclutter-v1", "DreamGrasp/TargetRetrieval-v0", "DreamGrasp/ShelfDeclutter-v0"]
+    assert LATEST_ENV_IDS == ENV_IDS[:2]  # declutter, retrieval: the current version of each env
+    assert DEPRECATED_ENV_IDS == {"DreamGrasp/ShelfDeclutter-v0": "DreamGrasp/ShelfDeclutter-v1"}
     assert all(i in gym.registry for i in dreamgrasp_env.ENV_IDS)
+    for old, new in DEPRECATED_ENV_IDS.items():  # Gymnasium's idea of the latest version is ours
+        spec = gym.spec(new)
+        assert gym.envs.registration.find_highest_version(spec.namespace, spec.name) == spec.version
+        assert gym.spec(old).entry_point == spec.entry_point
+
+
+def test_out_of_date_ids_warn_and_make_the_current_env() -> None:
+    """DreamGrasp/ShelfDeclutter-v0 (the id under which protocol v2 changed the sampler) still makes the env, with
+    Gymnasium's out-of-date warning naming v1, and the same scene as v1 for a seed."""
+    for old, new in DEPRECATED_ENV_IDS.items():
+        version = new.rsplit("-", 1)[1]
+        with pytest.warns(
+            DeprecationWarning, match=f"{old} is out of date. You should consider upgrading to version `{version}`"
+        ):
+            a = gym.make(old, image_size=32, num_objects=3)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("error", OUT_OF_DATE, DeprecationWarning)  # the current id does not warn
+            b = gym.make(new, image_size=32, num_objects=3)
+        try:
+            (oa, ia), (ob, ib) = a.reset(seed=5), b.reset(seed=5)
+            assert ia["instances"] == ib["instances"] and np.array_equal(oa["rgb"], ob["rgb"])
+            assert a.spec.id == old and b.spec.id == new
+        finally:
+            a.close()
+            b.close()
+
+
+def test_the_env_docstrings_give_each_registered_version_a_history_line() -> None:
+    for env_id in ENV_IDS:
+        spec = gym.spec(env_id)
+        doc = gym.envs.registration.load_env_creator(spec.entry_point).__doc__
+        assert "Version history:" in doc and f"\n    * v{spec.version}: " in doc, env_id
 
 
 def test_check_env_without_warnings(env_id: str) -> None:
@@ -51,7 +91,7 @@ def test_observation_layout(env_id: str) -> None:
         assert K[0, 0] > 0 and K[2, 2] == 1
     assert np.allclose(obs["extrinsic_cv"] @ obs["cam2world"], np.eye(4), atol=1e-5)
     assert "boxes" in info["shelf"] and "interior_bounds" in info["shelf"]
-    if env_id.endswith("TargetRetrieval-v0"):
+    if "TargetRetrieval" in env_id:
         assert info["target"]["id"] in ids and info["target"]["label"] == info["labels"][info["target"]["id"]]
     env.close()
 

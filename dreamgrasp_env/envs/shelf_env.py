@@ -522,6 +522,14 @@ class ShelfDeclutterEnv(ShelfEnv):
     Objects stand at least `FINGER_ROOM` (2 cm) apart, footprint to footprint: the task is picking,
     not pushing, and closer neighbours leave no room for a finger on either side (protocol v2; v1
     scenes allowed 8 mm, where 6-object scenes had pairs that no grasp could separate).
+
+    Version history:
+
+    * v1: objects at least 2 cm apart (`FINGER_ROOM`): the scenes of protocol v2 (the published
+      `declutter-*` protocols).
+    * v0: objects at least 8 mm apart (`GAP`, protocol v1 scenes) until protocol v2 changed the sampler
+      under this id; since then `DreamGrasp/ShelfDeclutter-v0` makes v1's env and scenes (so runs that
+      name it still resume), and `gym.make` warns that it is out of date. The 8 mm scenes are no longer made.
     """
 
     task_name = "declutter"
@@ -568,6 +576,11 @@ class TargetRetrievalEnv(ShelfEnv):
     The sampler accepts a scene only when the geometric sweep test says every straight approach
     of the open gripper to the target hits an obstacle or the shelf, and some approach is free
     once the obstacles are gone (`blocking.is_retrieval_scene`).
+
+    Version history:
+
+    * v0: the only version: protocol v2 changed declutter scenes only (its sampler and the
+      published `retrieval-*` scenes stayed as they were).
     """
 
     task_name = "retrieval"
