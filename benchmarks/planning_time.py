@@ -22,7 +22,7 @@ from agents.evaluation.episode import EpisodeSpec, run_episode
 from agents.evaluation.protocols import get_protocol
 from agents.evaluation.results import decision_seconds
 
-BARS = {"ShelfDeclutter-v0": 2.0, "TargetRetrieval-v0": 5.0}
+BARS = {"ShelfDeclutter-v1": 2.0, "TargetRetrieval-v0": 5.0}
 
 
 def main() -> None:

@@ -27,7 +27,7 @@ from agents.evaluation.protocols import (
 from agents.evaluation.results import read_rows
 from agents.evaluation.stats import failure_cause, failure_table, plan_s_quantiles
 
-DECLUTTER, RETRIEVAL = "DreamGrasp/ShelfDeclutter-v0", "DreamGrasp/TargetRetrieval-v0"
+DECLUTTER, RETRIEVAL = "DreamGrasp/ShelfDeclutter-v1", "DreamGrasp/TargetRetrieval-v0"
 
 
 # ---------------------------------------------------------------------------- the protocols
@@ -66,6 +66,34 @@ def test_every_protocol_has_a_published_file_for_its_settings(name) -> None:
     assert [s["seed"] for s in record["scenes"]] == list(p.seeds)
     assert all(len(s["instances"]) == p.objects for s in record["scenes"])
     assert json.loads(dumps(record)) == record
+
+
+def test_protocols_name_the_current_env_versions_and_older_runs_are_told_so(tmp_path) -> None:
+    """The declutter protocols' scenes are ShelfDeclutter-v1's (protocol v2 changed them under -v0): the protocols and
+    their files name v1; a scene file or a run folder written under -v0 is refused in one line that says why."""
+    import dreamgrasp_env
+    from agents.evaluation.evaluate import EvalSettings, RunFolderError, run_eval
+
+    assert {p.env for p in PROTOCOLS.values()} == set(dreamgrasp_env.LATEST_ENV_IDS) == {DECLUTTER, RETRIEVAL}
+    assert all(load_published(p)["env"] == p.env for p in PROTOCOLS.values())
+    p = get_protocol("declutter-2-dev")
+    record = json.loads((published_folder() / "declutter-2-dev.json").read_text())
+    (tmp_path / "declutter-2-dev.json").write_text(json.dumps(record | {"env": "DreamGrasp/ShelfDeclutter-v0"}))
+    with pytest.raises(ProtocolError, match=r"other settings \(env\); regenerate it") as err:
+        load_published(p, tmp_path)
+    assert "\n" not in str(err.value)
+    out = tmp_path / "run"
+    out.mkdir()
+    old = {"env": "DreamGrasp/ShelfDeclutter-v0", "agent": "oracle", "object_split": "test", "image_size": 64}
+    (out / "config.json").write_text(json.dumps(old | {"protocol": "declutter-2-dev"}))
+    with pytest.raises(RunFolderError) as err:
+        run_eval(EvalSettings.for_protocol("declutter-2-dev", "oracle", out, limit=1, progress=False))
+    message = str(err.value)
+    assert (
+        "\n" not in message
+        and "DreamGrasp/ShelfDeclutter-v0 is out of date, DreamGrasp/ShelfDeclutter-v1 is its" in message
+    )
+    assert message.endswith("use --overwrite or another --out") and not (out / "episodes.csv").exists()
 
 
 def test_a_missing_or_foreign_published_file_is_refused(tmp_path) -> None:
@@ -263,7 +291,7 @@ def test_summary_groups_by_env_and_object_count() -> None:
         (DECLUTTER, 4, 2),
         (RETRIEVAL, 4, 1),
     ]
-    assert "Failures, ShelfDeclutter-v0 with 4 objects: 1 of 2 episodes." in summary_table(summary)
+    assert "Failures, ShelfDeclutter-v1 with 4 objects: 1 of 2 episodes." in summary_table(summary)
 
 
 def test_planning_seconds_per_decision_median_and_p90() -> None:

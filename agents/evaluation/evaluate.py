@@ -139,6 +139,14 @@ class RunFolderError(ValueError):
     """The run folder holds another run's results."""
 
 
+def _renamed(was: str, now: str) -> str:
+    """Words for a run folder written under an env id that is now out of date (a protocol's env moved on)."""
+    import dreamgrasp_env
+
+    current = dreamgrasp_env.DEPRECATED_ENV_IDS.get(was)
+    return f": {was} is out of date, {current} is its current version" if current == now else ""
+
+
 def source_commit() -> str:
     """The git commit of the checkout this code runs from ("-dirty" with uncommitted changes to tracked files),
     or "unknown" for an installed wheel or without git: which code made a run's numbers."""
@@ -214,6 +222,8 @@ def run_eval(s: EvalSettings) -> list[dict]:
         old = json.loads(cfg_path.read_text())
         was = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
         differ = [f"{k} {was[k]!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if was[k] != config[k]]
+        if was["env"] != config["env"]:
+            differ[0] += _renamed(was["env"], config["env"])
         if differ:
             raise RunFolderError(
                 f"{out} holds results of another run ({'; '.join(differ)}); use --overwrite or another --out"

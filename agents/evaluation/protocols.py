@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-DECLUTTER = "DreamGrasp/ShelfDeclutter-v0"
+DECLUTTER = "DreamGrasp/ShelfDeclutter-v1"
 RETRIEVAL = "DreamGrasp/TargetRetrieval-v0"
 EVAL_SEED0, DEV_SEED0, SCENES = 1000, 0, 50
 REGENERATE = "python benchmarks/make_protocols.py"
