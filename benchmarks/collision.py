@@ -30,7 +30,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--poses", type=int, default=2000)
     args = ap.parse_args()
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=5, image_size=32)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=5, image_size=32)
     obs, info = env.reset(seed=0)
     scene = OraclePerception(env).perceive(obs, info)
     shelf = ShelfGeometry.from_dict(info["shelf"])

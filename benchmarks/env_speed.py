@@ -42,7 +42,7 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     for n in (2, 4, 6):
-        env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=n)
+        env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=n)
         env.reset(seed=0)  # warm the coacd cache for these instances
         seeds = iter(range(100, 200))
         reset_s = time_it(lambda env=env, seeds=seeds: env.reset(seed=next(seeds)), args.repeats)
@@ -70,7 +70,7 @@ def main() -> None:
                 "step_outcomes": [s[2] for s in step_s],
             }
         )
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=4)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=4)
     env.reset(seed=0)
     u = env.unwrapped
     render_rows = []

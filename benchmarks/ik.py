@@ -33,7 +33,7 @@ def main() -> None:
     ap.add_argument("--grasps", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=4, image_size=32)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=4, image_size=32)
     obs, info = env.reset(seed=args.seed)
     scene = OraclePerception(env).perceive(obs, info)
     env.close()

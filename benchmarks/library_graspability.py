@@ -35,7 +35,7 @@ def main() -> None:
     lib = default_library()
     names = args.names or lib.names("all", include_excluded=args.include_excluded)
     args.out.mkdir(parents=True, exist_ok=True)
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=1, image_size=32)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=1, image_size=32)
     agent = make_agent("oracle", env, seed=0)
     trials, t0 = [], time.perf_counter()
     try:

@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for n in args.objects:
         env = gym.make(
-            "DreamGrasp/ShelfDeclutter-v0", num_objects=n, object_split="test" if args.split == "easy" else args.split
+            "DreamGrasp/ShelfDeclutter-v1", num_objects=n, object_split="test" if args.split == "easy" else args.split
         )
         for seed in args.seeds:
             obs, info = env.reset(seed=seed)

@@ -58,7 +58,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--objects", type=int, default=4)
     args = ap.parse_args()
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=args.objects, image_size=256, object_split="test")
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=args.objects, image_size=256, object_split="test")
     obs, info = env.reset(seed=args.seed)
     env.close()
     lower, upper = np.asarray(info["shelf"]["interior_bounds"])

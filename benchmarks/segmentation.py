@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     scenes = 0
     for n in args.objects:
         env = gym.make(
-            "DreamGrasp/ShelfDeclutter-v0",
+            "DreamGrasp/ShelfDeclutter-v1",
             num_objects=n,
             object_split=args.split,
             image_size=args.image_size,

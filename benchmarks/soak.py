@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-ENV_ID = "DreamGrasp/ShelfDeclutter-v0"
+ENV_ID = "DreamGrasp/ShelfDeclutter-v1"
 
 
 def rss_mb() -> float:

@@ -3,7 +3,7 @@
 `RecordVideo` is Gymnasium's, plus the frames an env made with `render_substeps=N` renders inside each step
 (one every N physics steps), so the video shows the arm moving rather than one frame per pick-and-place:
 
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", render_mode="rgb_array", render_substeps=24)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", render_mode="rgb_array", render_substeps=24)
     env = RecordVideo(env, "videos", episode_trigger=lambda e: True)
 
 It needs moviepy (the `video` extra: `pip install 'dreamgrasp[video]'`). The video's frame rate is the env's

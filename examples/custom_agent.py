@@ -2,7 +2,7 @@
 
 The factory takes the env and a seed and returns an object with reset(obs, info) and act(obs, info) -> action.
 This one picks the object nearest the shelf's opening first, straight in along +x at its centre, from the
-simulator's ground truth (as the oracle perceives), and carries it out to the bin (ShelfDeclutter-v0).
+simulator's ground truth (as the oracle perceives), and carries it out to the bin (ShelfDeclutter-v1).
 """
 
 import numpy as np

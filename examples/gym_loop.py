@@ -14,7 +14,7 @@ import argparse
 import gymnasium as gym
 import numpy as np
 
-import dreamgrasp_env  # noqa: F401 - registers DreamGrasp/ShelfDeclutter-v0 and DreamGrasp/TargetRetrieval-v0
+import dreamgrasp_env  # noqa: F401 - registers DreamGrasp/ShelfDeclutter-v1 and DreamGrasp/TargetRetrieval-v0
 
 FRONT = [0.0, np.sqrt(0.5), 0.0, np.sqrt(0.5)]  # quaternion xyzw: the gripper's approach (z) axis along world +x
 
@@ -28,7 +28,7 @@ def main() -> None:
     args = parser.parse_args()
 
     env = gym.make(
-        "DreamGrasp/ShelfDeclutter-v0",
+        "DreamGrasp/ShelfDeclutter-v1",
         num_objects=args.objects,
         image_size=args.image_size,
         object_split="test",

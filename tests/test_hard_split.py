@@ -72,7 +72,7 @@ def hard_scenes():
 
     import dreamgrasp_env  # noqa: F401
 
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=4, object_split="hard", image_size=96)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=4, object_split="hard", image_size=96)
     out = [env.reset(seed=s) for s in range(3)]
     env.close()
     return out
@@ -99,7 +99,7 @@ def test_easy_scenes_have_no_texture_and_the_default_light():
     import dreamgrasp_env  # noqa: F401
     from dreamgrasp_env.sim.camera import DEFAULT_LIGHTING
 
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=2, object_split="easy", image_size=64)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=2, object_split="easy", image_size=64)
     obs, info = env.reset(seed=0)
     assert "hard" not in info and env.unwrapped.lighting == DEFAULT_LIGHTING
     env.close()

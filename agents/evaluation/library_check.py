@@ -43,7 +43,7 @@ def check_object(name: str, seeds: list[int], execute: bool = False, env=None, a
     from agents.registry import make_agent
 
     own_env = env is None
-    env = env or gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=1, image_size=32)
+    env = env or gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=1, image_size=32)
     own_agent = agent is None
     agent = agent or make_agent("oracle", env, seed=0)
     trials = []

@@ -247,7 +247,7 @@ def run_scene(
     split = split or s.scene_splits[0]
     base = {"preset": preset, "split": split, "objects": objects, "seed": seed}
     env = gym.make(
-        "DreamGrasp/ShelfDeclutter-v0",
+        "DreamGrasp/ShelfDeclutter-v1",
         num_objects=objects,
         image_size=s.input_size,
         object_split="test" if split == "easy" else split,

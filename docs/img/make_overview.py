@@ -3,7 +3,7 @@ third-person frames of the DreamGrasp agent clearing that shelf (the README's pi
 
     dreamgrasp capture --seed 2 --objects 4 --out runs/overview/views
     dreamgrasp reconstruct --input runs/overview/views --preset dreamgrasp_agent_fast --out runs/overview/recon
-    make demo                                  # runs/demo/ShelfDeclutter-v0: the same scene (seed 2, 4 test objects)
+    make demo                                  # runs/demo/ShelfDeclutter-v1: the same scene (seed 2, 4 test objects)
     python docs/img/make_overview.py --views runs/overview/views --recon runs/overview/recon --demo runs/demo
 """
 
@@ -53,9 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--demo", type=Path, required=True, help="a `dreamgrasp demo` folder")
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("overview.png"))
     args = parser.parse_args(argv)
-    frames = sorted((args.demo / "ShelfDeclutter-v0").glob("step*_third_person.png"))
+    frames = sorted((args.demo / "ShelfDeclutter-v1").glob("step*_third_person.png"))
     if not frames:
-        parser.error(f"--demo: no step*_third_person.png in {args.demo / 'ShelfDeclutter-v0'}")
+        parser.error(f"--demo: no step*_third_person.png in {args.demo / 'ShelfDeclutter-v1'}")
     fig = plt.figure(figsize=(12, 5.2), dpi=100)
     grid = fig.add_gridspec(2, len(frames), height_ratios=[1.25, 1], hspace=0.08, wspace=0.04)
     top = grid[0, :].subgridspec(1, 3, width_ratios=[1, 1, 1.15], wspace=0.03)
