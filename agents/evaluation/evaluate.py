@@ -139,6 +139,18 @@ class RunFolderError(ValueError):
     """The run folder holds another run's results."""
 
 
+def _check_same_run(out: Path, old: dict, config: dict) -> None:
+    """RunFolderError, one line naming what differs, when the folder's config.json (`old`) is another run's."""
+    was = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
+    differ = [f"{k} {was[k]!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if was[k] != config[k]]
+    if was["env"] != config["env"]:  # "env" is the first identity key
+        differ[0] += _renamed(was["env"], config["env"])
+    if differ:
+        raise RunFolderError(
+            f"{out} holds results of another run ({'; '.join(differ)}); use --overwrite or another --out"
+        )
+
+
 def _renamed(was: str, now: str) -> str:
     """Words for a run folder written under an env id that is now out of date (a protocol's env moved on)."""
     import dreamgrasp_env
@@ -219,15 +231,7 @@ def run_eval(s: EvalSettings) -> list[dict]:
     }
     cfg_path, csv_path = out / "config.json", out / "episodes.csv"
     if cfg_path.exists() and not s.overwrite:
-        old = json.loads(cfg_path.read_text())
-        was = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
-        differ = [f"{k} {was[k]!r} here, {config[k]!r} now" for k in IDENTITY_KEYS if was[k] != config[k]]
-        if was["env"] != config["env"]:
-            differ[0] += _renamed(was["env"], config["env"])
-        if differ:
-            raise RunFolderError(
-                f"{out} holds results of another run ({'; '.join(differ)}); use --overwrite or another --out"
-            )
+        _check_same_run(out, json.loads(cfg_path.read_text()), config)
     seeds = s.seed_list
     if s.protocol:
         from agents.evaluation.protocols import check_published, get_protocol
