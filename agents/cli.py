@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-ENV_DEFAULT = "DreamGrasp/ShelfDeclutter-v0"
+ENV_DEFAULT = "DreamGrasp/ShelfDeclutter-v1"
 SET_HELP = (
     "recon config override (repeatable), e.g. --set coarse.iterations=200 --set guidance=builtin; keys and "
     "values are checked against the config's fields, types and ranges"
@@ -27,7 +27,7 @@ def _check_env(args, env_id: str) -> None:
     import dreamgrasp_env
 
     if env_id not in dreamgrasp_env.ENV_IDS:
-        args.subparser.error(f"--env: unknown env {env_id!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
+        args.subparser.error(f"--env: unknown env {env_id!r}; known: {', '.join(dreamgrasp_env.LATEST_ENV_IDS)}")
 
 
 def _check_agent(args, name: str) -> None:
@@ -294,7 +294,7 @@ def cmd_demo(args) -> int:
     from agents.evaluation.episode import EpisodeSpec, run_episode
 
     _check_agent(args, args.agent)
-    for env_id in dreamgrasp_env.ENV_IDS:
+    for env_id in dreamgrasp_env.LATEST_ENV_IDS:
         out = args.out / env_id.split("/")[1]
         seed = args.retrieval_seed if "Retrieval" in env_id else args.seed
         row = run_episode(EpisodeSpec(env_id, args.agent, args.objects, seed), out, args.image_size, progress=True)
@@ -370,9 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     ro = add_parser(
         "rollout",
         [
-            "dreamgrasp rollout --env DreamGrasp/ShelfDeclutter-v0 --objects 2 --seed 0 --out runs/rollout",
+            "dreamgrasp rollout --env DreamGrasp/ShelfDeclutter-v1 --objects 2 --seed 0 --out runs/rollout",
             "dreamgrasp rollout --env DreamGrasp/TargetRetrieval-v0 --agent recon:cgc_fast --out runs/rollout-cgc",
-            "dreamgrasp rollout --env DreamGrasp/ShelfDeclutter-v0 --objects 2 --video --out runs/rollout-video",
+            "dreamgrasp rollout --env DreamGrasp/ShelfDeclutter-v1 --objects 2 --video --out runs/rollout-video",
         ],
         help="one episode: a PNG per step, a JSON log and (--video) an MP4",
     )
@@ -394,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
         "eval",
         [
             "dreamgrasp eval --protocol declutter-2-dev --limit 5 --out runs/eval/declutter-2-dev",
-            "dreamgrasp eval --env DreamGrasp/ShelfDeclutter-v0 --objects 2 4 --episodes 10 --out runs/eval/oracle",
+            "dreamgrasp eval --env DreamGrasp/ShelfDeclutter-v1 --objects 2 4 --episodes 10 --out runs/eval/oracle",
             "dreamgrasp eval --protocol retrieval-4 --agent dreamgrasp --backend process --out runs/eval/r4",
         ],
         help="many seeded episodes: CSV rows, summary table, plot",

@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     from agents.perception import recon_input
     from recon.config import load_preset
     from recon.metrics import surface_samples, surface_scores
-    from recon.priors.shelf import silhouette_beliefs
+    from recon.priors.beliefs import silhouette_beliefs
     from recon.views import Workspace, make_views
 
     cfg = load_preset(args.preset, {"prior": {"occlusion_aware": not args.no_occlusion}})
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for n in args.objects:
         env = gym.make(
-            "DreamGrasp/ShelfDeclutter-v0", num_objects=n, object_split="test" if args.split == "easy" else args.split
+            "DreamGrasp/ShelfDeclutter-v1", num_objects=n, object_split="test" if args.split == "easy" else args.split
         )
         for seed in args.seeds:
             obs, info = env.reset(seed=seed)

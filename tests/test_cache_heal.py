@@ -42,7 +42,7 @@ def clean(tmp_path_factory):
 
 def scene_poses() -> dict[int, np.ndarray]:
     """Object poses after a seeded reset, with a fresh library so the cache on disk is really read."""
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=2, image_size=32, library=ObjectLibrary())
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=2, image_size=32, library=ObjectLibrary())
     try:
         env.reset(seed=SEED, options={"objects": NAMES})
         gt = env.unwrapped.ground_truth()

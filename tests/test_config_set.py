@@ -46,7 +46,7 @@ def test_eval_and_recon_bench_check_set_too(tmp_path: Path, capsys) -> None:
         [
             "eval",
             "--env",
-            "DreamGrasp/ShelfDeclutter-v0",
+            "DreamGrasp/ShelfDeclutter-v1",
             "--agent",
             "dreamgrasp",
             "--set",
@@ -62,7 +62,7 @@ def test_eval_and_recon_bench_check_set_too(tmp_path: Path, capsys) -> None:
         [
             "eval",
             "--env",
-            "DreamGrasp/ShelfDeclutter-v0",
+            "DreamGrasp/ShelfDeclutter-v1",
             "--agent",
             "oracle",
             "--set",
@@ -128,7 +128,7 @@ def test_set_into_a_folder_another_run_is_writing_stops_before_anything_is_writt
     out = tmp_path / "run"
     out.mkdir()
     for argv in (
-        ["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", "dreamgrasp", "--episodes", "1"],
+        ["eval", "--env", "DreamGrasp/ShelfDeclutter-v1", "--agent", "dreamgrasp", "--episodes", "1"],
         ["recon-bench", "--preset", "cgc_fast", "--scenes", "1"],
     ):
         with RunLock(out), pytest.raises(SystemExit, match="in use by another run"):
@@ -172,7 +172,7 @@ def test_a_preset_or_agent_typo_suggests_the_nearest_name(tmp_path: Path, capsys
         "dreamgrasp reconstruct: error: --preset: no recon preset 'cgc_fats' (did you mean "
         "'cgc_fast'?); available: cgc, cgc_fast, "
     ), line
-    env = ["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--out", str(tmp_path / "e")]
+    env = ["eval", "--env", "DreamGrasp/ShelfDeclutter-v1", "--out", str(tmp_path / "e")]
     line = _error_line(capsys, [*env, "--agent", "recon:dreamgrasp_fats"])
     assert line.startswith(
         "dreamgrasp eval: error: --agent: unknown recon preset 'dreamgrasp_fats' (did you mean 'dreamgrasp_fast'?); "
@@ -206,7 +206,7 @@ def test_a_specs_recon_config_survives_pickling_and_builds_the_agent() -> None:
     from agents.registry import make_agent
 
     recon = load_preset("dreamgrasp_agent_fast", parse_overrides(["coarse.iterations=7", "refine.iterations=0"]))
-    spec = pickle.loads(pickle.dumps(EpisodeSpec("DreamGrasp/ShelfDeclutter-v0", "dreamgrasp", 2, 0, recon=recon)))
+    spec = pickle.loads(pickle.dumps(EpisodeSpec("DreamGrasp/ShelfDeclutter-v1", "dreamgrasp", 2, 0, recon=recon)))
     assert spec.recon == recon and spec.agent == "dreamgrasp"
     env = SimpleNamespace(unwrapped=SimpleNamespace(task_name="declutter"))
     agent = make_agent(spec.agent, env, 0, spec.recon)
@@ -223,7 +223,7 @@ def test_eval_set_reaches_a_process_backend_worker_through_the_spec(tmp_path: Pa
     monkeypatch.delenv("DREAMGRASP_PRESET_PATH", raising=False)
     out = tmp_path / "run"
     agent = f"recon:{REPO / 'examples' / 'tiny_cpu.yaml'}"
-    argv = ["eval", "-q", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", agent, "--objects", "1"]
+    argv = ["eval", "-q", "--env", "DreamGrasp/ShelfDeclutter-v1", "--agent", agent, "--objects", "1"]
     argv += ["--episodes", "1", "--image-size", "32", "--backend", "process", "--workers", "1", "--out", str(out)]
     assert main([*argv, "--set", "device=cuda"]) == 0
     (row,) = read_rows(out / "episodes.csv")
@@ -242,7 +242,7 @@ def test_a_changed_recon_config_is_another_run(tmp_path: Path) -> None:
     from agents.evaluation.evaluate import EvalSettings, run_eval
     from agents.evaluation.run_folder import RunFolderError
 
-    settings = EvalSettings("DreamGrasp/ShelfDeclutter-v0", "dreamgrasp", tmp_path, objects=[2], episodes=1)
+    settings = EvalSettings("DreamGrasp/ShelfDeclutter-v1", "dreamgrasp", tmp_path, objects=[2], episodes=1)
     recon = load_preset("dreamgrasp_agent_fast").to_dict()
     recon["coarse"]["iterations"] = 3
     old = {"env": settings.env, "agent": "dreamgrasp", "object_split": "test", "image_size": 256, "protocol": None}
@@ -264,7 +264,7 @@ def test_the_serial_and_ray_backends_get_the_config_through_the_spec(backend: st
 
     preset = str(REPO / "examples" / "tiny_cpu.yaml")
     recon = load_preset(preset, {"device": "cuda"})
-    spec = EpisodeSpec("DreamGrasp/ShelfDeclutter-v0", f"recon:{preset}", 1, 0, recon=recon)
+    spec = EpisodeSpec("DreamGrasp/ShelfDeclutter-v1", f"recon:{preset}", 1, 0, recon=recon)
     rows: list[dict] = []
     try:
         run_specs([spec], backend, 1, 32, rows.append)

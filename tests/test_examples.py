@@ -58,7 +58,7 @@ def test_custom_agent_example_through_dreamgrasp_eval_for_two_seeds(tmp_path: Pa
                 "eval",
                 "-q",
                 "--env",
-                "DreamGrasp/ShelfDeclutter-v0",
+                "DreamGrasp/ShelfDeclutter-v1",
                 "--agent",
                 agent,
                 "--objects",
@@ -93,7 +93,7 @@ def test_bad_agent_factories_are_one_line(spec: str, message: str, tmp_path: Pat
     monkeypatch.chdir(REPO)  # the module form imports from the current folder
     monkeypatch.setattr(sys, "path", list(sys.path))
     with pytest.raises(SystemExit) as exit_:
-        main(["eval", "--env", "DreamGrasp/ShelfDeclutter-v0", "--agent", spec, "--out", str(tmp_path / "x")])
+        main(["eval", "--env", "DreamGrasp/ShelfDeclutter-v1", "--agent", spec, "--out", str(tmp_path / "x")])
     assert exit_.value.code == 2
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert line.startswith("dreamgrasp eval: error: --agent: ") and message in line, line

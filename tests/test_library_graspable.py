@@ -22,7 +22,7 @@ SEEDS = [101, 102]
 
 @pytest.fixture(scope="module")
 def env_and_agent():
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=1, image_size=32)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=1, image_size=32)
     agent = make_agent("oracle", env, seed=0)
     yield env, agent
     agent.close()

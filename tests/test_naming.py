@@ -27,7 +27,7 @@ PERMUTATIONS = ({1: 3, 2: 1, 3: 2}, {1: 7, 2: 5, 3: 6})
 @pytest.fixture(scope="module")
 def shelf_scene():
     """Three objects on the shelf: (obs with the simulator's masks, info)."""
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", image_size=96, num_objects=3, obs_mode="rgb+masks")
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", image_size=96, num_objects=3, obs_mode="rgb+masks")
     obs, info = env.reset(seed=3)
     env.close()
     return obs, info

@@ -197,7 +197,7 @@ def test_the_views_see_an_objects_front_not_its_back_and_its_hull_grows_only_beh
     from agents.perception import OraclePerception
     from agents.perception.visibility import grow_unseen, seen_faces, seen_fraction
 
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=1, image_size=96)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=1, image_size=96)
     try:
         obs, info = env.reset(seed=0, options={"objects": ["bottle/00"]})
         inst = OraclePerception(env).perceive(obs, info).instances[1]

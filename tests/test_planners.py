@@ -247,7 +247,7 @@ def test_a_grasp_that_closes_on_air_is_reported_and_replanned_not_counted_as_rem
                     scene = scene.moved(i, aside)
             return scene
 
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=1, image_size=32)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=1, image_size=32)
     perception = FirstLookFloats(env)
     agent = DeclutterAgent(perception, PlannerConfig(), seed=0)
     try:
@@ -273,11 +273,11 @@ def test_rollout_says_what_it_is_doing_with_elapsed_time(caplog) -> None:
     from agents.evaluation.episode import EpisodeSpec, run_episode
 
     with caplog.at_level(logging.INFO, logger="agents.episode"):
-        row = run_episode(EpisodeSpec("DreamGrasp/ShelfDeclutter-v0", "oracle", 2, 0), None, 32, progress=True)
+        row = run_episode(EpisodeSpec("DreamGrasp/ShelfDeclutter-v1", "oracle", 2, 0), None, 32, progress=True)
     lines = [r.getMessage() for r in caplog.records if r.name == "agents.episode"]
     assert lines[0].endswith("perceiving (oracle) and planning") and "[0 s]" in lines[0]
     assert sum("executing the pick of object" in m for m in lines) == row["steps"] >= 1
-    assert any(m.startswith("ShelfDeclutter-v0 seed 0 [") and "removed [" in m for m in lines)
+    assert any(m.startswith("ShelfDeclutter-v1 seed 0 [") and "removed [" in m for m in lines)
 
 
 def test_observed_masks_contradict_a_prediction_only_where_an_instance_moved() -> None:

@@ -118,7 +118,7 @@ def test_recon_perception_finds_both_objects_of_a_scene():
     import dreamgrasp_env  # noqa: F401
     from agents.perception import ReconPerception
 
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", num_objects=2, image_size=128, object_split="test")
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=2, image_size=128, object_split="test")
     try:
         obs, info = env.reset(seed=0)
         truth = env.unwrapped.ground_truth()

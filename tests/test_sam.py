@@ -44,7 +44,7 @@ def sam_folder(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def scene():
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", image_size=96, num_objects=3, obs_mode="rgb")
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", image_size=96, num_objects=3, obs_mode="rgb")
     obs, info = env.reset(seed=1)
     env.close()
     return obs, info

@@ -28,7 +28,7 @@ SIZE = 128
 def touching():
     """A cup and, touching it right behind, a bottle of a similar red (HSV hues 0.02 and 0.03, saturation and
     value 0.8): one blob of foreground in both views. (obs with the simulator's masks, info)"""
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", image_size=SIZE, obs_mode="rgb+masks")
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", image_size=SIZE, obs_mode="rgb+masks")
     _, info = env.reset(seed=0, options={"objects": ["cup/02", "bottle/03"]})
     u = env.unwrapped
     c = u.sim.client

@@ -22,8 +22,8 @@ def test_render_substeps_is_checked_and_off_by_default() -> None:
         ({"render_substeps": 8}, "needs render_mode='rgb_array'"),
     ):
         with pytest.raises(ValueError, match=message):
-            gym.make("DreamGrasp/ShelfDeclutter-v0", **bad)
-    env = gym.make("DreamGrasp/ShelfDeclutter-v0", image_size=32, render_mode="rgb_array")
+            gym.make("DreamGrasp/ShelfDeclutter-v1", **bad)
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", image_size=32, render_mode="rgb_array")
     assert env.unwrapped.render_substeps == 0 and env.metadata["render_fps"] == 4
     env.close()
 
@@ -35,7 +35,7 @@ def test_rollout_video_is_a_playable_mp4_with_more_frames_than_steps(tmp_path: P
             "rollout",
             "-q",
             "--env",
-            "DreamGrasp/ShelfDeclutter-v0",
+            "DreamGrasp/ShelfDeclutter-v1",
             "--objects",
             "1",
             "--seed",

@@ -159,6 +159,16 @@ def flat_overrides(overrides: dict, prefix: str = "") -> list[str]:
     return items
 
 
+def _renamed_env(key: str, was: object, now: object) -> str:
+    """Words for a run folder written under an env id that is now out of date (a protocol's env moved on)."""
+    import dreamgrasp_env
+
+    if key != "env":
+        return ""
+    current = dreamgrasp_env.DEPRECATED_ENV_IDS.get(was)
+    return f": {was} is out of date, {current} is its current version" if current == now else ""
+
+
 def run_eval(s: EvalSettings) -> list[dict]:
     """Run (or resume) the episodes of `s` into `s.out`; returns the per-(env, object count) summary.
 
@@ -182,7 +192,9 @@ def run_eval(s: EvalSettings) -> list[dict]:
         "obs_mode": s.obs_mode,
         "recon": None if recon is None else recon.to_dict(),  # the resolved config (--set included)
     }
-    folder = RunFolder(s.out, identity, EPISODES, overwrite=s.overwrite, defaults=IDENTITY_DEFAULTS)
+    folder = RunFolder(
+        s.out, identity, EPISODES, overwrite=s.overwrite, defaults=IDENTITY_DEFAULTS, explain=_renamed_env
+    )
     folder.check()  # another run's folder is refused before the protocol's scene is even reset
     seeds = s.seed_list
     if s.protocol:

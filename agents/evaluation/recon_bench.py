@@ -131,7 +131,7 @@ def _reset(objects: int, seed: int, s: BenchSettings, split: str):
     import dreamgrasp_env  # noqa: F401
 
     env = gym.make(
-        "DreamGrasp/ShelfDeclutter-v0",
+        "DreamGrasp/ShelfDeclutter-v1",
         num_objects=objects,
         image_size=s.input_size,
         object_split="test" if split == "easy" else split,

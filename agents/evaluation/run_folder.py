@@ -282,6 +282,7 @@ class RunFolder:
         overwrite: bool = False,
         defaults: dict | None = None,
         recorded: Callable[[dict], dict] | None = None,
+        explain: Callable[[str, object, object], str] | None = None,
     ) -> None:
         self.path = Path(path)
         self.identity = _plain(identity)
@@ -289,6 +290,7 @@ class RunFolder:
         self.overwrite = overwrite
         self.defaults = defaults or {}
         self._recorded = recorded
+        self._explain = explain  # (key, value here, value now) -> words appended to that key's difference
         self.lock = RunLock(self.path)
         self.done: set[tuple] = set()
 
@@ -320,7 +322,8 @@ class RunFolder:
             keys = list(self.identity) + [k for k in was if k not in self.identity]
             differ = differing_keys(was, self.identity, keys)
             if differ:
-                said = [d for k in differ for d in _differences(was.get(k), self.identity.get(k), k)]
+                said = [self._said(k, was.get(k), self.identity.get(k)) for k in differ]
+                said = [d for per_key in said for d in per_key]
                 said = said[:3] + ([f"{len(said) - 3} more"] if len(said) > 3 else [])
                 raise RunFolderError(f"{self.path} holds results of another run ({'; '.join(said)}); {OVERWRITE_HINT}")
         if self.rows_path.exists():
@@ -329,6 +332,12 @@ class RunFolder:
             header = next(csv.reader([first]), None) if first.endswith("\n") else None  # None: a torn first write
             if not self.format.header_ok(header):
                 raise RunFolderError(f"{self.rows_path} has other columns (an older run); {OVERWRITE_HINT}")
+
+    def _said(self, key: str, was: object, now: object) -> list[str]:
+        said = _differences(was, now, key)
+        if self._explain is not None:
+            said[0] += self._explain(key, was, now)
+        return said
 
     def __enter__(self) -> RunFolder:
         self.check()
