@@ -1,15 +1,18 @@
 """HTML reports that open from the file system: one self-contained `index.html` per run, no server, no network.
 
-The page embeds its pictures (base64 PNG) and its meshes (JSON), and draws the meshes with a small Canvas-2D
-viewer written here (drag to turn, wheel to zoom, double-click to reset, a legend to hide instances): no WebGL
-and no JavaScript library, so it draws the same in any browser, headless ones included. `write_recon_report`
-builds the page of a `dreamgrasp reconstruct` folder; the evaluation reports (`agents.report`) use the same
-parts. `scene.glb` beside the page holds the same meshes for other viewers.
+The page embeds its pictures (base64 PNG) and its meshes (a base64 GLB in `write_glb`'s layout), and draws the
+meshes with three.js (WebGL, with a depth buffer): drag to turn, right-drag to pan, wheel to zoom, double-click to
+reset, a legend with a box per mesh and per group. three.js (with OrbitControls and GLTFLoader) is vendored in
+`recon/assets/three-viewer.min.js` (version, build command and licence in `recon/assets/README.md`) and inlined
+once per page that has a 3D view; where WebGL is missing the view says so. `write_recon_report` builds the page of
+a `dreamgrasp reconstruct` folder; the evaluation reports (`agents.report`) use the same parts. `scene.glb` beside
+the page holds the same meshes for other viewers.
 """
 
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import json
 from dataclasses import dataclass
@@ -74,113 +77,142 @@ def simplify(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
     return trimesh.Trimesh(points, faces, process=False)
 
 
-def viewer_data(meshes: list[ViewerMesh], max_faces: int = VIEWER_FACES) -> dict[str, Any]:
-    """The JSON the viewer script draws: per mesh flat vertex (mm-rounded metres) and face lists."""
+def viewer_meshes(meshes: list[ViewerMesh], max_faces: int = VIEWER_FACES) -> list[ViewerMesh]:
+    """`meshes` within a 3D view's face budget: each simplified to its share of `max_faces` (at least 200)."""
     total = sum(len(m.mesh.faces) for m in meshes) or 1
     out = []
     for m in meshes:
         share = max(200, int(max_faces * len(m.mesh.faces) / total))
-        small = simplify(m.mesh, share)
-        out.append(
+        out.append(ViewerMesh(m.name, simplify(m.mesh, share), m.colour, m.group, m.visible))
+    return out
+
+
+def viewer_data(meshes: list[ViewerMesh], max_faces: int = VIEWER_FACES) -> dict[str, Any]:
+    """The meshes of a 3D view as JSON (per mesh flat vertex lists in mm-rounded metres, flat face lists), within
+    the face budget; the page itself carries them as a GLB (`glb_bytes`), this is for scripts that want JSON."""
+    return {
+        "meshes": [
             {
                 "name": m.name,
                 "group": m.group,
                 "rgb": list(m.colour),
                 "on": m.visible,
-                "v": np.round(np.asarray(small.vertices, dtype=float), 4).ravel().tolist(),
-                "f": np.asarray(small.faces, dtype=int).ravel().tolist(),
+                "v": np.round(np.asarray(m.mesh.vertices, dtype=float), 4).ravel().tolist(),
+                "f": np.asarray(m.mesh.faces, dtype=int).ravel().tolist(),
             }
-        )
-    return {"meshes": out}
+            for m in viewer_meshes(meshes, max_faces)
+        ]
+    }
+
+
+THREE_BUNDLE = "three-viewer.min.js"  # recon/assets: three.js + OrbitControls + GLTFLoader, see its README.md
+NO_WEBGL = "3D view needs WebGL"  # the fallback message, followed by "; the meshes are in <file>" when named
+
+
+@functools.cache
+def three_bundle() -> str:
+    """The vendored three.js bundle (a classic script that sets `window.DGThree = {THREE, OrbitControls,
+    GLTFLoader}`), read from the package data."""
+    from importlib.resources import files
+
+    return files("recon").joinpath("assets", THREE_BUNDLE).read_text(encoding="utf-8")
 
 
 VIEWER_JS = (
     r"""
-function dgViewer(id, data) {
-  const cv = document.getElementById(id), ctx = cv.getContext('2d');
-  const legend = document.getElementById(id + '-legend');
-  const meshes = data.meshes.map(m => ({...m, v: Float32Array.from(m.v), f: Uint32Array.from(m.f)}));
-  const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
-  for (const m of meshes) for (let i = 0; i < m.v.length; i++) {
-    lo[i % 3] = Math.min(lo[i % 3], m.v[i]); hi[i % 3] = Math.max(hi[i % 3], m.v[i]);
+function dgViewer(id, glb, file) {
+  const box = document.getElementById(id), legend = document.getElementById(id + '-legend');
+  const W = box.clientWidth, H = box.clientHeight, T = window.DGThree;
+  function fallback(why) {
+    box.replaceChildren(); box.classList.add('nogl');
+    const p = document.createElement('p'); box.appendChild(p);
+    p.textContent = '"""
+    + NO_WEBGL
+    + r"""' + (file ? '; the meshes are in ' + file : '');
+    if (why) console.warn('dgViewer ' + id + ': ' + why);
   }
-  const c = [0, 1, 2].map(k => (lo[k] + hi[k]) / 2);
-  const r = Math.max(1e-3, 0.5 * Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]));
-  for (const m of meshes) {  // face normals, world frame
-    m.n = new Float32Array(m.f.length);
-    for (let t = 0; t < m.f.length; t += 3) {
-      const a = 3 * m.f[t], b = 3 * m.f[t + 1], d = 3 * m.f[t + 2];
-      const ux = m.v[b] - m.v[a], uy = m.v[b + 1] - m.v[a + 1], uz = m.v[b + 2] - m.v[a + 2];
-      const wx = m.v[d] - m.v[a], wy = m.v[d + 1] - m.v[a + 1], wz = m.v[d + 2] - m.v[a + 2];
-      let nx = uy * wz - uz * wy, ny = uz * wx - ux * wz, nz = ux * wy - uy * wx;
-      const l = Math.hypot(nx, ny, nz) || 1;
-      m.n[t] = nx / l; m.n[t + 1] = ny / l; m.n[t + 2] = nz / l;
-    }
-  }
-  const home = {yaw: Math.PI / 2 + 0.5, pitch: 0.45, zoom: 1.25};  // from the front (robot side), a little above
-  let view = {...home}, pending = false;
-  function draw() {
-    pending = false;
-    const W = cv.width, H = cv.height;
-    ctx.fillStyle = '"""
+  if (!T || !window.WebGLRenderingContext) return fallback(T ? 'no WebGLRenderingContext' : 'no three.js bundle');
+  const THREE = T.THREE;
+  let renderer;
+  try {
+    renderer = new THREE.WebGLRenderer({antialias: true, preserveDrawingBuffer: true});
+  } catch (e) { return fallback(String(e)); }
+  renderer.setPixelRatio(window.devicePixelRatio || 1); renderer.setSize(W, H);
+  renderer.setClearColor(new THREE.Color('"""
     + VIEWER_BACKGROUND
-    + r"""'; ctx.fillRect(0, 0, W, H);
-    const cy = Math.cos(view.yaw), sy = Math.sin(view.yaw), cp = Math.cos(view.pitch), sp = Math.sin(view.pitch);
-    const s = view.zoom * 0.45 * Math.min(W, H) / r, D = 4 * r;
-    const tris = [];
-    for (const m of meshes) {
-      if (!m.on) continue;
-      const n = m.v.length / 3, px = new Float32Array(n), py = new Float32Array(n), pz = new Float32Array(n);
-      for (let i = 0; i < n; i++) {
-        const x = m.v[3 * i] - c[0], y = m.v[3 * i + 1] - c[1], z = m.v[3 * i + 2] - c[2];
-        const x1 = cy * x - sy * y, y1 = sy * x + cy * y;
-        const depth = cp * y1 - sp * z, up = sp * y1 + cp * z, k = D / (D + depth);
-        px[i] = W / 2 + x1 * s * k; py[i] = H / 2 - up * s * k; pz[i] = depth;
+    + r"""'), 1);
+  box.appendChild(renderer.domElement);
+  renderer.domElement.addEventListener('webglcontextlost', () => fallback('WebGL context lost'));  // e.g. > 16 views
+  const scene = new THREE.Scene(), camera = new THREE.PerspectiveCamera(35, W / H, 1e-3, 100);
+  camera.up.set(0, 0, 1);  // the world is z-up (glTF's y-up is not applied: the GLB holds world coordinates)
+  scene.add(camera, new THREE.HemisphereLight(0xffffff, 0x444444, 1.6));
+  const sun = new THREE.DirectionalLight(0xffffff, 1.6); sun.position.set(-0.4, 0.6, 1); camera.add(sun);
+  const controls = new T.OrbitControls(camera, renderer.domElement);
+  const draw = () => renderer.render(scene, camera);
+  controls.addEventListener('change', draw);
+  renderer.domElement.addEventListener('dblclick', () => { controls.reset(); draw(); });
+  const raw = Uint8Array.from(atob(glb), c => c.charCodeAt(0)).buffer;
+  new T.GLTFLoader().parse(raw, '', gltf => {
+    const json = gltf.parser.json, meshes = [];
+    gltf.scene.traverse(o => {
+      if (!o.isMesh) return;
+      const a = gltf.parser.associations.get(o) || {};
+      const key = a.meshes !== undefined ? json.meshes[a.meshes].name
+        : a.nodes !== undefined ? json.nodes[a.nodes].name : o.name;
+      const parts = String(key || '').split('|');  // write_glb's "group|name|visible|r,g,b"
+      const [group, name, on, rgb] = parts.length === 4 ? parts : ['', String(key), '1', '200,200,200'];
+      const c = rgb.split(',').map(q => parseInt(q, 10) || 0);
+      o.material = new THREE.MeshLambertMaterial({side: THREE.DoubleSide, flatShading: true,
+        color: new THREE.Color().setRGB(c[0] / 255, c[1] / 255, c[2] / 255, THREE.SRGBColorSpace)});
+      o.visible = on === '1';
+      meshes.push({group, name, rgb: c, obj: o});
+    });
+    scene.add(gltf.scene);
+    const bounds = new THREE.Box3();  // framed on what shows at first (everything when nothing does)
+    for (const m of meshes) if (m.obj.visible) bounds.expandByObject(m.obj);
+    if (bounds.isEmpty()) bounds.setFromObject(gltf.scene);
+    const mid = bounds.getCenter(new THREE.Vector3());
+    const r = Math.max(1e-3, 0.5 * bounds.getSize(new THREE.Vector3()).length());
+    const yaw = Math.PI / 2 + 0.5, pitch = 0.45;  // from the front (robot side, -x), a little above
+    const dist = r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2));  // the bounding sphere fits
+    camera.position.set(mid.x - dist * Math.cos(pitch) * Math.sin(yaw), mid.y - dist * Math.cos(pitch) * Math.cos(yaw),
+                        mid.z + dist * Math.sin(pitch));
+    camera.near = dist / 100; camera.far = dist * 10; camera.updateProjectionMatrix();
+    controls.target.copy(mid); controls.update(); controls.saveState();
+    if (legend) buildLegend(meshes);
+    draw();
+  }, e => fallback('the GLB did not load: ' + e));
+  function buildLegend(meshes) {
+    const groups = new Map();
+    for (const m of meshes) { if (!groups.has(m.group)) groups.set(m.group, []); groups.get(m.group).push(m); }
+    for (const [group, members] of groups) {
+      const boxes = [];
+      let head = null;
+      if (group) {
+        const lab = document.createElement('label'), b = document.createElement('b'); lab.className = 'head';
+        head = document.createElement('input'); head.type = 'checkbox'; head.className = 'group';
+        lab.append(head, b); b.textContent = ' ' + group; legend.appendChild(lab);
       }
-      for (let t = 0; t < m.f.length; t += 3) {
-        const a = m.f[t], b = m.f[t + 1], d = m.f[t + 2];
-        const nx = m.n[t], ny = m.n[t + 1], nz = m.n[t + 2];
-        const n1 = cy * nx - sy * ny, n2 = sy * nx + cy * ny;
-        const nd = cp * n2 - sp * nz, nu = sp * n2 + cp * nz;
-        const lit = 0.3 + 0.7 * Math.abs(0.35 * n1 + 0.45 * nu - 0.82 * nd);
-        tris.push([pz[a] + pz[b] + pz[d], px[a], py[a], px[b], py[b], px[d], py[d],
-                   'rgb(' + m.rgb.map(q => Math.round(q * lit)).join(',') + ')']);
+      const sync = () => {
+        if (!head) return;
+        const on = members.filter(m => m.obj.visible).length;
+        head.checked = on === members.length; head.indeterminate = on > 0 && on < members.length;
+      };
+      for (const m of members) {
+        const lab = document.createElement('label'), box = document.createElement('input');
+        box.type = 'checkbox'; box.checked = m.obj.visible; boxes.push(box);
+        box.onchange = () => { m.obj.visible = box.checked; sync(); draw(); };
+        const sw = document.createElement('span'); sw.className = 'swatch';
+        sw.style.background = 'rgb(' + m.rgb.join(',') + ')';
+        lab.append(box, sw, document.createTextNode(' ' + m.name)); legend.appendChild(lab);
       }
-    }
-    tris.sort((p, q) => q[0] - p[0]);  // far first
-    ctx.lineWidth = 0.6;
-    for (const t of tris) {
-      ctx.beginPath(); ctx.moveTo(t[1], t[2]); ctx.lineTo(t[3], t[4]); ctx.lineTo(t[5], t[6]); ctx.closePath();
-      ctx.fillStyle = t[7]; ctx.strokeStyle = t[7]; ctx.fill(); ctx.stroke();
+      if (head) head.onchange = () => {
+        members.forEach((m, i) => { m.obj.visible = head.checked; boxes[i].checked = head.checked; });
+        sync(); draw();
+      };
+      sync();
     }
   }
-  function later() { if (!pending) { pending = true; requestAnimationFrame(draw); } }
-  let drag = null;
-  cv.addEventListener('pointerdown', e => { drag = [e.clientX, e.clientY]; cv.setPointerCapture(e.pointerId); });
-  cv.addEventListener('pointerup', () => { drag = null; });
-  cv.addEventListener('pointermove', e => {
-    if (!drag) return;
-    view.yaw -= 0.01 * (e.clientX - drag[0]);
-    view.pitch = Math.max(-1.5, Math.min(1.5, view.pitch + 0.01 * (e.clientY - drag[1])));
-    drag = [e.clientX, e.clientY]; later();
-  });
-  cv.addEventListener('wheel', e => { e.preventDefault(); view.zoom *= Math.exp(-0.001 * e.deltaY); later(); },
-                      {passive: false});
-  cv.addEventListener('dblclick', () => { view = {...home}; later(); });
-  if (legend) {
-    let group = null;
-    for (const m of meshes) {
-      if (m.group && m.group !== group) {
-        group = m.group; const h = document.createElement('b'); h.textContent = group; legend.appendChild(h);
-      }
-      const lab = document.createElement('label'), box = document.createElement('input');
-      box.type = 'checkbox'; box.checked = m.on; box.onchange = () => { m.on = box.checked; later(); };
-      const sw = document.createElement('span'); sw.className = 'swatch';
-      sw.style.background = 'rgb(' + m.rgb.join(',') + ')';
-      lab.append(box, sw, document.createTextNode(' ' + m.name)); legend.appendChild(lab);
-    }
-  }
-  draw();
 }
 """
 )
@@ -195,11 +227,13 @@ th, td { border: 1px solid #ccd; padding: 3px 8px; text-align: right; }
 th { background: #eef0f4; } td.l, th.l { text-align: left; }
 tr.bad td { background: #fde8e8; }
 .viewer { display: flex; gap: 12px; align-items: flex-start; }
-.viewer canvas { background: """
+.view3d { background: """
     + VIEWER_BACKGROUND
-    + """; border-radius: 4px; cursor: grab; touch-action: none; }
+    + """; border-radius: 4px; overflow: hidden; cursor: grab; touch-action: none; flex: none; }
+.view3d canvas { display: block; } .view3d.nogl { cursor: default; display: flex; align-items: center; }
+.view3d.nogl p { color: #e8ecf2; margin: auto; padding: 12px; font-size: 14px; text-align: center; }
 .legend { display: flex; flex-direction: column; gap: 3px; font-size: 13px; min-width: 160px; }
-.legend b { margin-top: 6px; } .swatch { display: inline-block; width: 11px; height: 11px; margin-left: 4px; }
+.legend label.head { margin-top: 6px; } .swatch { display: inline-block; width: 11px; height: 11px; margin-left: 4px; }
 figure { margin: 6px 0 14px; } figure img { max-width: 100%; border: 1px solid #dde; }
 figcaption { font-size: 12px; color: #555; } .note { font-size: 12px; color: #555; }
 """
@@ -211,18 +245,27 @@ def esc(x: Any) -> str:
 
 
 def viewer_html(
-    element_id: str, meshes: list[ViewerMesh], width: int = 720, height: int = 440, caption: str = ""
+    element_id: str,
+    meshes: list[ViewerMesh],
+    width: int = 720,
+    height: int = 440,
+    caption: str = "",
+    glb_file: str = "scene.glb",
 ) -> str:
-    """A 3D view (canvas, legend, the call that draws it); the page must include `VIEWER_JS` once."""
+    """A 3D view (its box, legend, and the call that draws it); `page_html` adds the scripts it needs.
+
+    The meshes travel as a base64 GLB in `write_glb`'s layout (simplified to the `VIEWER_FACES` budget), which the
+    page's three.js reads with GLTFLoader; a legend row per mesh and a toggle per group. Without WebGL the box says
+    so and names `glb_file` (the run's file with the same meshes; "" names none)."""
     if not meshes:
         return f'<p class="note">No meshes to show{": " + esc(caption) if caption else ""}.</p>'
-    data = json.dumps(viewer_data(meshes), separators=(",", ":"))
-    note = "drag to turn, wheel to zoom, double-click to reset; tick the legend to hide a mesh"
+    glb = base64.b64encode(glb_bytes(viewer_meshes(meshes), colours=False)).decode()
+    note = "drag to turn, right-drag to pan, wheel to zoom, double-click to reset; tick the legend to hide a mesh"
     return (
-        f'<div class="viewer"><canvas id="{element_id}" width="{width}" height="{height}"></canvas>'
-        f'<div class="legend" id="{element_id}-legend"></div></div>'
+        f'<div class="viewer"><div class="view3d" id="{esc(element_id)}" style="width:{int(width)}px;'
+        f'height:{int(height)}px"></div><div class="legend" id="{esc(element_id)}-legend"></div></div>'
         f'<p class="note">{esc(caption) + ". " if caption else ""}{note}.</p>'
-        f"<script>dgViewer({json.dumps(element_id)}, {data});</script>"
+        f'<script>dgViewer({json.dumps(element_id)}, "{glb}", {json.dumps(glb_file)});</script>'
     )
 
 
@@ -282,12 +325,18 @@ def masks_rgb(ids: np.ndarray) -> np.ndarray:
 
 
 def page_html(title: str, meta: str, sections: list[str]) -> str:
-    """A whole page: title, a line of metadata, the sections, the viewer script."""
+    """A whole page: title, a line of metadata, the sections; three.js and the viewer script once, inlined, when a
+    section has a 3D view."""
+    scripts = f"<script>{three_bundle()}</script><script>{VIEWER_JS}</script>" if _has_viewer(sections) else ""
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-        f"<title>{esc(title)}</title><style>{CSS}</style><script>{VIEWER_JS}</script></head><body>"
+        f"<title>{esc(title)}</title><style>{CSS}</style>{scripts}</head><body>"
         f'<h1>{esc(title)}</h1><div class="meta">{meta}</div>{"".join(sections)}</body></html>\n'
     )
+
+
+def _has_viewer(sections: list[str]) -> bool:
+    return any("dgViewer(" in s for s in sections)
 
 
 def write_text_atomic(path: Path, text: str) -> Path:
@@ -297,18 +346,30 @@ def write_text_atomic(path: Path, text: str) -> Path:
     return path
 
 
+def glb_bytes(meshes: list[ViewerMesh], colours: bool = True) -> bytes:
+    """The meshes as one glTF binary; each geometry named "group|name|visible|r,g,b" (what `load_meshes_glb` and the
+    page's viewer read), coloured per face when `colours` (for other viewers; the page's viewer colours by name)."""
+    scene, used = trimesh.Scene(), set()
+    for m in meshes:
+        mesh = trimesh.Trimesh(m.mesh.vertices, m.mesh.faces, process=False)
+        if colours:
+            mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=[*m.colour, 255])
+        rgb = ",".join(str(int(c)) for c in m.colour)
+        name, k = m.name, 1
+        while f"{m.group}|{name}|{rgb}" in used:  # trimesh would rename a repeated key, breaking the layout
+            k += 1
+            name = f"{m.name} ({k})"
+        used.add(f"{m.group}|{name}|{rgb}")
+        scene.add_geometry(mesh, geom_name=f"{m.group}|{name}|{int(m.visible)}|{rgb}")
+    return scene.export(file_type="glb")
+
+
 def write_glb(path: Path, meshes: list[ViewerMesh]) -> Path | None:
     """The meshes as one glTF binary (coloured per mesh), for other viewers; None when there are none."""
     if not meshes:
         return None
-    scene = trimesh.Scene()
-    for m in meshes:
-        mesh = m.mesh.copy()
-        mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=[*m.colour, 255])
-        rgb = ",".join(map(str, m.colour))
-        scene.add_geometry(mesh, geom_name=f"{m.group}|{m.name}|{int(m.visible)}|{rgb}")
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(scene.export(file_type="glb"))
+    tmp.write_bytes(glb_bytes(meshes))
     tmp.replace(path)
     return path
 

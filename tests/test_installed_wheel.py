@@ -1,6 +1,7 @@
 """The built wheel works on its own, away from the source tree: its package data (recon presets, the
-rasterizer's C++ source, protocol scene files) ships, and `dreamgrasp capture` + `dreamgrasp
-reconstruct --preset cgc_fast` (a few iterations, via a preset that inherits `base: cgc_fast`) run.
+rasterizer's C++ source, protocol scene files, the reports' three.js bundle) ships, and `dreamgrasp
+capture` + `dreamgrasp reconstruct --preset cgc_fast` (a few iterations, via a preset that inherits
+`base: cgc_fast`) run.
 
 The wheel is installed with --no-deps into a private folder put first on PYTHONPATH, and the
 commands run from a temporary working directory, so neither the repository's files nor its editable
@@ -54,7 +55,9 @@ def test_the_wheel_imports_from_its_own_files_and_ships_its_data(installed: Path
         "import json, agents, recon, dreamgrasp_env\n"
         "from recon.config import preset_dir\n"
         "from agents.evaluation.protocols import load_published, get_protocol\n"
+        "from recon.report import three_bundle\n"
         "print(json.dumps({'files': [m.__file__ for m in (agents, recon, dreamgrasp_env)],\n"
+        "  'three': len(three_bundle()), 'three_head': three_bundle()[:40],\n"
         "  'presets': sorted(p.name for p in preset_dir().iterdir()),\n"
         "  'scenes': len(load_published(get_protocol('declutter-2'))['scenes'])}))\n"
     )
@@ -65,6 +68,7 @@ def test_the_wheel_imports_from_its_own_files_and_ships_its_data(installed: Path
     assert all(f.startswith(str(installed)) for f in info["files"]), info["files"]
     assert "cgc_fast.yaml" in info["presets"] and "dreamgrasp_builtin_fast.yaml" in info["presets"]
     assert info["scenes"] == 50
+    assert info["three"] > 500_000 and info["three_head"].startswith("/*! three.js"), info["three_head"]
 
 
 def test_installed_cli_captures_and_reconstructs_with_cgc_fast(installed: Path, tmp_path: Path) -> None:

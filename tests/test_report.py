@@ -1,8 +1,13 @@
 """The HTML reports (issue 18): a reconstruction's and a recon-bench run's index.html, opened from the file system
-in headless Chromium (Debian's package; `.ci/run` installs it), show the meshes: the 3D area is not uniform."""
+in headless Chromium (Debian's package; `.ci/run` installs it), show the meshes: the 3D area is not uniform.
+
+The 3D view is three.js on WebGL; headless Chromium draws it with SwiftShader (a CPU WebGL), so the pixel tests check
+what a browser draws: known boxes in known colours where they belong, a group hidden by default not drawn, and a
+depth buffer (a box inside another is hidden)."""
 
 from __future__ import annotations
 
+import base64
 import json
 import shutil
 import subprocess
@@ -15,7 +20,18 @@ from PIL import Image
 
 from agents.cli import main
 from recon.config import PRESET_PATH_ENV, load_preset
-from recon.report import VIEWER_BACKGROUND, ViewerMesh, simplify, viewer_data
+from recon.report import (
+    NO_WEBGL,
+    VIEWER_BACKGROUND,
+    ViewerMesh,
+    glb_bytes,
+    load_meshes_glb,
+    page_html,
+    simplify,
+    three_bundle,
+    viewer_data,
+    viewer_html,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = str(REPO / "examples" / "tiny_cpu.yaml")  # seconds on a CPU
@@ -26,13 +42,16 @@ needs_chromium = pytest.mark.skipif(
 BACKGROUND = tuple(int(VIEWER_BACKGROUND[i : i + 2], 16) for i in (1, 3, 5))
 
 
-def screenshot(page: Path, png: Path, tmp: Path) -> np.ndarray:
-    """The page as headless Chromium draws it, opened as a file:// URL (no server), 1280 x 1000."""
+def chromium(page: Path, tmp: Path, *args: str, webgl: bool = True) -> subprocess.CompletedProcess:
+    """Headless Chromium on the page as a file:// URL (no server). WebGL through SwiftShader, Chromium's CPU
+    renderer (no GPU needed; `--enable-unsafe-swiftshader` is what lets it serve WebGL), or with WebGL switched off
+    (`webgl=False`) to see the fallback."""
+    gl = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--enable-webgl", "--ignore-gpu-blocklist"]
     cmd = [
         CHROMIUM,
         "--headless",
         "--no-sandbox",
-        "--disable-gpu",
+        *(gl if webgl else ["--disable-webgl", "--disable-3d-apis"]),
         "--disable-quic",
         "--no-first-run",
         "--disable-background-networking",
@@ -41,10 +60,15 @@ def screenshot(page: Path, png: Path, tmp: Path) -> np.ndarray:
         f"--user-data-dir={tmp / 'chromium-profile'}",
         "--window-size=1280,1000",
         "--virtual-time-budget=5000",
-        f"--screenshot={png}",
+        *args,
         page.resolve().as_uri(),
     ]
-    subprocess.run(cmd, capture_output=True, timeout=120, check=False)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+
+
+def screenshot(page: Path, png: Path, tmp: Path, webgl: bool = True) -> np.ndarray:
+    """The page as headless Chromium draws it, 1280 x 1000."""
+    chromium(page, tmp, f"--screenshot={png}", webgl=webgl)
     assert png.is_file(), f"chromium wrote no screenshot of {page}"
     return np.asarray(Image.open(png).convert("RGB"))
 
@@ -82,7 +106,10 @@ def recon_run(tmp_path_factory) -> Path:
 def test_reconstruct_writes_a_self_contained_report_and_the_resolved_config(recon_run: Path) -> None:
     page = (recon_run / "index.html").read_text()
     assert "dgViewer(" in page and "data:image/png;base64," in page
-    assert "http://" not in page and "https://" not in page  # nothing to fetch: opens offline
+    assert page.count(three_bundle()) == 1  # three.js inlined once
+    # nothing to fetch: opens offline (three.js names the XHTML namespace, an identifier it never fetches)
+    offline = page.replace("http://www.w3.org/1999/xhtml", "")
+    assert "http://" not in offline and "https://" not in offline
     config = load_preset(recon_run / "config.yaml")  # the saved config is a preset that loads back
     assert config.seed == 1 and config.coarse.iterations == 60
     assert json.loads((recon_run / "summary.json").read_text())["config"]["seed"] == 1
@@ -164,3 +191,111 @@ def test_viewer_simplifies_large_meshes_within_the_budget() -> None:
     assert np.allclose(small.bounds, sphere.bounds, atol=0.05)
     data = viewer_data([ViewerMesh("ball", sphere, (1, 2, 3))], max_faces=4000)
     assert len(data["meshes"][0]["f"]) // 3 <= 4000
+
+
+RED, GREEN, BLUE = (255, 0, 0), (0, 255, 0), (0, 0, 255)
+
+
+def cube(extents, at) -> trimesh.Trimesh:
+    mesh = trimesh.creation.box(extents=extents)
+    mesh.apply_translation(at)
+    return mesh
+
+
+def near(box: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
+    """Pixels of a saturated primary `rgb` however lit: its full channels bright, its empty ones far darker."""
+    px = box.astype(float)
+    on, off = [k for k in range(3) if rgb[k]], [k for k in range(3) if not rgb[k]]
+    low = px[..., on].min(axis=-1)
+    return (low > 60) & np.all(px[..., off] < 0.3 * low[..., None], axis=-1)
+
+
+def view_page(tmp: Path, meshes: list[ViewerMesh], name: str = "view") -> Path:
+    page = tmp / f"{name}.html"
+    page.write_text(page_html(name, "", [viewer_html("v3d", meshes, caption=name)]))
+    return page
+
+
+def three_groups(truth_visible: bool) -> list[ViewerMesh]:
+    """Boxes on a shelf board: red at +y and blue at -y (predicted), green above them (ground truth)."""
+    return [
+        ViewerMesh("red", cube([0.1, 0.1, 0.1], [0.6, 0.15, 0.05]), RED, "predicted"),
+        ViewerMesh("blue", cube([0.1, 0.1, 0.1], [0.6, -0.15, 0.05]), BLUE, "predicted"),
+        ViewerMesh("green", cube([0.08, 0.08, 0.08], [0.6, 0.0, 0.3]), GREEN, "ground truth", truth_visible),
+        ViewerMesh("board", cube([0.4, 0.6, 0.01], [0.6, 0.0, -0.005]), (150, 156, 168), "shelf"),
+    ]
+
+
+def test_viewer_embeds_the_meshes_as_a_glb_in_write_glb_layout(tmp_path: Path) -> None:
+    meshes = three_groups(False)
+    html_ = viewer_html("v3d", meshes)
+    glb = base64.b64decode(html_.split('dgViewer("v3d", "')[1].split('"')[0])
+    (tmp_path / "v.glb").write_bytes(glb)
+    back = load_meshes_glb(tmp_path / "v.glb")
+    assert [(m.group, m.name, m.visible, m.colour) for m in back] == [
+        (m.group, m.name, m.visible, m.colour) for m in meshes
+    ]
+    assert glb_bytes(meshes)[:4] == b"glTF"
+    assert len(three_bundle()) < 1_100_000 and "</script" not in three_bundle()
+    assert "DGThree" not in page_html("t", "", ["<p>no 3D view</p>"])  # three.js only where a page has a view
+
+
+@needs_chromium
+def test_viewer_draws_known_boxes_where_they_are(tmp_path: Path) -> None:
+    """From the robot side (-x) a little above: +y is on the left, higher z higher up; every group drawn."""
+    box, _ = viewer_area(screenshot(view_page(tmp_path, three_groups(True)), tmp_path / "a.png", tmp_path))
+    masks = {c: near(box, c) for c in (RED, GREEN, BLUE)}
+    counts = {c: int(m.sum()) for c, m in masks.items()}
+    assert all(n > 300 for n in counts.values()), counts
+    col = {c: np.nonzero(m)[1].mean() for c, m in masks.items()}
+    row = {c: np.nonzero(m)[0].mean() for c, m in masks.items()}
+    assert col[RED] < col[GREEN] < col[BLUE], col
+    assert row[GREEN] < min(row[RED], row[BLUE]), row
+
+
+@needs_chromium
+def test_viewer_does_not_draw_a_group_hidden_at_first(tmp_path: Path) -> None:
+    box, _ = viewer_area(screenshot(view_page(tmp_path, three_groups(False)), tmp_path / "b.png", tmp_path))
+    assert near(box, RED).sum() > 300 and near(box, BLUE).sum() > 300
+    assert near(box, GREEN).sum() < 10, "the ground-truth group is hidden at first, yet its colour is drawn"
+
+
+@needs_chromium
+def test_viewer_has_a_depth_buffer(tmp_path: Path) -> None:
+    """A red box inside a blue one is hidden. A flat red bar through a taller wall (blue, a green cap on top) shows
+    in front of the wall and behind it, and never over the cap, which is higher than the bar: painting whole
+    triangles far to near (the Canvas-2D viewer before three.js) drew the bar over 9 % of the cap."""
+    nested = [
+        ViewerMesh("outer", cube([0.3, 0.3, 0.3], [0.6, 0.0, 0.15]), BLUE, "big"),
+        ViewerMesh("inner", cube([0.12, 0.12, 0.12], [0.6, 0.0, 0.15]), RED, "small"),
+    ]
+    box, _ = viewer_area(screenshot(view_page(tmp_path, nested, "nested"), tmp_path / "n.png", tmp_path))
+    assert near(box, BLUE).sum() > 3000 and near(box, RED).sum() < 10
+
+    def cross(bar: bool) -> list[ViewerMesh]:  # the board frames the view with or without the bar
+        return [
+            ViewerMesh("board", cube([0.6, 0.6, 0.01], [0.6, 0.0, -0.005]), (150, 156, 168), "board"),
+            ViewerMesh("wall", cube([0.08, 0.5, 0.095], [0.6, 0.0, 0.0475]), BLUE, "wall"),
+            ViewerMesh("cap", cube([0.08, 0.5, 0.005], [0.6, 0.0, 0.0975]), GREEN, "wall"),
+            ViewerMesh("bar", cube([0.5, 0.06, 0.06], [0.6, 0.0, 0.05]), RED, "bar", bar),
+        ]
+
+    alone, _ = viewer_area(screenshot(view_page(tmp_path, cross(False), "wall"), tmp_path / "w.png", tmp_path))
+    box, _ = viewer_area(screenshot(view_page(tmp_path, cross(True), "cross"), tmp_path / "c.png", tmp_path))
+    red, wall = near(box, RED), near(box, BLUE) | near(box, GREEN)
+    cap, cap_alone = int(near(box, GREEN).sum()), int(near(alone, GREEN).sum())
+    assert red.sum() > 300 and wall.sum() > 1000 and cap_alone > 1000
+    rows, wall_rows = np.nonzero(red)[0], np.nonzero(wall)[0]
+    assert rows.min() < wall_rows.min() and rows.max() > wall_rows.max(), "the bar shows on one side of the wall"
+    assert cap >= 0.97 * cap_alone, f"the bar is drawn over the wall's cap, which is higher: {cap} of {cap_alone}"
+
+
+@needs_chromium
+def test_viewer_legend_has_a_toggle_per_group_and_without_webgl_says_so(tmp_path: Path) -> None:
+    page = view_page(tmp_path, three_groups(False))
+    dom = chromium(page, tmp_path, "--dump-dom").stdout
+    assert dom.count('type="checkbox"') == 4 + 3 and dom.count('class="group"') == 3, dom[-3000:]
+    fallback = f"<p>{NO_WEBGL}; the meshes are in scene.glb</p>"
+    assert "<canvas" in dom and fallback not in dom
+    dom = chromium(page, tmp_path, "--dump-dom", webgl=False).stdout
+    assert fallback in dom and "<canvas" not in dom
