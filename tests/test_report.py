@@ -258,6 +258,37 @@ def test_viewer_does_not_draw_a_group_hidden_at_first(tmp_path: Path) -> None:
     box, _ = viewer_area(screenshot(view_page(tmp_path, three_groups(False)), tmp_path / "b.png", tmp_path))
     assert near(box, RED).sum() > 300 and near(box, BLUE).sum() > 300
     assert near(box, GREEN).sum() < 10, "the ground-truth group is hidden at first, yet its colour is drawn"
+    # tick the ground-truth group's box and untick the predicted group's, as a user would (once the legend is built)
+    heads = "const heads = document.querySelectorAll('#v3d-legend input.group'); heads[0].click(); heads[1].click();"
+    page = with_script(view_page(tmp_path, three_groups(False)), "toggled", heads)
+    box, _ = viewer_area(screenshot(page, tmp_path / "t.png", tmp_path))
+    assert near(box, GREEN).sum() > 300 and near(box, RED).sum() < 10 and near(box, BLUE).sum() < 10
+
+
+def with_script(page: Path, name: str, js: str) -> Path:
+    """A copy of the page that runs `js` once the viewer has built its legend (after the GLB loaded)."""
+    out = page.with_name(f"{name}.html")
+    wait = f"""<script>(function go() {{
+      if (!document.querySelector('#v3d-legend input')) return setTimeout(go, 50);
+      {js}
+    }})();</script></body>"""
+    out.write_text(page.read_text().replace("</body>", wait))
+    return out
+
+
+@needs_chromium
+def test_viewer_zooms_with_the_wheel_and_double_click_resets_it(tmp_path: Path) -> None:
+    page = view_page(tmp_path, three_groups(True))
+    wheel = "const c = document.querySelector('#v3d canvas'); for (let i = 0; i < 5; i++) c.dispatchEvent("
+    wheel += "new WheelEvent('wheel', {deltaY: -300, clientX: 360, clientY: 220, bubbles: true, cancelable: true}));"
+    reset = "c.dispatchEvent(new MouseEvent('dblclick', {bubbles: true}));"
+    counts = {}
+    for name, js in (("home", ""), ("zoomed", wheel), ("reset", wheel + reset)):
+        box, _ = viewer_area(screenshot(with_script(page, name, js), tmp_path / f"{name}.png", tmp_path))
+        counts[name] = int(near(box, RED).sum())
+    assert counts["zoomed"] > 1.5 * counts["home"] and abs(counts["reset"] - counts["home"]) < 0.02 * counts["home"], (
+        counts
+    )
 
 
 @needs_chromium
