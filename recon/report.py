@@ -250,13 +250,13 @@ def viewer_html(
     width: int = 720,
     height: int = 440,
     caption: str = "",
-    glb_file: str = "scene.glb",
+    glb_file: str = "",
 ) -> str:
     """A 3D view (its box, legend, and the call that draws it); `page_html` adds the scripts it needs.
 
     The meshes travel as a base64 GLB in `write_glb`'s layout (simplified to the `VIEWER_FACES` budget), which the
     page's three.js reads with GLTFLoader; a legend row per mesh and a toggle per group. Without WebGL the box says
-    so and names `glb_file` (the run's file with the same meshes; "" names none)."""
+    so, and names `glb_file` where one is given (the run's file with the same meshes, e.g. "scene.glb")."""
     if not meshes:
         return f'<p class="note">No meshes to show{": " + esc(caption) if caption else ""}.</p>'
     glb = base64.b64encode(glb_bytes(viewer_meshes(meshes), colours=False)).decode()
@@ -475,6 +475,7 @@ def write_recon_report(folder: str | Path) -> Path:
             meshes,
             caption="TSDF meshes, one colour per instance (the colours of the masks "
             "below); scene.glb holds them for other viewers",
+            glb_file="scene.glb",
         ),
         "<h2>Views</h2>",
         image_html(

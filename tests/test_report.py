@@ -212,7 +212,7 @@ def near(box: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
 
 def view_page(tmp: Path, meshes: list[ViewerMesh], name: str = "view") -> Path:
     page = tmp / f"{name}.html"
-    page.write_text(page_html(name, "", [viewer_html("v3d", meshes, caption=name)]))
+    page.write_text(page_html(name, "", [viewer_html("v3d", meshes, caption=name, glb_file="scene.glb")]))
     return page
 
 
