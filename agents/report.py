@@ -1,6 +1,6 @@
 """`index.html` for an `eval` run folder and a `recon-bench` run folder, opened from the file system.
 
-The pages use `recon.report`'s parts (embedded pictures, tables, the three.js mesh viewer (WebGL, depth buffer)). An eval page has
+The pages use `recon.report`'s parts (embedded pictures, tables, the three.js mesh viewer). An eval page has
 the success table, the plot, the failure tables, every episode's row and the first failed episode's scene (its
 input views and masks, and its ground-truth meshes in 3D). A recon-bench page has the Table 1 layout, the failed
 scenes, every scene's row, the depth pictures and, per picture scene, the predicted instance meshes beside the
