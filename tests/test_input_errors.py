@@ -74,7 +74,7 @@ def nothing_built(monkeypatch):
 
 
 @pytest.mark.filterwarnings("ignore:.*not in the possible render_modes:UserWarning")  # gym.make's, before ours
-@pytest.mark.parametrize("env_id", dreamgrasp_env.ENV_IDS)
+@pytest.mark.parametrize("env_id", dreamgrasp_env.LATEST_ENV_IDS)
 @pytest.mark.parametrize("case", list(BAD_ARGUMENTS))
 def test_bad_make_arguments_are_one_line_value_errors_naming_the_argument(env_id, case, nothing_built) -> None:
     kwargs, message = BAD_ARGUMENTS[case]
@@ -159,7 +159,7 @@ def test_human_render_mode_without_an_x_server_is_a_python_exception() -> None:
     assert "cannot connect to X server" not in run.stderr
 
 
-@pytest.mark.parametrize("env_id", dreamgrasp_env.ENV_IDS)
+@pytest.mark.parametrize("env_id", dreamgrasp_env.LATEST_ENV_IDS)
 def test_creating_and_stepping_an_env_prints_nothing_on_stdout(env_id) -> None:
     code = (
         "import gymnasium as gym, dreamgrasp_env\n"

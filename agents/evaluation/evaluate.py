@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 from agents.evaluation.backends import run_specs
 from agents.evaluation.episode import EpisodeSpec
 from agents.evaluation.results import EPISODES
+from agents.evaluation.rows import counted
 from agents.evaluation.run_folder import RunFolder, atomic_write, atomic_write_json
 from agents.evaluation.stats import summarize
 from agents.interrupt import Interrupted
@@ -272,7 +273,7 @@ def summary_table(summary: list[dict]) -> str:
         failed = r["episodes"] - r["successes"]
         md += [
             "",
-            f"Failures, {r['env'].split('/')[-1]} with {r['objects']} objects: {failed} of {r['episodes']} "
+            f"Failures, {r['env'].split('/')[-1]} with {counted(r['objects'], 'object')}: {failed} of {r['episodes']} "
             "episodes" + ("." if failed else " (none)."),
         ]
         if failed:

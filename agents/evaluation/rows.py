@@ -51,3 +51,8 @@ class Failure(StrEnum):
 def clean_outcome() -> dict:
     """The outcome columns of an episode that did not fail."""
     return {"stage": "", "phase": "", "pairs": "[]", "lost": "[]", "error_type": "", "last_step": ""}
+
+
+def counted(n: int | str, noun: str) -> str:
+    """ "1 object", "4 objects": a count with its noun, as messages and tables print it."""
+    return f"{n} {noun}" if int(n) == 1 else f"{n} {noun}s"

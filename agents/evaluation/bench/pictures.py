@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.evaluation.rows import counted
+
 
 def picture_stem(preset: str, split: str, objects: int, seed: int) -> str:
     """File name (no suffix) of a scene's pictures: the easy split keeps the names from before the splits."""
@@ -54,7 +56,8 @@ def save_scene_pictures(
             ax.set_axis_off()
             if r == 0:
                 ax.set_title(title, fontsize=7)
-    fig.suptitle(f"{preset}, {split} split, {objects} objects, seed {seed} (error clipped at 0.2 m)", fontsize=8)
+    title = f"{preset}, {split} split, {counted(objects, 'object')}, seed {seed} (error clipped at 0.2 m)"
+    fig.suptitle(title, fontsize=8)
     fig.tight_layout()
     fig.savefig(folder / f"{picture_stem(preset, split, objects, seed)}.png", dpi=110)
     plt.close(fig)
