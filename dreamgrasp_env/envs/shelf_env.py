@@ -7,6 +7,7 @@ sampled and in when it ends. The class docstrings are the spec of each env.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -547,9 +548,24 @@ class TargetRetrievalEnv(ShelfEnv):
     hand goes in along its approach axis, elsewhere straight down from above);
     `CARRY_OUT` (1) carries it out to the bin beside the robot, and `place` is ignored.
 
-    The target is named in `info["target"]` (instance id and label). Reward 1 and termination
-    when the target is out of the compartment without a collision; a collision terminates too.
-    Truncates after `max_steps` (default 2 per object + 2).
+    The target is named in `info["target"]` the way a person would name it (`dreamgrasp_env.envs.target`), in
+    both obs modes: `point` = (view, u, v), a pixel of the target where it shows (u the column, v the row; the
+    maximum of the distance transform of its visible mask in the view where that is largest, so inside what
+    shows, never on an outline); `text` = "the <colour> <class>", the class its label and the colour the name of
+    its material's RGB in `target.COLOUR_TABLE` (its texture's mean colour on the hard split), followed by
+    "on the left", "on the right", "at the back" or "in front" only when another object shares class and
+    colour. With `obs_mode="rgb+masks"` it also holds `id`, the target's instance id in the masks, and `label` (and
+    `info["labels"]`, `info["instances"]` map ids to labels and library instances).
+
+    With `obs_mode="rgb"` no simulator id, label map or instance name is in `info` at all: no `labels`,
+    `instances` or `target["id"]` at reset; after a step `grasped` and `removed` are replaced by `held` (the
+    gripper held an object) and `removed_count`, the contacts' sides carry no `id`, and `collision_bodies`
+    and `detail` name an object by its label alone ("wine glass", not "object 2 (wine glass)").
+    Metrics read the truth from the env instead: `target_id`, `last_grasped` (the instance the last step
+    held), `instance_masks()`, `ground_truth()`.
+
+    Reward 1 and termination when the target is out of the compartment without a collision; a collision
+    terminates too. Truncates after `max_steps` (default 2 per object + 2).
 
     The sampler accepts a scene only when the geometric sweep test says every straight approach
     of the open gripper to the target hits an obstacle or the shelf, and some approach is free
@@ -639,8 +655,52 @@ class TargetRetrievalEnv(ShelfEnv):
 
     def _reset_info(self) -> dict:
         info = super()._reset_info()
-        info["target"] = {"id": self.target_id, "label": self.objects[self.target_id].label}
+        self.last_grasped = None
+        self.target_prompt = self._describe_target()
+        if self.obs_mode == "rgb":
+            del info["labels"], info["instances"]
+        info["target"] = self._target_info()
         return info
+
+    def _target_info(self) -> dict:
+        """`info["target"]`: point and text, and the id only where the masks carry ids."""
+        with_ids = {"id": self.target_id, "label": self.objects[self.target_id].label}
+        return dict(self.target_prompt) | (with_ids if self.obs_mode == "rgb+masks" else {})
+
+    def instance_masks(self) -> np.ndarray:
+        """[V,H,W] uint8 instance ids per pixel of the observation's views, whatever `obs_mode` (metrics only)."""
+        body_to_id = {o.body: i for i, o in self.objects.items() if i not in self.removed}
+        out = []
+        for cam in self.cameras:
+            ids = render(self.sim.client, cam, lighting=self.lighting).body_ids
+            m = np.zeros(ids.shape, dtype=np.uint8)
+            for body, i in body_to_id.items():
+                m[ids == body] = i
+            out.append(m)
+        return np.stack(out)
+
+    def _describe_target(self) -> dict:
+        """The target's point and text (`dreamgrasp_env.envs.target`), from the scene as it was reset."""
+        from dreamgrasp_env.envs import target as naming
+
+        masks = self.instance_masks()
+        point = naming.target_point(masks == self.target_id)
+        c = self.sim.client
+        textures = (self.hard_style.textures if self.hard_style is not None else []) or []
+        colours, xy = {}, {}
+        for i, o in self.objects.items():
+            rgb = o.color[:3]
+            if i - 1 < len(textures):  # a printed object: its texture's mean colour
+                from PIL import Image
+
+                rgb = np.asarray(Image.open(textures[i - 1]).convert("RGB"), dtype=float).reshape(-1, 3).mean(0) / 255
+            colours[i] = naming.colour_name(rgb)
+            xy[i] = np.asarray(c.getBasePositionAndOrientation(o.body)[0][:2])
+        labels = {i: o.label for i, o in self.objects.items()}
+        return {
+            "point": None if point is None else [int(x) for x in point],
+            "text": naming.describe(self.target_id, labels, colours, xy),
+        }
 
     def _evaluate(self, outcome: StepOutcome) -> tuple[float, bool, bool]:
         target_out = self.target_id in self.removed
@@ -650,5 +710,21 @@ class TargetRetrievalEnv(ShelfEnv):
 
     def _step_info(self, outcome: StepOutcome, success: bool) -> dict:
         info = super()._step_info(outcome, success)
-        info["target"] = {"id": self.target_id, "label": self.objects[self.target_id].label}
+        self.last_grasped = info["grasped"]
+        info["target"] = self._target_info()
+        if self.obs_mode == "rgb":  # nothing that names an instance by its simulator id
+            info["held"] = info.pop("grasped") is not None
+            info["removed_count"] = len(info.pop("removed"))
+            info["contacts"] = [{**c, "a": _without_id(c["a"]), "b": _without_id(c["b"])} for c in info["contacts"]]
+            info["collision_bodies"] = [
+                tuple(_OBJECT_NAME.sub(r"\1", n) for n in pair) for pair in info["collision_bodies"]
+            ]
+            info["detail"] = _OBJECT_NAME.sub(r"\1", info["detail"] or "")
         return info
+
+
+_OBJECT_NAME = re.compile(r"object \d+ \(([^()]*)\)")  # the sim's body name "object 2 (wine glass)"
+
+
+def _without_id(side: dict) -> dict:
+    return {k: v for k, v in side.items() if k != "id"}
