@@ -21,3 +21,11 @@ class OraclePerception:
         gt = self.env.ground_truth()
         instances = {i: InstanceEstimate(i, t.label, t.mesh, t.mesh.convex_hull) for i, t in gt.instances.items()}
         return SceneEstimate(instances, source=self.name)
+
+    def segmented_views(self, obs: dict, info: dict):
+        """The simulator's instance masks of the views (the oracle's ids are the simulator's), true labels."""
+        from agents.perception.target import views_from_masks
+
+        views = views_from_masks(obs, info, self.env.instance_masks())
+        views.labels = {i: t.label for i, t in self.env.ground_truth().instances.items()}
+        return views

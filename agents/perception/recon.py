@@ -80,6 +80,16 @@ class ReconPerception:
                 scene.lost_instances[i] = self._lost(given, i, gone.reason)
         return scene.renamed(given.source_ids)
 
+    def segmented_views(self, obs: dict, info: dict):
+        """The views as the last `perceive` segmented them, in the ids its scene is keyed by (target resolution)."""
+        from agents.perception.target import views_from_masks
+        from agents.perception.views import renamed_masks
+
+        given = self.last_input if self.last_input is not None else recon_input(obs, info, self.segmenter)
+        views = views_from_masks(obs, info, renamed_masks(given.views["masks"], given.source_ids))
+        views.labels = {given.source_id(i): label for i, label in given.labels.items()}
+        return views
+
     @staticmethod
     def _lost(given, instance_id: int, reason: str) -> LostInstance:
         return LostInstance(instance_id, reason, region_box(carved_points(given, instance_id)))

@@ -362,13 +362,13 @@ def silhouette_features(mask: np.ndarray) -> dict[str, float]:
     }
 
 
-def guess_label(masks: np.ndarray, instance_id: int) -> str:
+def guess_label(masks: np.ndarray, instance_id: int, behind: frozenset[int] | set[int] = frozenset()) -> str:
     """A class guess from an instance's silhouette, or NEUTRAL_LABEL where the silhouette cannot tell.
 
     Uses the view where the instance shows most, and only when its mask touches no other instance (an
-    occluder would cut its outline). A thin waist and a hollow outline: "wine glass"; squat and ragged:
-    "toy"; tall with a narrow top: "bottle"; tall, straight and solid: "cup"; squat and solid: "mug";
-    anything else the neutral prompt.
+    occluder would cut its outline) except those in `behind` (known to stand further back: they cannot). A thin
+    waist and a hollow outline: "wine glass"; squat and ragged: "toy"; tall with a narrow top: "bottle"; tall,
+    straight and solid: "cup"; squat and solid: "mug"; anything else the neutral prompt.
     """
     areas = [(m == instance_id).sum() for m in masks]
     v = int(np.argmax(areas))
@@ -376,7 +376,8 @@ def guess_label(masks: np.ndarray, instance_id: int) -> str:
     if areas[v] < 60:
         return NEUTRAL_LABEL
     ring = ndimage.binary_dilation(sel, iterations=2) & ~sel
-    if (masks[v][ring] > 0).any():
+    touching = set(np.unique(masks[v][ring]).tolist()) - {0}
+    if touching - set(behind):
         return NEUTRAL_LABEL
     f = silhouette_features(sel)
     if f["solidity"] < 0.66 and f["waist"] < 0.25:

@@ -26,6 +26,7 @@ from agents.agent import Agent, Decision, NoPlan, NoPlanStage
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
 from agents.perception.consistency import contradicted
+from agents.perception.target import TargetUnresolved, default_target_by, make_resolver, segmented_views
 from agents.planners.common import (
     PlannerConfig,
     arm_clear,
@@ -65,6 +66,10 @@ class RetrievalConfig:
     # base (the old choice, about -63 degrees) planned at 1 of 40 (spot, height) pairs on the table; in a scan
     # of 15 yaws at 4 spots and 2 heights, 0 and -30 degrees planned at all 8 and -105 at 6.
     table_yaws_deg: tuple[float, ...] = (0.0, -30.0, -100.0)
+    # How the env's prompt (info["target"]) becomes an instance (agents.perception.target): "id" (the simulator's,
+    # obs_mode="rgb+masks" only), "point" (the pixel's instance) or "text" (colour, class, place). None: "id"
+    # where the observation has masks, else "point".
+    target_by: str | None = None
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.samples < 1:
@@ -73,6 +78,8 @@ class RetrievalConfig:
             raise ValueError(f"unknown replan {self.replan!r}; choose predict or perceive")
         if self.place_region not in ("shelf", "side_table", "both"):
             raise ValueError(f"unknown place_region {self.place_region!r}; choose shelf, side_table or both")
+        if self.target_by is not None and self.target_by not in ("id", "point", "text"):
+            raise ValueError(f"unknown target_by {self.target_by!r}; choose id, point or text (or None: by obs mode)")
 
 
 @dataclass
@@ -105,10 +112,17 @@ class RetrievalAgent(Agent):
     def reset(self, obs: dict, info: dict) -> None:
         if "target" not in info:
             raise ValueError("RetrievalAgent needs info['target'] (a TargetRetrieval env)")
+        self.target_by = self.config.target_by or default_target_by(obs, info)
+        if self.target_by == "id" and ("masks" not in obs or "id" not in info["target"]):
+            raise ValueError(
+                "RetrievalConfig.target_by='id' needs obs_mode='rgb+masks': with obs_mode='rgb' the env gives no "
+                "simulator id (and the segmenter's ids are not the simulator's); use target_by='point' or 'text'"
+            )
         self.shelf = ShelfGeometry.from_dict(info["shelf"])
         self._motion_for(self.shelf)
         self.info = info
-        self.target = int(info["target"]["id"])
+        self.target: int | None = None  # resolved at the first perception (`_resolve_target`)
+        self.target_mask: np.ndarray | None = None  # [V,H,W] bool: the pixels the agent takes for the target
         self.rng = np.random.default_rng(self.seed)
         self.decisions = []
         self.perceptions = 0
@@ -131,6 +145,8 @@ class RetrievalAgent(Agent):
         instances seen where the prediction put them, except `stale` ones: the last step failed on them)."""
         scene = perceive_checked(self.perception, obs, info)
         self.perceptions += 1
+        if self.target is None:
+            self._resolve_target(obs, info, scene)
         if self.target not in scene.instances:
             raise NoPlan(NoPlanStage.TARGET_LOST, f" (instance {self.target})", lost_of(scene))
         unmoved = self._unmoved(scene) - stale
@@ -166,6 +182,15 @@ class RetrievalAgent(Agent):
             raise NoPlan(NoPlanStage.NO_TARGET_TRAJECTORY, " even in an empty shelf")
         return scene
 
+    def _resolve_target(self, obs: dict, info: dict, scene: SceneEstimate) -> None:
+        """The prompt's instance in perception's ids (`target_by`); NoPlan when it names none perception found."""
+        views = segmented_views(self.perception, obs, info)
+        try:
+            self.target = make_resolver(self.target_by).resolve(info["target"], views, scene)
+        except TargetUnresolved as err:
+            raise NoPlan(NoPlanStage.TARGET_LOST, f" (the prompt: {err})", lost_of(scene)) from None
+        self.target_mask = np.asarray(views.masks) == self.target
+
     def _unmoved(self, scene: SceneEstimate, tol: float = 0.004) -> set[int]:
         """Instances of a new perception whose hull bounds match the prediction within `tol` (m): their
         grasps, plans and (for the target) trajectory set carry over instead of being sampled and planned
@@ -200,8 +225,10 @@ class RetrievalAgent(Agent):
             return ""
         if info.get("reason") is not None:
             return f"the step failed ({info['reason']})"
-        if info.get("grasped") != self.pending.grasp.instance_id:
+        if "grasped" in info and info["grasped"] != self.pending.grasp.instance_id:
             return f"the gripper held {info.get('grasped')}, not {self.pending.grasp.instance_id}"
+        if "held" in info and not info["held"]:  # obs_mode="rgb": the env names no instance
+            return f"the gripper held nothing, not {self.pending.grasp.instance_id}"
         off = contradicted(self.predicted, obs)
         if off:
             return "observed outside the prediction: " + ", ".join(
