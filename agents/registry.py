@@ -103,6 +103,16 @@ def load_factory(spec: str) -> Callable[..., Any]:
     return factory
 
 
+def resolves_target(name: str) -> bool:
+    """Whether the agent called `name` finds the retrieval target from the env's prompt (`info["target"]`'s point
+    or text) rather than from a simulator id, which `obs_mode="rgb"` does not give. The built-in agents do
+    (`RetrievalConfig.target_by` follows the obs mode); a user's factory says so with `resolves_target = True`
+    on the factory (a class attribute, or an attribute of the function)."""
+    if not is_factory(name):
+        return True
+    return bool(getattr(load_factory(name), "resolves_target", False))
+
+
 @dataclass
 class FactoryConfig:
     """What an episode log records of a user's agent."""

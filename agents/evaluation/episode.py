@@ -81,6 +81,7 @@ def empty_row(spec: EpisodeSpec) -> dict:
         "failure": "",
         "decision_s": "[]",
         **clean_outcome(),
+        "target_resolved": "",
     }
 
 
@@ -133,10 +134,13 @@ def run_episode(
         env = RecordVideo(env, str(out), episode_trigger=lambda _: True, name_prefix="rollout")
     agent = None
     row = empty_row(spec)
+    truth_masks = target_mask = None
+    wrong = ""
     log: dict = {"spec": spec.__dict__, "steps": []}
     try:
         obs, info = env.reset(seed=spec.seed)
-        log["labels"] = info["labels"]
+        log["labels"] = info.get("labels", {})  # obs_mode="rgb": the env names no instance
+        truth_masks = _truth_masks(env)  # the simulator's ids of the reset views, for `target_resolved` only
         if out:
             save_step(out, 0, obs, env.render(), None)
         agent = make_agent(spec.agent, env, spec.seed)
@@ -150,6 +154,7 @@ def run_episode(
         try:
             say(f"perceiving ({agent.perception.name}) and planning")
             agent.reset(obs, info)
+            target_mask = _target_mask(agent)
             row["planning_s"] += time.perf_counter() - t
             while not done:
                 t = time.perf_counter()
@@ -163,7 +168,9 @@ def run_episode(
                 info = {**info, **step_info}
                 row["execution_s"] += time.perf_counter() - t
                 outcome = step_info["detail"] or step_info["reason"] or "ok"
-                say(f"step {row['steps'] + 1}: {outcome}; removed {step_info['removed']}")
+                out_now = step_info.get("removed", step_info.get("removed_count"))  # ids, or a count from RGB
+                say(f"step {row['steps'] + 1}: {outcome}; removed {out_now}")
+                wrong = wrong or carried_wrong_object(action, env)
                 row["sim_s"] += step_info["sim_time"]
                 row["steps"] += 1
                 row["collisions"] += int(step_info["collision"])
@@ -177,9 +184,9 @@ def run_episode(
                 if truncated and not terminated:
                     row["failure"] = Failure.STEP_LIMIT.value
                     row["reason"] = f"step limit ({row['last_step'] or 'ok'})"
-                logged = ("reason", "detail", "grasped", "removed", "collision_bodies", "phase", "contacts")
+                logged = ("reason", "detail", "grasped", "removed", "held", "removed_count", "collision_bodies")
                 log["steps"].append(
-                    {k: step_info[k] for k in logged}
+                    {k: step_info[k] for k in (*logged, "phase", "contacts") if k in step_info}
                     | {"action": {k: np.asarray(v).round(5).tolist() for k, v in action.items()}}
                 )
                 if out:
@@ -188,6 +195,8 @@ def run_episode(
         except NoPlan as err:
             row.update(failure=Failure.NO_PLAN.value, stage=str(err.stage), lost=json.dumps(err.lost_kinds))
             row["reason"] = f"no plan: {err}"  # NoPlan's sentence, made from its stage, detail and lost instances
+        if wrong and not row["success"]:  # what followed (a lost target, a step limit) came of the wrong pick
+            row.update(clean_outcome(), failure=Failure.WRONG_TARGET.value, reason=f"wrong target: {wrong}")
         if row["success"]:
             row.update(clean_outcome(), reason="", failure="")
         elif not row["failure"]:
@@ -202,6 +211,7 @@ def run_episode(
         log["traceback"] = traceback.format_exc()
     finally:
         decisions = [d.as_dict() for d in agent.decisions] if agent is not None else []
+        row["target_resolved"] = target_resolved(target_mask, truth_masks, getattr(env.unwrapped, "target_id", None))
         row["decisions"] = len(decisions)
         row["mean_plan_s"] = float(np.mean([d["planning_time"] for d in decisions])) if decisions else 0.0
         row["decision_s"] = json.dumps([round(d["planning_time"], 3) for d in decisions])  # each decision's seconds
@@ -222,6 +232,51 @@ def run_episode(
     if out:
         (out / "episode.json").write_text(json.dumps(log, indent=2, default=_json_default))
     return row
+
+
+def _truth_masks(env):
+    """The simulator's instance masks of the views (a retrieval env's `instance_masks`), else None."""
+    fn = getattr(env.unwrapped, "instance_masks", None)
+    return fn() if callable(fn) else None
+
+
+def _target_mask(agent):
+    """[V,H,W] bool: the pixels the agent took for the target at reset (its `target_mask`), else None."""
+    for a in (agent, getattr(agent, "inner", None)):
+        mask = getattr(a, "target_mask", None)
+        if mask is not None:
+            return np.asarray(mask, dtype=bool)
+    return None
+
+
+def target_resolved(target_mask, truth_masks, target_id) -> str:
+    """ "True" when the true instance under most of the agent's target pixels is the target, else "False"; ""
+    where it cannot be scored (no target, no mask, or a mask of another shape)."""
+    if target_mask is None or truth_masks is None or target_id is None:
+        return ""
+    target_mask, truth_masks = np.asarray(target_mask, dtype=bool), np.asarray(truth_masks)
+    if target_mask.shape != truth_masks.shape:
+        return ""
+    under = truth_masks[target_mask]
+    under = under[under > 0]
+    if not len(under):
+        return "False"
+    return str(int(np.bincount(under).argmax()) == int(target_id))
+
+
+def carried_wrong_object(action: dict, env) -> str:
+    """After a retrieval step: words naming what the agent carried out instead of the target, or "" (it carried
+    nothing out, or the target). From the simulator's truth (`last_grasped`, `removed`), never from `info`."""
+    from dreamgrasp_env import ActionMode
+
+    base = env.unwrapped
+    target, held = getattr(base, "target_id", None), getattr(base, "last_grasped", None)
+    if target is None or held is None or held == target or "mode" not in action:
+        return ""
+    if int(np.asarray(action["mode"])) != int(ActionMode.CARRY_OUT) or held not in base.removed:
+        return ""
+    prompt = getattr(base, "target_prompt", {}).get("text", "the target")
+    return f"carried out the {base.objects[held].label}, not {prompt}"
 
 
 def _json_default(o):

@@ -110,6 +110,15 @@ class EvalSettings:
             raise ValueError(f"--split: {self.split!r} is not one of {', '.join(SPLITS)}")
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"--obs-mode: {self.obs_mode!r} is not one of {', '.join(OBS_MODES)}")
+        if self.obs_mode == "rgb" and task_of(self.env) == "retrieval":
+            from agents.registry import resolves_target
+
+            if not resolves_target(self.agent):
+                raise ValueError(
+                    f"--agent: {self.agent!r} cannot resolve the target prompt (info['target'] point/text), and with "
+                    "--obs-mode rgb the env gives no target id; give the factory resolves_target = True once its "
+                    "agent reads the point or text"
+                )
         if self.image_size is not None and not 16 <= self.image_size <= 2048:
             raise ValueError(f"--image-size: {self.image_size} is not within 16..2048")
         if self.backend not in BACKENDS:
@@ -133,6 +142,20 @@ def object_range(env_id: str) -> tuple[int, int]:
     module, cls = gym.spec(env_id).entry_point.split(":")
     mod = importlib.import_module(module)
     return int(getattr(mod, cls).min_objects), int(mod.MAX_OBJECTS)
+
+
+def task_of(env_id: str) -> str:
+    """The task an env id runs ("declutter", "retrieval"; ValueError for an unknown id)."""
+    import importlib
+
+    import gymnasium as gym
+
+    import dreamgrasp_env
+
+    if env_id not in dreamgrasp_env.ENV_IDS:
+        raise ValueError(f"unknown env {env_id!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
+    module, cls = gym.spec(env_id).entry_point.split(":")
+    return str(getattr(importlib.import_module(module), cls).task_name)
 
 
 class RunFolderError(ValueError):

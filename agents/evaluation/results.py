@@ -18,13 +18,14 @@ import os
 import re
 from pathlib import Path
 
-from agents.evaluation.rows import JSON_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, Failure, clean_outcome
+from agents.evaluation.rows import JSON_FIELDS, LATER_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, Failure, clean_outcome
 
 log = logging.getLogger(__name__)
 INT_FIELDS = ("objects", "seed", "steps", "collisions", "decisions")
 FLOAT_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s")
 TRUE_STRINGS = ("True", "true", "1")
 OPTIONAL_FIELDS = ("failure", *OUTCOME_FIELDS)  # absent from rows written before them: migrated
+LATER_OPTIONAL = (*OPTIONAL_FIELDS, *LATER_FIELDS)  # a complete row may lack these
 
 
 def is_success(row: dict) -> bool:
@@ -155,9 +156,11 @@ def old_failure_kind(row: dict) -> str:
 def upgraded(row: dict) -> dict:
     """`row` with today's columns: the failure kind, the outcome columns (from the reason text where the row
     predates them) and `decision_s` as a JSON list. A row that has them all is returned as it is."""
-    if all(row.get(k) is not None for k in OPTIONAL_FIELDS) and str(row.get("decision_s") or "[").startswith("["):
+    if all(row.get(k) is not None for k in LATER_OPTIONAL) and str(row.get("decision_s") or "[").startswith("["):
         return row
     row = dict(row)
+    for k in LATER_FIELDS:  # not scored when the row was written
+        row.setdefault(k, "")
     if is_success(row):
         row["failure"] = ""
     elif not row.get("failure"):
@@ -175,7 +178,7 @@ def _row_ok(row: dict) -> bool:
     """A complete, parsable row (a torn one has missing fields, a cut number or a cut JSON cell). Columns a row
     predates are absent from its file's header, so they are not missing."""
     try:
-        if None in row.values() or any(row.get(k) is None for k in ROW_FIELDS if k not in OPTIONAL_FIELDS):
+        if None in row.values() or any(row.get(k) is None for k in ROW_FIELDS if k not in LATER_OPTIONAL):
             return False
         for k in INT_FIELDS:
             int(row[k])

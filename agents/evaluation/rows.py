@@ -31,7 +31,12 @@ ROW_FIELDS = [
     "lost",  # no plan: JSON list of the kinds of loss of what perception lost ("flat", "empty mesh")
     "error_type",  # error: the exception's type name
     "last_step",  # the last step's reason (a StepReason value; "" when it ran clean)
+    # retrieval: the instance the agent took for the target was the true one (scored with the simulator's truth
+    # after the episode: "True"/"False"; "" where not scored: declutter, or an agent that exposes no target_mask)
+    "target_resolved",
 ]
+LATER_FIELDS = ("target_resolved",)  # absent from rows written before them: read as ""
+
 TIMING_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s", "decision_s")
 OUTCOME_FIELDS = ("stage", "phase", "pairs", "lost", "error_type", "last_step")
 JSON_FIELDS = ("decision_s", "pairs", "lost")  # cells holding a JSON list
@@ -45,6 +50,7 @@ class Failure(StrEnum):
     STEP_LIMIT = "step limit"
     TIME_LIMIT = "time limit"
     ERROR = "error"
+    WRONG_TARGET = "wrong target"  # retrieval: the agent carried out another object, taking it for the target
     UNKNOWN = "unknown"
 
 
