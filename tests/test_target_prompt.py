@@ -187,3 +187,26 @@ def test_wrong_target_is_recorded() -> None:
     mine[0, :2] = True
     assert target_resolved(mine, truth, 1) == "True" and target_resolved(mine, truth, 2) == "False"
     assert target_resolved(None, truth, 1) == ""
+
+
+def test_rgb_reperception_keeps_the_predicted_ids() -> None:
+    """From RGB the segmenter numbers instances anew each time: a re-perception is renamed after the prediction."""
+    import trimesh
+
+    from agents.perception import InstanceEstimate, SceneEstimate
+    from agents.planners.retrieval import RetrievalAgent
+
+    def scene(centres: dict[int, tuple[float, float]]) -> SceneEstimate:
+        out = {}
+        for i, (x, y) in centres.items():
+            box = trimesh.creation.box((0.05, 0.05, 0.1))
+            box.apply_translation([x, y, 0.05])
+            out[i] = InstanceEstimate(i, "an object", box, box)
+        return SceneEstimate(out, "test")
+
+    agent = RetrievalAgent(perception=None)
+    agent.predicted = scene({1: (0.8, 0.0), 2: (0.5, 0.1), 3: (0.5, -0.1)})
+    seen = scene({1: (0.5, -0.09), 2: (0.81, 0.0), 3: (0.3, 0.2)})  # 3 moved far: a new instance
+    tracked = agent._track(seen)
+    assert set(tracked.instances) == {3, 1, 4}
+    assert np.allclose(tracked.instances[1].hull.bounds.mean(0)[:2], [0.81, 0.0])

@@ -296,8 +296,12 @@ def make_resolver(target_by: str) -> TargetResolver:
 
 
 def default_target_by(obs: dict, info: dict) -> str:
-    """`id` where the observation's masks carry the simulator's ids, else `point` (the RGB setting)."""
-    return "id" if "masks" in obs and "id" in info.get("target", {}) else "point"
+    """`id` where the observation's masks carry the simulator's ids, else `point` (the RGB setting), else `text`
+    (a prompt that has only words, as `dreamgrasp rollout --target` gives)."""
+    target = info.get("target", {})
+    if "masks" in obs and "id" in target:
+        return "id"
+    return "point" if target.get("point") is not None or not target.get("text") else "text"
 
 
 def views_from_masks(obs: dict, info: dict, masks: np.ndarray) -> SegmentedViews:

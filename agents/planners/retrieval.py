@@ -145,6 +145,8 @@ class RetrievalAgent(Agent):
         instances seen where the prediction put them, except `stale` ones: the last step failed on them)."""
         scene = perceive_checked(self.perception, obs, info)
         self.perceptions += 1
+        if "masks" not in obs:  # the segmenter's ids are new at every perception: keep the predicted ones
+            scene = self._track(scene)
         if self.target is None:
             self._resolve_target(obs, info, scene)
         if self.target not in scene.instances:
@@ -190,6 +192,25 @@ class RetrievalAgent(Agent):
         except TargetUnresolved as err:
             raise NoPlan(NoPlanStage.TARGET_LOST, f" (the prompt: {err})", lost_of(scene)) from None
         self.target_mask = np.asarray(views.masks) == self.target
+
+    def _track(self, scene: SceneEstimate, within: float = 0.05) -> SceneEstimate:
+        """The scene with each instance named after the predicted instance whose hull centre is nearest (within
+        `within` m; one to one, nearest pairs first), the rest given ids no prediction uses. From RGB the ids
+        are the segmenter's of this perception, so without this a re-perception would rename the target."""
+        if self.predicted is None:
+            return scene
+        old = {i: np.asarray(v.hull.bounds).mean(0) for i, v in self.predicted.instances.items()}
+        new = {i: np.asarray(v.hull.bounds).mean(0) for i, v in scene.instances.items()}
+        pairs = sorted((float(np.linalg.norm(new[j] - old[i])), j, i) for j in new for i in old)
+        names: dict[int, int] = {}
+        for d, j, i in pairs:
+            if d < within and j not in names and i not in names.values():
+                names[j] = i
+        fresh = max([*old, *self.predicted.lost_instances, *new, *scene.lost_instances, 0]) + 1
+        for j in [*new, *scene.lost_instances]:
+            if j not in names:
+                names[j], fresh = fresh, fresh + 1
+        return scene.renamed(names)
 
     def _unmoved(self, scene: SceneEstimate, tol: float = 0.004) -> set[int]:
         """Instances of a new perception whose hull bounds match the prediction within `tol` (m): their
