@@ -296,10 +296,10 @@ def make_resolver(target_by: str) -> TargetResolver:
 
 
 def default_target_by(obs: dict, info: dict) -> str:
-    """`id` where the observation's masks carry the simulator's ids, else `point` (the RGB setting), else `text`
-    (a prompt that has only words, as `dreamgrasp rollout --target` gives)."""
+    """`id` where the prompt has the simulator's id (the env gives it only with masks), else `point` (the RGB
+    setting), else `text` (a prompt that has only words, as `dreamgrasp rollout --target` gives)."""
     target = info.get("target", {})
-    if "masks" in obs and "id" in target:
+    if "id" in target and ("masks" in obs or "rgb" not in obs):
         return "id"
     return "point" if target.get("point") is not None or not target.get("text") else "text"
 

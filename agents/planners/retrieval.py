@@ -113,7 +113,7 @@ class RetrievalAgent(Agent):
         if "target" not in info:
             raise ValueError("RetrievalAgent needs info['target'] (a TargetRetrieval env)")
         self.target_by = self.config.target_by or default_target_by(obs, info)
-        if self.target_by == "id" and ("masks" not in obs or "id" not in info["target"]):
+        if self.target_by == "id" and ("id" not in info["target"] or ("rgb" in obs and "masks" not in obs)):
             raise ValueError(
                 "RetrievalConfig.target_by='id' needs obs_mode='rgb+masks': with obs_mode='rgb' the env gives no "
                 "simulator id (and the segmenter's ids are not the simulator's); use target_by='point' or 'text'"
@@ -145,7 +145,7 @@ class RetrievalAgent(Agent):
         instances seen where the prediction put them, except `stale` ones: the last step failed on them)."""
         scene = perceive_checked(self.perception, obs, info)
         self.perceptions += 1
-        if "masks" not in obs:  # the segmenter's ids are new at every perception: keep the predicted ones
+        if "rgb" in obs and "masks" not in obs:  # the segmenter numbers instances anew each time: track them
             scene = self._track(scene)
         if self.target is None:
             self._resolve_target(obs, info, scene)
@@ -186,6 +186,10 @@ class RetrievalAgent(Agent):
 
     def _resolve_target(self, obs: dict, info: dict, scene: SceneEstimate) -> None:
         """The prompt's instance in perception's ids (`target_by`); NoPlan when it names none perception found."""
+        if self.target_by == "id":  # the simulator's id: the masks' ids (reset checked that there are masks)
+            self.target = int(info["target"]["id"])
+            self.target_mask = np.asarray(obs["masks"]) == self.target if "masks" in obs else None
+            return
         views = segmented_views(self.perception, obs, info)
         try:
             self.target = make_resolver(self.target_by).resolve(info["target"], views, scene)
