@@ -343,12 +343,32 @@ def cmd_rollout(args) -> int:
             args.subparser.error("--video needs moviepy: pip install 'dreamgrasp[video]'")
         substeps = args.video_substeps
     spec = EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split)
-    row = run_episode(spec, args.out, progress=True, video_substeps=substeps)
+    row = run_episode(spec, args.out, progress=True, video_substeps=substeps, target=_rollout_target(args))
     print(json.dumps(row, indent=2))
     print(f"pictures and episode.json in {args.out.resolve()}", file=sys.stderr)
     if substeps:
         print(f"video: {(args.out / 'rollout-episode-0.mp4').resolve()}", file=sys.stderr)
     return 0 if row["success"] or not row["reason"].startswith("error") else 1
+
+
+def _rollout_target(args) -> dict | None:
+    """The prompt `--target` / `--target-point` give in place of the env's (None: the env's own)."""
+    if args.target is None and args.target_point is None:
+        return None
+    if not args.env.endswith("TargetRetrieval-v0"):
+        args.subparser.error("--target, --target-point: only for DreamGrasp/TargetRetrieval-v0")
+    prompt: dict = {}
+    if args.target_point is not None:
+        try:
+            view, u, v = (int(x) for x in args.target_point.split(","))
+        except ValueError:
+            args.subparser.error(f"--target-point: write VIEW,U,V (three integers), got {args.target_point!r}")
+        if view not in (0, 1) or not (0 <= u < 256 and 0 <= v < 256):
+            args.subparser.error(f"--target-point: view 0 or 1, u and v in 0..255 (256 px), got {args.target_point}")
+        prompt["point"] = [view, u, v]
+    if args.target is not None:
+        prompt["text"] = args.target
+    return prompt
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -410,6 +430,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="also write rollout-episode-0.mp4 (third-person, the arm moving; needs the video extra)",
     )
     ro.add_argument("--video-substeps", type=int, default=24, help="physics steps per video frame (240 Hz physics)")
+    ro.add_argument("--target", default=None, help="retrieval: name the target in words instead ('the red cup')")
+    ro.add_argument("--target-point", default=None, help="retrieval: name it by a pixel VIEW,U,V (u column, v row)")
     ro.set_defaults(func=cmd_rollout)
 
     ev = add_parser(

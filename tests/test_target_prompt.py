@@ -210,3 +210,20 @@ def test_rgb_reperception_keeps_the_predicted_ids() -> None:
     tracked = agent._track(seen)
     assert set(tracked.instances) == {3, 1, 4}
     assert np.allclose(tracked.instances[1].hull.bounds.mean(0)[:2], [0.81, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        (["--env", "DreamGrasp/ShelfDeclutter-v0", "--target", "the red cup"], "only for DreamGrasp/TargetRetrieval"),
+        (["--env", RETRIEVAL, "--target-point", "0,12"], "write VIEW,U,V"),
+        (["--env", RETRIEVAL, "--target-point", "2,10,10"], "view 0 or 1"),
+    ],
+)
+def test_rollout_target_flags_are_checked_before_anything_runs(tmp_path, capsys, extra, words) -> None:
+    from agents.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["rollout", *extra, "--out", str(tmp_path / "out")])
+    assert exit_.value.code == 2 and words in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

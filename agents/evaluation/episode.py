@@ -107,12 +107,19 @@ def collision_pairs(contacts: list[dict]) -> list[list[str]]:
 
 
 def run_episode(
-    spec: EpisodeSpec, out: Path | None = None, image_size: int = 256, progress: bool = False, video_substeps: int = 0
+    spec: EpisodeSpec,
+    out: Path | None = None,
+    image_size: int = 256,
+    progress: bool = False,
+    video_substeps: int = 0,
+    target: dict | None = None,
 ) -> dict:
     """Run one episode; with `out`, save per-step pictures and a JSON log there. With `progress`, say
     what it is doing (perceiving and planning, executing step k) with the elapsed seconds, at INFO on
     the `agents.episode` logger (rollout and demo turn it on; eval has its own bar). With `out` and
-    `video_substeps` N > 0, also `out/rollout-episode-0.mp4`: a third-person frame every N physics steps."""
+    `video_substeps` N > 0, also `out/rollout-episode-0.mp4`: a third-person frame every N physics steps.
+    `target` ({"point": [view, u, v]} and/or {"text": ...}) replaces the env's prompt for the agent (rollout's
+    --target); success and `target_resolved` still refer to the env's own target."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401
@@ -141,6 +148,8 @@ def run_episode(
         obs, info = env.reset(seed=spec.seed)
         log["labels"] = info.get("labels", {})  # obs_mode="rgb": the env names no instance
         truth_masks = _truth_masks(env)  # the simulator's ids of the reset views, for `target_resolved` only
+        if target is not None and "target" in info:
+            info = {**info, "target": dict(target)}  # the user's words or pixel, no id
         if out:
             save_step(out, 0, obs, env.render(), None)
         agent = make_agent(spec.agent, env, spec.seed)
