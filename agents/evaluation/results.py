@@ -156,11 +156,9 @@ def old_failure_kind(row: dict) -> str:
 def upgraded(row: dict) -> dict:
     """`row` with today's columns: the failure kind, the outcome columns (from the reason text where the row
     predates them) and `decision_s` as a JSON list. A row that has them all is returned as it is."""
-    if all(row.get(k) is not None for k in LATER_OPTIONAL) and str(row.get("decision_s") or "[").startswith("["):
+    if all(row.get(k) is not None for k in OPTIONAL_FIELDS) and str(row.get("decision_s") or "[").startswith("["):
         return row
     row = dict(row)
-    for k in LATER_FIELDS:  # not scored when the row was written
-        row.setdefault(k, "")
     if is_success(row):
         row["failure"] = ""
     elif not row.get("failure"):
@@ -199,7 +197,13 @@ def read_rows(path: Path) -> list[dict]:
     if not path.exists():
         return []
     with path.open(newline="") as f:
-        return [upgraded(r) for r in csv.DictReader(f) if _row_ok(r)]
+        return [_with_later(upgraded(r)) for r in csv.DictReader(f) if _row_ok(r)]
+
+
+def _with_later(row: dict) -> dict:
+    """`row` with the columns it predates (`LATER_FIELDS`: not scored when it was written) as ""."""
+    missing = {k: "" for k in LATER_FIELDS if row.get(k) is None}
+    return row | missing if missing else row
 
 
 def write_rows_atomically(path: Path, rows: list[dict]) -> None:
