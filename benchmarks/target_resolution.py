@@ -41,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--protocols", nargs="+", default=["retrieval-4", "retrieval-6"])
     ap.add_argument("--limit", type=int, default=None, help="the first N scenes of each protocol")
     ap.add_argument("--image-size", type=int, default=256)
+    ap.add_argument("--split", default=None, help="the protocols' seeds drawn from another object split (e.g. hard)")
     args = ap.parse_args(argv)
 
     segmenter = ShelfSegmenter()
@@ -50,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     scenes, t0 = 0, time.perf_counter()
     for name in args.protocols:
         p = get_protocol(name)
-        env = gym.make(p.env, num_objects=p.objects, object_split=p.split, obs_mode="rgb", image_size=args.image_size)
+        split = args.split or p.split
+        env = gym.make(p.env, num_objects=p.objects, object_split=split, obs_mode="rgb", image_size=args.image_size)
         base = env.unwrapped
         for seed in p.seeds[: args.limit]:
             obs, info = env.reset(seed=seed)
@@ -76,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
                     failures.append((name, m, seed, info["target"]["text"], f"picked the {what}; labels {colours}"))
         env.close()
     wall = time.perf_counter() - t0
-    print(f"\n{scenes} scenes of {', '.join(args.protocols)} (obs_mode=rgb, {args.image_size} px), {wall:.0f} s\n")
+    where = ", ".join(args.protocols) + (f", split {args.split}" if args.split else "")
+    print(f"\n{scenes} scenes of {where} (obs_mode=rgb, {args.image_size} px), {wall:.0f} s\n")
     print("| resolver | scenes | right | accuracy |")
     print("|---|---|---|---|")
     for m in methods:
