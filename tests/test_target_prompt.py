@@ -227,3 +227,14 @@ def test_rollout_target_flags_are_checked_before_anything_runs(tmp_path, capsys,
         main(["rollout", *extra, "--out", str(tmp_path / "out")])
     assert exit_.value.code == 2 and words in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_agent_stops_when_its_carried_out_target_was_not_the_envs() -> None:
+    from agents.agent import NoPlan, NoPlanStage
+    from agents.planners.retrieval import RetrievalAgent
+
+    agent = RetrievalAgent(perception=None)
+    agent.pending = SimpleNamespace(place=None)  # the last action carried "the target" out, cleanly
+    with pytest.raises(NoPlan) as stop:
+        agent.act({}, {"reason": None, "held": True, "removed_count": 1})
+    assert stop.value.stage == NoPlanStage.TARGET_GONE

@@ -107,6 +107,7 @@ class RetrievalAgent(Agent):
         self.config = config or RetrievalConfig()
         self.perceptions = 0  # how many times the scene was perceived this episode
         self.contradiction = ""  # why the last decision perceived again ('' when it did not)
+        self.removed_before = 0  # objects out of the shelf before the last step
 
     # ------------------------------------------------------------------ setup
     def reset(self, obs: dict, info: dict) -> None:
@@ -127,6 +128,7 @@ class RetrievalAgent(Agent):
         self.decisions = []
         self.perceptions = 0
         self.contradiction = ""
+        self.removed_before = 0
         self.used_slots: set[int] = set()
         self.off_shelf: set[int] = set()  # obstacles put down on the side table: they no longer block
         self.pending: PickPlace | None = None  # the last action, whose outcome the prediction assumes
@@ -425,6 +427,14 @@ class RetrievalAgent(Agent):
 
     # ------------------------------------------------------------------ decide
     def act(self, obs: dict, info: dict | None = None) -> dict:
+        last = info or {}
+        out_now = int(last.get("removed_count", len(last.get("removed", []))))  # objects out of the shelf
+        if self.pending is not None and self.pending.place is None and last.get("reason", "") is None:
+            # A clean carry out took something out of the shelf and the episode goes on: what the agent took for
+            # the target (from a prompt, or a user's --target) was another object.
+            if out_now > self.removed_before:
+                raise NoPlan(NoPlanStage.TARGET_GONE, " after its carry out: the episode went on (another object)")
+        self.removed_before = out_now
         t = time.perf_counter()
         ik0 = self.motion.ik_checks
         scene, perceived = self._scene(obs, info or self.info)
