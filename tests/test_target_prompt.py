@@ -238,3 +238,15 @@ def test_the_agent_stops_when_its_carried_out_target_was_not_the_envs() -> None:
     with pytest.raises(NoPlan) as stop:
         agent.act({}, {"reason": None, "held": True, "removed_count": 1})
     assert stop.value.stage == NoPlanStage.TARGET_GONE
+
+
+def test_rgb_retrieval_eval_refusal_is_one_line_from_the_cli(tmp_path, capsys) -> None:
+    from agents.cli import main
+
+    (tmp_path / "blind.py").write_text("def make_agent(env, seed):\n    raise AssertionError('never built')\n")
+    argv = ["eval", "--env", RETRIEVAL, "--objects", "4", "--episodes", "1", "--obs-mode", "rgb"]
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv, "--agent", f"{tmp_path / 'blind.py'}:make_agent", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and "cannot resolve the target prompt" in err[-1]
+    assert not (tmp_path / "out").exists()
