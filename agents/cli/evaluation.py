@@ -108,7 +108,7 @@ def _settings(args, given: list[str], recon_config, items: dict):
         recon_overrides=items,
         image_size=args.image_size,
         backend=args.backend,
-        workers=args.workers if args.backend != "serial" else 1,  # the serial backend runs in this process
+        workers=1 if args.backend == "serial" and args.workers >= 1 else args.workers,  # serial: this process
         overwrite=args.overwrite,
         time_limit_s=args.time_limit,
         progress=not args.quiet,

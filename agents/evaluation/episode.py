@@ -90,6 +90,7 @@ def empty_row(spec: EpisodeSpec) -> dict:
         "failure": "",
         "decision_s": "[]",
         **clean_outcome(),
+        "target_resolved": "",
     }
 
 
@@ -115,17 +116,78 @@ def collision_pairs(contacts: list[dict]) -> list[list[str]]:
 
 
 def run_episode(
-    spec: EpisodeSpec, out: Path | None = None, image_size: int = 256, progress: bool = False, video_substeps: int = 0
+    spec: EpisodeSpec,
+    out: Path | None = None,
+    image_size: int = 256,
+    progress: bool = False,
+    video_substeps: int = 0,
+    target: dict | None = None,
 ) -> dict:
     """Run one episode; with `out`, save per-step pictures and a JSON log there. With `progress`, say
     what it is doing (perceiving and planning, executing step k) with the elapsed seconds, at INFO on
     the `agents.episode` logger (rollout and demo turn it on; eval has its own bar). With `out` and
-    `video_substeps` N > 0, also `out/rollout-episode-0.mp4`: a third-person frame every N physics steps."""
+    `video_substeps` N > 0, also `out/rollout-episode-0.mp4`: a third-person frame every N physics steps.
+    `target` ({"point": [view, u, v]} and/or {"text": ...}) replaces the env's prompt for the agent (rollout's
+    --target); success and `target_resolved` still refer to the env's own target."""
+    from agents.agent import NoPlan
+    from agents.registry import make_agent
+
+    env = _make_env(spec, image_size, out, video_substeps)
+    agent = None
+    row = empty_row(spec)
+    truth_masks = None
+    seen: dict = {"wrong": "", "target_mask": None}  # what _play saw, kept when it raises
+    log: dict = {"spec": dataclasses.asdict(spec), "steps": []}
+    try:
+        obs, info = env.reset(seed=spec.seed)
+        log["labels"] = info.get("labels", {})  # obs_mode="rgb": the env names no instance
+        truth_masks = _truth_masks(env)  # the simulator's ids of the reset views, for `target_resolved` only
+        if target is not None and "target" in info:
+            info = {**info, "target": dict(target)}  # the user's words or pixel, no id
+        if out:
+            save_step(out, 0, obs, env.render(), None)
+        agent = make_agent(spec.agent, env, spec.seed, spec.recon)
+        log["perception"] = agent.perception.name
+        if progress and hasattr(agent.perception, "progress"):
+            agent.perception.progress = True  # the reconstruction's own stage bars
+        say = _progress_logger(spec, progress)
+        log["planner_config"] = dataclasses.asdict(agent.config)
+        try:
+            _play(env, agent, obs, info, row, log, out, say, seen)
+        except NoPlan as err:
+            row.update(failure=Failure.NO_PLAN.value, stage=str(err.stage), lost=json.dumps(err.lost_kinds))
+            row["reason"] = f"no plan: {err}"  # NoPlan's sentence, made from its stage, detail and lost instances
+        if seen["wrong"] and not row["success"]:  # what followed (a lost target, a step limit) came of the wrong pick
+            row.update(clean_outcome(), failure=Failure.WRONG_TARGET.value, reason=f"wrong target: {seen['wrong']}")
+        if row["success"]:
+            row.update(clean_outcome(), reason="", failure="")
+        elif not row["failure"]:
+            row["failure"] = Failure.UNKNOWN.value
+    except EpisodeTimeout as err:
+        row.update(clean_outcome(), failure=Failure.TIME_LIMIT.value, success=False, last_step=row["last_step"])
+        row["reason"] = f"time limit: {err}"
+    except Exception as err:  # recorded, not lost: the evaluation goes on
+        row.update(clean_outcome(), failure=Failure.ERROR.value, last_step=row["last_step"])
+        row["error_type"] = type(err).__name__
+        row["reason"] = f"error: {row['error_type']}: {err}"
+        log["traceback"] = traceback.format_exc()
+    finally:
+        target_id = getattr(env.unwrapped, "target_id", None)
+        row["target_resolved"] = target_resolved(seen["target_mask"], truth_masks, target_id)
+        _record_decisions(agent, row, log)
+        if agent is not None:
+            agent.close()
+        env.close()
+    if out:
+        (out / "episode.json").write_text(json.dumps(log, indent=2, default=_json_default))
+    return row
+
+
+def _make_env(spec: EpisodeSpec, image_size: int, out: Path | None, video_substeps: int):
+    """The episode's env: rendering when pictures are saved, recorded to an MP4 with `video_substeps`."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401
-    from agents.agent import NoPlan
-    from agents.registry import make_agent
 
     env = gym.make(
         spec.env_id,
@@ -140,66 +202,35 @@ def run_episode(
         from dreamgrasp_env.wrappers import RecordVideo
 
         env = RecordVideo(env, str(out), episode_trigger=lambda _: True, name_prefix="rollout")
-    agent = None
-    row = empty_row(spec)
-    log: dict = {"spec": dataclasses.asdict(spec), "steps": []}
-    try:
-        obs, info = env.reset(seed=spec.seed)
-        log["labels"] = info["labels"]
-        if out:
-            save_step(out, 0, obs, env.render(), None)
-        agent = make_agent(spec.agent, env, spec.seed, spec.recon)
-        log["perception"] = agent.perception.name
-        if progress and hasattr(agent.perception, "progress"):
-            agent.perception.progress = True  # the reconstruction's own stage bars
-        say = _progress_logger(spec, progress)
-        log["planner_config"] = dataclasses.asdict(agent.config)
-        try:
-            _play(env, agent, obs, info, row, log, out, say)
-        except NoPlan as err:
-            row.update(failure=Failure.NO_PLAN.value, stage=str(err.stage), lost=json.dumps(err.lost_kinds))
-            row["reason"] = f"no plan: {err}"  # NoPlan's sentence, made from its stage, detail and lost instances
-        if row["success"]:
-            row.update(clean_outcome(), reason="", failure="")
-        elif not row["failure"]:
-            row["failure"] = Failure.UNKNOWN.value
-    except EpisodeTimeout as err:
-        row.update(clean_outcome(), failure=Failure.TIME_LIMIT.value, success=False, last_step=row["last_step"])
-        row["reason"] = f"time limit: {err}"
-    except Exception as err:  # recorded, not lost: the evaluation goes on
-        row.update(clean_outcome(), failure=Failure.ERROR.value, last_step=row["last_step"])
-        row["error_type"] = type(err).__name__
-        row["reason"] = f"error: {row['error_type']}: {err}"
-        log["traceback"] = traceback.format_exc()
-    finally:
-        decisions = [d.as_dict() for d in agent.decisions] if agent is not None else []
-        row["decisions"] = len(decisions)
-        row["mean_plan_s"] = float(np.mean([d["planning_time"] for d in decisions])) if decisions else 0.0
-        row["decision_s"] = json.dumps([round(d["planning_time"], 3) for d in decisions])  # each decision's seconds
-        log["decisions"] = decisions
-        log["row"] = row
-        recon_result = getattr(agent.perception, "last", None) if agent is not None else None
-        if recon_result is not None:
-            log["recon"] = {
-                "timings_s": recon_result.timings,
-                "backend": recon_result.backend,
-                "guidance": recon_result.guidance,
-                "gaussians": len(recon_result.model),
-                "instances": [i.id for i in recon_result.instances if not i.lost],  # the observation's ids
-            }
-        if agent is not None:
-            agent.close()
-        env.close()
-    if out:
-        (out / "episode.json").write_text(json.dumps(log, indent=2, default=_json_default))
-    return row
+    return env
 
 
-def _play(env, agent, obs: dict, info: dict, row: dict, log: dict, out: Path | None, say) -> None:
-    """The agent's reset and its steps until the episode ends, into `row` and `log` (a NoPlan goes on up)."""
+def _record_decisions(agent, row: dict, log: dict) -> None:
+    """The agent's decisions (count, seconds each) into the row; them and its reconstruction's summary into the log."""
+    decisions = [d.as_dict() for d in agent.decisions] if agent is not None else []
+    row["decisions"] = len(decisions)
+    row["mean_plan_s"] = float(np.mean([d["planning_time"] for d in decisions])) if decisions else 0.0
+    row["decision_s"] = json.dumps([round(d["planning_time"], 3) for d in decisions])  # each decision's seconds
+    log["decisions"] = decisions
+    log["row"] = row
+    recon_result = getattr(agent.perception, "last", None) if agent is not None else None
+    if recon_result is not None:
+        log["recon"] = {
+            "timings_s": recon_result.timings,
+            "backend": recon_result.backend,
+            "guidance": recon_result.guidance,
+            "gaussians": len(recon_result.model),
+            "instances": [i.id for i in recon_result.instances if not i.lost],  # the observation's ids
+        }
+
+
+def _play(env, agent, obs: dict, info: dict, row: dict, log: dict, out: Path | None, say, seen: dict) -> None:
+    """The agent's reset and its steps until the episode ends, into `row` and `log` (a NoPlan goes on up); `seen`
+    gets the agent's target pixels at reset and what it carried out instead of the target (from the truth)."""
     t = time.perf_counter()
     say(f"perceiving ({agent.perception.name}) and planning")
     agent.reset(obs, info)
+    seen["target_mask"] = _target_mask(agent)
     row["planning_s"] += time.perf_counter() - t
     done = False
     while not done:
@@ -214,11 +245,13 @@ def _play(env, agent, obs: dict, info: dict, row: dict, log: dict, out: Path | N
         info = {**info, **step_info}
         row["execution_s"] += time.perf_counter() - t
         outcome = step_info["detail"] or step_info["reason"] or "ok"
-        say(f"step {row['steps'] + 1}: {outcome}; removed {step_info['removed']}")
+        out_now = step_info.get("removed", step_info.get("removed_count"))  # ids, or a count from RGB
+        say(f"step {row['steps'] + 1}: {outcome}; removed {out_now}")
+        seen["wrong"] = seen["wrong"] or carried_wrong_object(action, env)
         _score_step(row, step_info, terminated, truncated)
-        logged = ("reason", "detail", "grasped", "removed", "collision_bodies", "phase", "contacts")
+        logged = ("reason", "detail", "grasped", "removed", "held", "removed_count", "collision_bodies")
         log["steps"].append(
-            {k: step_info[k] for k in logged}
+            {k: step_info[k] for k in (*logged, "phase", "contacts") if k in step_info}
             | {"action": {k: np.asarray(v).round(5).tolist() for k, v in action.items()}}
         )
         if out:
@@ -241,6 +274,51 @@ def _score_step(row: dict, step_info: dict, terminated: bool, truncated: bool) -
     if truncated and not terminated:
         row["failure"] = Failure.STEP_LIMIT.value
         row["reason"] = f"step limit ({row['last_step'] or 'ok'})"
+
+
+def _truth_masks(env):
+    """The simulator's instance masks of the views (a retrieval env's `instance_masks`), else None."""
+    fn = getattr(env.unwrapped, "instance_masks", None)
+    return fn() if callable(fn) else None
+
+
+def _target_mask(agent):
+    """[V,H,W] bool: the pixels the agent took for the target at reset (its `target_mask`), else None."""
+    for a in (agent, getattr(agent, "inner", None)):
+        mask = getattr(a, "target_mask", None)
+        if mask is not None:
+            return np.asarray(mask, dtype=bool)
+    return None
+
+
+def target_resolved(target_mask, truth_masks, target_id) -> str:
+    """ "True" when the true instance under most of the agent's target pixels is the target, else "False"; ""
+    where it cannot be scored (no target, no mask, or a mask of another shape)."""
+    if target_mask is None or truth_masks is None or target_id is None:
+        return ""
+    target_mask, truth_masks = np.asarray(target_mask, dtype=bool), np.asarray(truth_masks)
+    if target_mask.shape != truth_masks.shape:
+        return ""
+    under = truth_masks[target_mask]
+    under = under[under > 0]
+    if not len(under):
+        return "False"
+    return str(int(np.bincount(under).argmax()) == int(target_id))
+
+
+def carried_wrong_object(action: dict, env) -> str:
+    """After a retrieval step: words naming what the agent carried out instead of the target, or "" (it carried
+    nothing out, or the target). From the simulator's truth (`last_grasped`, `removed`), never from `info`."""
+    from dreamgrasp_env import ActionMode
+
+    base = env.unwrapped
+    target, held = getattr(base, "target_id", None), getattr(base, "last_grasped", None)
+    if target is None or held is None or held == target or "mode" not in action:
+        return ""
+    if int(np.asarray(action["mode"])) != int(ActionMode.CARRY_OUT) or held not in base.removed:
+        return ""
+    prompt = getattr(base, "target_prompt", {}).get("text", "the target")
+    return f"carried out the {base.objects[held].label}, not {prompt}"
 
 
 def _json_default(o):

@@ -14,13 +14,14 @@ import json
 import re
 from pathlib import Path
 
-from agents.evaluation.rows import JSON_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, Failure, clean_outcome
+from agents.evaluation.rows import JSON_FIELDS, LATER_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, Failure, clean_outcome
 from agents.evaluation.run_folder import RowFormat
 
 INT_FIELDS = ("objects", "seed", "steps", "collisions", "decisions")
 FLOAT_FIELDS = ("planning_s", "mean_plan_s", "execution_s", "sim_s")
 TRUE_STRINGS = ("True", "true", "1")
 OPTIONAL_FIELDS = ("failure", *OUTCOME_FIELDS)  # absent from rows written before them: migrated
+LATER_OPTIONAL = (*OPTIONAL_FIELDS, *LATER_FIELDS)  # a complete row may lack these
 
 
 def is_success(row: dict) -> bool:
@@ -173,7 +174,7 @@ def _row_ok(row: dict) -> bool:
     try:
         if None in row or None in row.values():  # a cell missing, or one too many
             return False
-        if any(row.get(k) is None for k in ROW_FIELDS if k not in OPTIONAL_FIELDS):
+        if any(row.get(k) is None for k in ROW_FIELDS if k not in LATER_OPTIONAL):
             return False
         for k in INT_FIELDS:
             int(row[k])
@@ -193,7 +194,7 @@ EPISODES = RowFormat(
     fields=ROW_FIELDS,
     key=lambda r: (int(r["objects"]), int(r["seed"])),
     valid=_row_ok,
-    upgrade=upgraded,
+    upgrade=lambda r: _with_later(upgraded(r)),
     what="episode",
 )
 
@@ -202,6 +203,12 @@ def read_rows(path: Path) -> list[dict]:
     """The complete rows of an episodes CSV, with today's columns (`upgraded`); a torn or unparsable row is left
     out."""
     return EPISODES.read(path)
+
+
+def _with_later(row: dict) -> dict:
+    """`row` with the columns it predates (`LATER_FIELDS`: not scored when it was written) as ""."""
+    missing = {k: "" for k in LATER_FIELDS if row.get(k) is None}
+    return row | missing if missing else row
 
 
 def repair(path: Path) -> list[dict]:

@@ -27,6 +27,7 @@ from agents.collision import Body
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
 from agents.perception.consistency import contradicted, inside_fractions
+from agents.perception.target import TargetUnresolved, default_target_by, make_resolver, segmented_views
 from agents.planners.common import (
     PlannerConfig,
     arm_clear,
@@ -65,6 +66,10 @@ class RetrievalConfig:
     # base (the old choice, about -63 degrees) planned at 1 of 40 (spot, height) pairs on the table; in a scan
     # of 15 yaws at 4 spots and 2 heights, 0 and -30 degrees planned at all 8 and -105 at 6.
     table_yaws_deg: tuple[float, ...] = (0.0, -30.0, -100.0)
+    # How the env's prompt (info["target"]) becomes an instance (agents.perception.target): "id" (the simulator's,
+    # obs_mode="rgb+masks" only), "point" (the pixel's instance) or "text" (colour, class, place). None: "id"
+    # where the observation has masks, else "point".
+    target_by: str | None = None
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.samples < 1:
@@ -73,6 +78,8 @@ class RetrievalConfig:
             raise ValueError(f"unknown replan {self.replan!r}; choose predict or perceive")
         if self.place_region not in ("shelf", "side_table", "both"):
             raise ValueError(f"unknown place_region {self.place_region!r}; choose shelf, side_table or both")
+        if self.target_by is not None and self.target_by not in ("id", "point", "text"):
+            raise ValueError(f"unknown target_by {self.target_by!r}; choose id, point or text (or None: by obs mode)")
 
 
 @dataclass
@@ -100,19 +107,28 @@ class RetrievalAgent(Agent):
         self.config = config or RetrievalConfig()
         self.perceptions = 0  # how many times the scene was perceived this episode
         self.contradiction = ""  # why the last decision perceived again ('' when it did not)
+        self.removed_before = 0  # objects out of the shelf before the last step
 
     # ------------------------------------------------------------------ setup
     def reset(self, obs: dict, info: dict) -> None:
         if "target" not in info:
             raise ValueError("RetrievalAgent needs info['target'] (a TargetRetrieval env)")
+        self.target_by = self.config.target_by or default_target_by(obs, info)
+        if self.target_by == "id" and ("id" not in info["target"] or ("rgb" in obs and "masks" not in obs)):
+            raise ValueError(
+                "RetrievalConfig.target_by='id' needs obs_mode='rgb+masks': with obs_mode='rgb' the env gives no "
+                "simulator id (and the segmenter's ids are not the simulator's); use target_by='point' or 'text'"
+            )
         self.shelf = ShelfGeometry.from_dict(info["shelf"])
         self._motion_for(self.shelf)
         self.info = info
-        self.target = int(info["target"]["id"])
+        self.target: int | None = None  # resolved at the first perception (`_resolve_target`)
+        self.target_mask: np.ndarray | None = None  # [V,H,W] bool: the pixels the agent takes for the target
         self.rng = np.random.default_rng(self.seed)
         self.decisions = []
         self.perceptions = 0
         self.contradiction = ""
+        self.removed_before = 0
         self.used_slots: set[int] = set()
         self.off_shelf: set[int] = set()  # obstacles put down on the side table: they no longer block
         self.pending: PickPlace | None = None  # the last action, whose outcome the prediction assumes
@@ -131,6 +147,10 @@ class RetrievalAgent(Agent):
         instances seen where the prediction put them, except `stale` ones: the last step failed on them)."""
         scene = perceive_checked(self.perception, obs, info)
         self.perceptions += 1
+        if "rgb" in obs and "masks" not in obs:  # the segmenter numbers instances anew each time: track them
+            scene = self._track(scene)
+        if self.target is None:
+            self._resolve_target(obs, info, scene)
         self.explained = inside_fractions(scene, obs)  # how well the reconstruction explains its own masks
         if self.target not in scene.instances:
             raise NoPlan(NoPlanStage.TARGET_LOST, f" (instance {self.target})", lost_of(scene))
@@ -167,6 +187,38 @@ class RetrievalAgent(Agent):
             raise NoPlan(NoPlanStage.NO_TARGET_TRAJECTORY, " even in an empty shelf")
         return scene
 
+    def _resolve_target(self, obs: dict, info: dict, scene: SceneEstimate) -> None:
+        """The prompt's instance in perception's ids (`target_by`); NoPlan when it names none perception found."""
+        if self.target_by == "id":  # the simulator's id: the masks' ids (reset checked that there are masks)
+            self.target = int(info["target"]["id"])
+            self.target_mask = np.asarray(obs["masks"]) == self.target if "masks" in obs else None
+            return
+        views = segmented_views(self.perception, obs, info)
+        try:
+            self.target = make_resolver(self.target_by).resolve(info["target"], views, scene)
+        except TargetUnresolved as err:
+            raise NoPlan(NoPlanStage.TARGET_LOST, f" (the prompt: {err})", lost_of(scene)) from None
+        self.target_mask = np.asarray(views.masks) == self.target
+
+    def _track(self, scene: SceneEstimate, within: float = 0.05) -> SceneEstimate:
+        """The scene with each instance named after the predicted instance whose hull centre is nearest (within
+        `within` m; one to one, nearest pairs first), the rest given ids no prediction uses. From RGB the ids
+        are the segmenter's of this perception, so without this a re-perception would rename the target."""
+        if self.predicted is None:
+            return scene
+        old = {i: np.asarray(v.hull.bounds).mean(0) for i, v in self.predicted.instances.items()}
+        new = {i: np.asarray(v.hull.bounds).mean(0) for i, v in scene.instances.items()}
+        pairs = sorted((float(np.linalg.norm(new[j] - old[i])), j, i) for j in new for i in old)
+        names: dict[int, int] = {}
+        for d, j, i in pairs:
+            if d < within and j not in names and i not in names.values():
+                names[j] = i
+        fresh = max([*old, *self.predicted.lost_instances, *new, *scene.lost_instances, 0]) + 1
+        for j in [*new, *scene.lost_instances]:
+            if j not in names:
+                names[j], fresh = fresh, fresh + 1
+        return scene.renamed(names)
+
     def _unmoved(self, scene: SceneEstimate, tol: float = 0.004) -> set[int]:
         """Instances of a new perception whose hull bounds match the prediction within `tol` (m): their
         grasps, plans and (for the target) trajectory set carry over instead of being sampled and planned
@@ -201,8 +253,10 @@ class RetrievalAgent(Agent):
             return ""
         if info.get("reason") is not None:
             return f"the step failed ({info['reason']})"
-        if info.get("grasped") != self.pending.grasp.instance_id:
+        if "grasped" in info and info["grasped"] != self.pending.grasp.instance_id:
             return f"the gripper held {info.get('grasped')}, not {self.pending.grasp.instance_id}"
+        if "held" in info and not info["held"]:  # obs_mode="rgb": the env names no instance
+            return f"the gripper held nothing, not {self.pending.grasp.instance_id}"
         off = contradicted(self.predicted, obs, explained=self.explained)
         if off:
             return "observed outside the prediction: " + ", ".join(
@@ -374,6 +428,14 @@ class RetrievalAgent(Agent):
 
     # ------------------------------------------------------------------ decide
     def act(self, obs: dict, info: dict | None = None) -> dict:
+        last = info or {}
+        out_now = int(last.get("removed_count", len(last.get("removed", []))))  # objects out of the shelf
+        if self.pending is not None and self.pending.place is None and last.get("reason", "") is None:
+            # A clean carry out took something out of the shelf and the episode goes on: what the agent took for
+            # the target (from a prompt, or a user's --target) was another object.
+            if out_now > self.removed_before:
+                raise NoPlan(NoPlanStage.TARGET_GONE, " after its carry out: the episode went on (another object)")
+        self.removed_before = out_now
         t = time.perf_counter()
         ik0 = self.motion.ik_checks
         scene, perceived = self._scene(obs, info or self.info)
