@@ -24,7 +24,7 @@ VARIANTS = {
 }
 # (name, env id, objects, seed): the scenes of tests/test_planners.py and tests/test_agents.py
 EPISODES = [
-    ("retrieval 3 objects seed 0", "DreamGrasp/TargetRetrieval-v0", 3, 0),
+    ("retrieval 3 objects seed 0", "DreamGrasp/TargetRetrieval-v1", 3, 0),
     ("declutter 2 objects seed 1", "DreamGrasp/ShelfDeclutter-v1", 2, 1),
 ]
 

@@ -22,7 +22,7 @@ from agents.evaluation.protocols import get_protocol
 from agents.evaluation.results import decision_seconds
 from agents.evaluation.run_folder import atomic_write_json
 
-BARS = {"ShelfDeclutter-v1": 2.0, "TargetRetrieval-v0": 5.0}
+BARS = {"ShelfDeclutter-v1": 2.0, "TargetRetrieval-v1": 5.0}
 
 
 def main() -> None:

@@ -22,20 +22,22 @@ from dreamgrasp_env.protocol import ActionMode, StepReason
 # Every registered version, each env's current one first. `gym.make` of an older version still makes its env and,
 # since a newer version is registered, Gymnasium warns (DeprecationWarning): "The environment
 # DreamGrasp/ShelfDeclutter-v0 is out of date. You should consider upgrading to version `v1`."
-_VERSIONS = (
-    ("ShelfDeclutter", 1, "dreamgrasp_env.envs.shelf_env:ShelfDeclutterEnv"),
-    ("TargetRetrieval", 0, "dreamgrasp_env.envs.shelf_env:TargetRetrievalEnv"),
-    # v0's id has made v1's scenes since protocol v2 changed the sampler under it: kept so runs naming it resume.
-    ("ShelfDeclutter", 0, "dreamgrasp_env.envs.shelf_env:ShelfDeclutterEnv"),
+_VERSIONS = (  # (name, version, entry point, keyword defaults that version keeps)
+    ("ShelfDeclutter", 1, "dreamgrasp_env.envs.shelf_env:ShelfDeclutterEnv", {}),
+    ("TargetRetrieval", 1, "dreamgrasp_env.envs.shelf_env:TargetRetrievalEnv", {}),
+    # v0's ids make today's envs (protocol v2's declutter sampler, the target prompt) with v0's default object
+    # split, "train": kept so runs naming them resume; the current versions default to the CLI's "test".
+    ("ShelfDeclutter", 0, "dreamgrasp_env.envs.shelf_env:ShelfDeclutterEnv", {"object_split": "train"}),
+    ("TargetRetrieval", 0, "dreamgrasp_env.envs.shelf_env:TargetRetrievalEnv", {"object_split": "train"}),
 )
 
 ENV_IDS: list[str] = []
 DEPRECATED_ENV_IDS: dict[str, str] = {}
 _latest: dict[str, str] = {}  # env name -> its current id
 
-for _name, _version, _entry in _VERSIONS:
+for _name, _version, _entry, _kwargs in _VERSIONS:
     _id = f"DreamGrasp/{_name}-v{_version}"
-    register(id=_id, entry_point=_entry, disable_env_checker=False)
+    register(id=_id, entry_point=_entry, disable_env_checker=False, kwargs=_kwargs)
     ENV_IDS.append(_id)
     if _latest.setdefault(_name, _id) != _id:
         DEPRECATED_ENV_IDS[_id] = _latest[_name]

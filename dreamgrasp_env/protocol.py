@@ -9,7 +9,7 @@ from enum import IntEnum, StrEnum
 
 
 class ActionMode(IntEnum):
-    """What happens to the grasped object in a `TargetRetrieval-v0` action (its `mode` key)."""
+    """What happens to the grasped object in a `TargetRetrieval-v1` action (its `mode` key)."""
 
     PLACE = 0  # put it down at `place`
     CARRY_OUT = 1  # carry it out of the shelf to the bin beside the robot; `place` is ignored

@@ -14,7 +14,7 @@ import argparse
 import gymnasium as gym
 import numpy as np
 
-import dreamgrasp_env  # noqa: F401 - registers DreamGrasp/ShelfDeclutter-v1 and DreamGrasp/TargetRetrieval-v0
+import dreamgrasp_env  # noqa: F401 - registers DreamGrasp/ShelfDeclutter-v1 and DreamGrasp/TargetRetrieval-v1
 
 FRONT = [0.0, np.sqrt(0.5), 0.0, np.sqrt(0.5)]  # quaternion xyzw: the gripper's approach (z) axis along world +x
 

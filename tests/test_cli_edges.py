@@ -23,10 +23,10 @@ def _sub(name: str) -> argparse.ArgumentParser:
 
 def test_rollout_with_too_few_objects_for_retrieval_is_one_line(capsys) -> None:
     with pytest.raises(SystemExit) as stop:
-        main(["rollout", "--env", "DreamGrasp/TargetRetrieval-v0", "--objects", "2", "--out", "unused"])
+        main(["rollout", "--env", "DreamGrasp/TargetRetrieval-v1", "--objects", "2", "--out", "unused"])
     assert stop.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].endswith("--objects: DreamGrasp/TargetRetrieval-v0 holds 3 to 8 objects per scene, got 2")
+    assert err[-1].endswith("--objects: DreamGrasp/TargetRetrieval-v1 holds 3 to 8 objects per scene, got 2")
     assert not any("Traceback" in line for line in err)
 
 
@@ -69,3 +69,17 @@ def test_the_serial_backend_records_one_worker(tmp_path: Path) -> None:
 
 def test_counts_read_as_words() -> None:
     assert (counted(1, "object"), counted(4, "object"), counted("1", "scene")) == ("1 object", "4 objects", "1 scene")
+
+
+def test_gym_make_defaults_to_the_split_the_cli_uses() -> None:
+    import gymnasium as gym
+
+    import dreamgrasp_env
+
+    cli = build_parser().parse_args(["capture", "--out", "x"]).split
+    for env_id in dreamgrasp_env.LATEST_ENV_IDS:
+        env = gym.make(env_id, image_size=32)
+        try:
+            assert env.unwrapped.object_split == cli == "test", env_id
+        finally:
+            env.close()

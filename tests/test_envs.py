@@ -25,9 +25,10 @@ def env_id(request) -> str:
 
 
 def test_ids_registered() -> None:
-    assert ENV_IDS == ["DreamGrasp/ShelfDeclutter-v1", "DreamGrasp/TargetRetrieval-v0", "DreamGrasp/ShelfDeclutter-v0"]
+    declutter, retrieval = "DreamGrasp/ShelfDeclutter", "DreamGrasp/TargetRetrieval"
+    assert ENV_IDS == [f"{declutter}-v1", f"{retrieval}-v1", f"{declutter}-v0", f"{retrieval}-v0"]
     assert LATEST_ENV_IDS == ENV_IDS[:2]  # declutter, retrieval: the current version of each env
-    assert DEPRECATED_ENV_IDS == {"DreamGrasp/ShelfDeclutter-v0": "DreamGrasp/ShelfDeclutter-v1"}
+    assert DEPRECATED_ENV_IDS == {f"{declutter}-v0": f"{declutter}-v1", f"{retrieval}-v0": f"{retrieval}-v1"}
     assert all(i in gym.registry for i in dreamgrasp_env.ENV_IDS)
     for old, new in DEPRECATED_ENV_IDS.items():  # Gymnasium's idea of the latest version is ours
         spec = gym.spec(new)
@@ -36,20 +37,22 @@ def test_ids_registered() -> None:
 
 
 def test_out_of_date_ids_warn_and_make_the_current_env() -> None:
-    """DreamGrasp/ShelfDeclutter-v0 (the id under which protocol v2 changed the sampler) still makes the env, with
-    Gymnasium's out-of-date warning naming v1, and the same scene as v1 for a seed."""
+    """The v0 ids (protocol v2's sampler and v1's target prompt came under them) still make the envs, with
+    Gymnasium's out-of-date warning naming v1, and the same scene as v1 for a seed and split; v0 keeps its
+    default split ("train"), v1 defaults to the CLI's ("test")."""
     for old, new in DEPRECATED_ENV_IDS.items():
         version = new.rsplit("-", 1)[1]
         with pytest.warns(
             DeprecationWarning, match=f"{old} is out of date. You should consider upgrading to version `{version}`"
         ):
-            a = gym.make(old, image_size=32, num_objects=3)
+            a = gym.make(old, image_size=32, num_objects=3, object_split="test")
         with warnings.catch_warnings():
             warnings.filterwarnings("error", OUT_OF_DATE, DeprecationWarning)  # the current id does not warn
-            b = gym.make(new, image_size=32, num_objects=3)
+            b = gym.make(new, image_size=32, num_objects=3)  # the current versions default to the test split
         try:
             (oa, ia), (ob, ib) = a.reset(seed=5), b.reset(seed=5)
             assert ia["instances"] == ib["instances"] and np.array_equal(oa["rgb"], ob["rgb"])
+            assert a.unwrapped.object_split == "test" and gym.spec(old).kwargs == {"object_split": "train"}
             assert a.spec.id == old and b.spec.id == new
         finally:
             a.close()

@@ -142,7 +142,7 @@ def test_a_rerun_into_another_runs_folder_says_which_setting_differs(tmp_path) -
     (tmp_path / "config.json").write_text(
         json.dumps({"env": ENV_IDS[1], "agent": "oracle", "object_split": "test", "image_size": 64})
     )
-    with pytest.raises(ValueError, match="env 'DreamGrasp/TargetRetrieval-v0' here"):
+    with pytest.raises(ValueError, match="env 'DreamGrasp/TargetRetrieval-v1' here"):
         run_eval(EvalSettings(DECLUTTER, "oracle", tmp_path, objects=[2], episodes=1, progress=False))
 
 

@@ -111,7 +111,7 @@ def test_the_hard_env_passes_gymnasiums_checker():
 
     import dreamgrasp_env  # noqa: F401
 
-    env = gym.make("DreamGrasp/TargetRetrieval-v0", num_objects=3, object_split="hard", image_size=48)
+    env = gym.make("DreamGrasp/TargetRetrieval-v1", num_objects=3, object_split="hard", image_size=48)
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
 

@@ -289,7 +289,7 @@ def test_observed_masks_contradict_a_prediction_only_where_an_instance_moved() -
     from agents.perception import OraclePerception
     from agents.perception.consistency import contradicted, inside_fractions
 
-    env = gym.make("DreamGrasp/TargetRetrieval-v0", num_objects=4, image_size=64, object_split="test")
+    env = gym.make("DreamGrasp/TargetRetrieval-v1", num_objects=4, image_size=64, object_split="test")
     try:
         obs, info = env.reset(seed=1000)
         scene = OraclePerception(env).perceive(obs, info)
@@ -322,7 +322,7 @@ def test_observed_masks_contradict_a_prediction_only_where_an_instance_moved() -
 
 @pytest.mark.numerics
 def test_a_seeded_retrieval_episode_succeeds_from_a_single_recognition() -> None:
-    """TargetRetrieval-v0, 3 objects, seed 0: the oracle agent moves the obstacles in the target's way on its
+    """TargetRetrieval-v1, 3 objects, seed 0: the oracle agent moves the obstacles in the target's way on its
     own prediction and carries the target out, perceiving at reset and again only where an observation
     contradicted the prediction, as the paper's MPC does.
 
@@ -335,7 +335,7 @@ def test_a_seeded_retrieval_episode_succeeds_from_a_single_recognition() -> None
     import dreamgrasp_env  # noqa: F401
     from agents.registry import make_agent
 
-    env = gym.make("DreamGrasp/TargetRetrieval-v0", num_objects=3, object_split="test", image_size=64)
+    env = gym.make("DreamGrasp/TargetRetrieval-v1", num_objects=3, object_split="test", image_size=64)
     agent = make_agent("oracle", env, 0)
     try:
         obs, info = env.reset(seed=0)

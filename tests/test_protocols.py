@@ -27,7 +27,7 @@ from agents.evaluation.protocols import (
 from agents.evaluation.results import read_rows
 from agents.evaluation.stats import failure_cause, failure_table, plan_s_quantiles
 
-DECLUTTER, RETRIEVAL = "DreamGrasp/ShelfDeclutter-v1", "DreamGrasp/TargetRetrieval-v0"
+DECLUTTER, RETRIEVAL = "DreamGrasp/ShelfDeclutter-v1", "DreamGrasp/TargetRetrieval-v1"
 
 
 # ---------------------------------------------------------------------------- the protocols

@@ -14,7 +14,7 @@ import dreamgrasp_env  # noqa: F401
 from dreamgrasp_env import ActionMode
 from dreamgrasp_env.envs.target import colour_name, describe, parse, target_point
 
-RETRIEVAL = "DreamGrasp/TargetRetrieval-v0"
+RETRIEVAL = "DreamGrasp/TargetRetrieval-v1"
 TWO_WINE_GLASSES = 1001  # retrieval-4 test scene: the target and another object are both wine glasses
 
 

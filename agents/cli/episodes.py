@@ -60,7 +60,7 @@ def add_rollout(add: Subcommand) -> None:
         "rollout",
         [
             "dreamgrasp rollout --objects 2 --seed 0 --out runs/rollout",
-            "dreamgrasp rollout --env DreamGrasp/TargetRetrieval-v0 --agent recon:cgc_fast --out runs/rollout-cgc",
+            "dreamgrasp rollout --env DreamGrasp/TargetRetrieval-v1 --agent recon:cgc_fast --out runs/rollout-cgc",
             "dreamgrasp rollout --objects 2 --video --out runs/rollout-video",
         ],
         cmd_rollout,

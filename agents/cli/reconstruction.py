@@ -93,7 +93,7 @@ def add_capture(add: Subcommand) -> None:
         "capture",
         [
             "dreamgrasp capture --objects 3 --seed 0 --out runs/views/seed0",
-            "dreamgrasp capture --env DreamGrasp/TargetRetrieval-v0 --split train --image-size 128 --out runs/views/r1",
+            "dreamgrasp capture --env DreamGrasp/TargetRetrieval-v1 --split train --image-size 128 --out runs/views/r1",
         ],
         cmd_capture,
         help="write an env observation as a views folder",

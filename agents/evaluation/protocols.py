@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 DECLUTTER = "DreamGrasp/ShelfDeclutter-v1"
-RETRIEVAL = "DreamGrasp/TargetRetrieval-v0"
+RETRIEVAL = "DreamGrasp/TargetRetrieval-v1"
 EVAL_SEED0, DEV_SEED0, SCENES = 1000, 0, 50
 REGENERATE = "python benchmarks/make_protocols.py"
 SCENE_IMAGE_SIZE = 32  # the scene is drawn before anything renders; small images keep the resets cheap

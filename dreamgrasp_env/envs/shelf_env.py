@@ -89,6 +89,18 @@ class ShelfEnv(gym.Env):
     `render_substeps=N` (with `render_mode="rgb_array"`; 0, the default, is off) renders the third-person
     camera every N physics steps of a step's motion into `substep_frames` (that step's frames; `render_fps`
     becomes the physics rate over N), which `dreamgrasp_env.wrappers.RecordVideo` writes into the video.
+
+    Arguments (keyword only):
+
+    | argument | default | meaning |
+    |---|---|---|
+    | `num_objects` | the task's (declutter 2-5, retrieval 4) | an int, or (min, max) drawn per reset |
+    | `image_size` | 256 | both cameras' width and height, pixels |
+    | `obs_mode` | "rgb+masks" | "rgb": the two images alone, no simulator masks or ids |
+    | `render_mode` | None | "rgb_array": `render()` gives the third-person camera |
+    | `max_steps` | 2 per object + 2 | steps before truncation |
+    | `object_split` | "test" (v0 ids: "train") | "train", "test" (= easy), "hard", "all"; the CLI's default too |
+    | `render_substeps` | 0 | see above |
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
@@ -106,7 +118,7 @@ class ShelfEnv(gym.Env):
         obs_mode: str = "rgb+masks",
         render_mode: str | None = None,
         max_steps: int | None = None,
-        object_split: str = "train",
+        object_split: str = "test",
         shelf: ShelfConfig | None = None,
         cameras: list[CameraConfig] | None = None,
         library: ObjectLibrary | None = None,
@@ -527,10 +539,11 @@ class ShelfDeclutterEnv(ShelfEnv):
     Version history:
 
     * v1: objects at least 2 cm apart (`FINGER_ROOM`): the scenes of protocol v2 (the published
-      `declutter-*` protocols).
+      `declutter-*` protocols); `object_split` defaults to "test", as every CLI command does.
     * v0: objects at least 8 mm apart (`GAP`, protocol v1 scenes) until protocol v2 changed the sampler
-      under this id; since then `DreamGrasp/ShelfDeclutter-v0` makes v1's env and scenes (so runs that
-      name it still resume), and `gym.make` warns that it is out of date. The 8 mm scenes are no longer made.
+      under this id; since then `DreamGrasp/ShelfDeclutter-v0` makes v1's env and scenes with v0's default
+      `object_split="train"` (so runs that name it still resume), and `gym.make` warns that it is out of date.
+      The 8 mm scenes are no longer made.
     """
 
     task_name = "declutter"
@@ -595,8 +608,12 @@ class TargetRetrievalEnv(ShelfEnv):
 
     Version history:
 
-    * v0: the only version: protocol v2 changed declutter scenes only (its sampler and the
-      published `retrieval-*` scenes stayed as they were).
+    * v1: the target is named as a person would (`info["target"]`: `point`, `text`; `id` with masks only), and
+      with `obs_mode="rgb"` no simulator id, label map or instance name is in `info`; `object_split` defaults
+      to "test", as every CLI command does. The scenes (and the published `retrieval-*` protocols) are v0's.
+    * v0: the target named by its simulator id (`info["target"] = {"id", "label"}`) in both obs modes;
+      `object_split` defaulted to "train". `DreamGrasp/TargetRetrieval-v0` now makes v1's env with that
+      default (so runs that name it still resume), and `gym.make` warns that it is out of date.
     """
 
     task_name = "retrieval"
