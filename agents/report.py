@@ -1,20 +1,28 @@
 """`index.html` for an `eval` run folder and a `recon-bench` run folder, opened from the file system.
 
 The pages use `recon.report`'s parts (embedded pictures, tables, the three.js mesh viewer). An eval page has
-the success table, the plot, the failure tables, every episode's row and the first failed episode's scene (its
-input views and masks, and its ground-truth meshes in 3D). A recon-bench page has the Table 1 layout, the failed
-scenes, every scene's row, the depth pictures and, per picture scene, the predicted instance meshes beside the
-true ones in 3D (`pictures/<preset>_<n>obj_seed<s>.glb`, written by `recon.report.write_comparison_glb`).
+the success table, the plot, the failure tables, a replay of each failed episode (at most `MAX_REPLAYS`; the rest
+linked) and every episode's row with a link to its folder. A replay is made of what the episode saved in its folder
+(`agents.evaluation.replays`): the third-person animation of its last step (failure.gif), the views that step was
+decided from with its grasp and the target drawn (stepNN_views.png), and its 3D scene (decision_NN.glb: the agent's
+belief, the truth, the shelf, the gripper at the grasp, what it collided with in red). Run folders without
+episode folders show the first failed episode's ground truth at reset instead.
+
+A recon-bench page has the Table 1 layout, the failed scenes, every scene's row, the depth pictures and, per
+picture scene, the predicted instance meshes beside the true ones in 3D (`pictures/<preset>_<n>obj_seed<s>.glb`,
+written by `recon.report.write_comparison_glb`).
 """
 
 from __future__ import annotations
 
+import base64
 import csv
 import json
 from pathlib import Path
 
 import numpy as np
 
+from agents.evaluation.replays import EPISODES_DIR, episode_folder, read_log
 from agents.evaluation.run_folder import atomic_write
 from recon.report import (
     ViewerMesh,
@@ -65,10 +73,111 @@ def scene_at_reset(env_id: str, objects: int, seed: int, split: str) -> tuple[li
     return meshes, views
 
 
+MAX_REPLAYS = 10  # failed episodes replayed on an eval page (3D views: a page has at most 16 WebGL contexts)
+
+
+def gif_html(path: Path, caption: str = "") -> str:
+    """A GIF embedded in the page (base64), with a caption; nothing if the file is missing."""
+    if not path.is_file():
+        return ""
+    data = base64.b64encode(path.read_bytes()).decode()
+    return (
+        f'<figure><img alt="{esc(path.name)}" src="data:image/gif;base64,{data}">'
+        f"<figcaption>{esc(caption or path.name)}</figcaption></figure>"
+    )
+
+
+def _views_html(path: Path, caption: str, width: int = 512) -> str:
+    """A step's two views (a PNG) embedded at `width` px whatever the camera's size (small cameras scaled up)."""
+    if not path.is_file():
+        return ""
+    data = base64.b64encode(path.read_bytes()).decode()
+    return (
+        f'<figure><img alt="{esc(path.name)}" style="width:{int(width)}px;image-rendering:pixelated" '
+        f'src="data:image/png;base64,{data}"><figcaption>{esc(caption)}</figcaption></figure>'
+    )
+
+
+def _episode_name(r: dict) -> str:
+    return f"{r['objects']} objects, seed {r['seed']}"
+
+
+def _replay(out: Path, r: dict, j: int) -> list[str]:
+    """One failed episode: its last step's animation, the views it was decided from, its 3D scene."""
+    folder = episode_folder(out / EPISODES_DIR, int(r["objects"]), int(r["seed"]))
+    rel = folder.relative_to(out).as_posix()
+    head = [
+        f"<h3>{esc(_episode_name(r))}: {esc(r.get('failure') or 'failed')}</h3>",
+        f'<p>{esc(_short(r.get("reason", ""), 200))} (<a href="{esc(rel)}/">its folder</a>)</p>',
+    ]
+    log = read_log(folder)
+    if not log:
+        return [*head, '<p class="note">No episode folder (run before eval kept them).</p>']
+    steps = log.get("steps", [])
+    k = len(steps) - 1  # the last executed step (a no-plan stop comes after it, a time limit inside it or after)
+    replay = log.get("replay") or {}
+    if replay.get("gif"):
+        said = {True: "it ended as in the episode", False: "it did NOT end as in the episode", None: "not compared"}
+        what = (
+            f"step {replay.get('step', k) + 1} re-simulated from the seed and the actions, a frame every "
+            f"{replay.get('every_physics_steps')} physics steps ({said[replay.get('matches')]})"
+        )
+    else:
+        what = f"no animation: {replay.get('why', 'none saved')}"
+    pictures = [gif_html(folder / str(replay.get("gif") or "failure.gif"), what)]
+    if k >= 0:
+        pictures.append(
+            _views_html(
+                folder / f"step{k:02d}_views.png",
+                f"step {k + 1}: the views it was decided from, the grasp "
+                "(red circle, yellow approach axis) and the target (cyan ring) drawn",
+            )
+        )
+    if len(steps) == k + 1 and (folder / f"step{k + 1:02d}_views.png").is_file() and r.get("failure") == "no_plan":
+        pictures.append(_views_html(folder / f"step{k + 1:02d}_views.png", "the views it found no plan in"))
+    elif k < 0:
+        pictures.append(_views_html(folder / "step00_views.png", "the views at reset (no step was executed)"))
+    parts = [*head, '<div class="replay">' + "".join(pictures) + "</div>"]
+    glb = folder / f"decision_{k:02d}.glb"
+    if k >= 0 and glb.is_file():
+        parts.append(
+            viewer_html(
+                f"replay{j}",
+                load_meshes_glb(glb),
+                width=640,
+                height=400,
+                caption=f"step {k + 1} in 3D: the agent's belief (hulls), the truth (hidden at first), the shelf and "
+                "the gripper at the chosen grasp; what the step collided with in red",
+                glb_file=f"{rel}/{glb.name}",
+            )
+        )
+    return parts
+
+
+def _replays(out: Path, rows: list[dict]) -> list[str]:
+    failed = [r for r in rows if r["success"] != "True"]
+    sections = ["<h2>Failure replays</h2>"]
+    if not failed:
+        return [*sections, '<p class="note">None: every episode succeeded.</p>']
+    for j, r in enumerate(failed[:MAX_REPLAYS]):
+        sections += _replay(out, r, j)
+    rest = failed[MAX_REPLAYS:]
+    if rest:
+        links = ", ".join(_folder_link(out, r) for r in rest)
+        sections.append(f"<p>{len(rest)} more failed episodes, not replayed here: {links}.</p>")
+    return sections
+
+
+def _folder_link(out: Path, r: dict) -> str:
+    rel = episode_folder(out / EPISODES_DIR, int(r["objects"]), int(r["seed"])).relative_to(out).as_posix()
+    return f'<a href="{esc(rel)}/">{esc(_episode_name(r))}</a>'
+
+
 def write_eval_report(out: str | Path, scene: bool = True) -> Path:
     """`out/index.html` for an eval run folder (config.json, episodes.csv, summary.json, success_rate.png).
 
-    With `scene`, the 3D view shows the ground-truth scene of the first failed episode (else the first one)."""
+    With `scene`, a replay of each failed episode from its folder under `episodes/` (at most `MAX_REPLAYS`); a run
+    folder without them shows the ground-truth scene of the first failed episode (else the first one)."""
     out = Path(out)
     config, summary, rows = _json(out / "config.json"), _json(out / "summary.json"), _rows(out / "episodes.csv")
     groups = summary.get("rows", [])
@@ -106,7 +215,10 @@ def write_eval_report(out: str | Path, scene: bool = True) -> Path:
                     3,
                 )
             )
-    if scene and rows:
+    has_folders = (out / EPISODES_DIR).is_dir()
+    if scene and rows and has_folders:
+        sections += _replays(out, rows)
+    elif scene and rows:
         pick = next((r for r in rows if r["success"] != "True"), rows[0])
         views = None
         try:
@@ -134,6 +246,13 @@ def write_eval_report(out: str | Path, scene: bool = True) -> Path:
             [r.get("success") != "True" for r in rows],
         ),
     ]
+    if has_folders:
+        sections.append(
+            '<p class="note">Each episode\'s folder (stepNN_views.png: the views step NN was decided from; '
+            "decision_NN.glb: its 3D scene; episode.json; failure.gif for a failure): "
+            + ", ".join(_folder_link(out, r) for r in rows)
+            + ".</p>"
+        )
     settings = [[k, json.dumps(v) if isinstance(v, dict | list) else v] for k, v in config.items()]
     sections += ["<h2>Run</h2>", table_html(["setting", "value"], settings, 2)]
     title = f"eval {config.get('env', '?')}, agent {config.get('agent', '?')}"

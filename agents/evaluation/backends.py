@@ -18,9 +18,11 @@ import signal
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 
 from agents import interrupt
 from agents.evaluation.episode import EpisodeSpec, EpisodeTimeout, Failure, failed_row, run_episode
+from agents.evaluation.replays import episode_folder
 
 BACKENDS = ("serial", "process", "ray")
 WORKER_RETRIES = 2  # resubmissions of an episode whose worker died
@@ -34,15 +36,18 @@ def _alarm(signum, frame):
     raise EpisodeTimeout("the episode ran past its time limit")
 
 
-def _run_spec(args: tuple[EpisodeSpec, int, float | None]) -> dict:
-    spec, image_size, time_limit = args
+def _run_spec(args: tuple) -> dict:
+    """One episode from (spec, image_size, time_limit[, episodes_dir]); with episodes_dir, its pictures, decision
+    scenes and episode.json go to its folder there (replays.episode_folder)."""
+    spec, image_size, time_limit, *rest = args
+    out = episode_folder(rest[0], spec.objects, spec.seed) if rest and rest[0] is not None else None
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if not time_limit:
-        return run_episode(spec, None, image_size)
+        return run_episode(spec, out, image_size)
     previous = signal.signal(signal.SIGALRM, _alarm)
     signal.setitimer(signal.ITIMER_REAL, time_limit)
     try:
-        return run_episode(spec, None, image_size)
+        return run_episode(spec, out, image_size)
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
@@ -55,10 +60,13 @@ def run_specs(
     image_size: int,
     on_row: Callable[[dict], None],
     time_limit: float | None = None,
+    episodes_dir: Path | None = None,
 ) -> None:
     """Run episodes on a backend, calling on_row(row) as each finishes (any order).
 
     time_limit: seconds per episode (None: none); an episode past it is a failed row ("time limit").
+    episodes_dir: where each episode keeps its folder (pictures, decision scenes, episode.json, a failure's
+    replay); None: no folders.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
@@ -66,16 +74,16 @@ def run_specs(
         raise ValueError(f"workers must be at least 1, got {workers}")
     if backend == "serial":
         for s in specs:
-            row = _run_spec((s, image_size, time_limit))
+            row = _run_spec((s, image_size, time_limit, episodes_dir))
             with interrupt.deferred():  # a stop asked for while the row is written comes after it
                 on_row(row)
     else:
         run = _run_process if backend == "process" else _run_ray
         with interrupt.deferred():  # a stop is acted on between waits (interrupt.check), never inside a pool's calls
-            run(specs, workers, image_size, on_row, time_limit)
+            run(specs, workers, image_size, on_row, time_limit, episodes_dir)
 
 
-def _run_process(specs, workers, image_size, on_row, time_limit) -> None:
+def _run_process(specs, workers, image_size, on_row, time_limit, episodes_dir=None) -> None:
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # a fresh interpreter per worker: one env per worker, made inside it
@@ -88,7 +96,7 @@ def _run_process(specs, workers, image_size, on_row, time_limit) -> None:
         # 3.11-3.13 a pool whose workers retire at that limit stops replacing them and hangs with work
         # queued (CPython gh-115634; this run hung after 2 workers x 8 episodes).
         for start in range(0, len(todo), batch):
-            lost += _run_pool(ctx, workers, todo[start : start + batch], image_size, on_row, time_limit)
+            lost += _run_pool(ctx, workers, todo[start : start + batch], image_size, on_row, time_limit, episodes_dir)
         todo = []
         for s in lost:
             deaths[id(s)] += 1
@@ -113,14 +121,14 @@ def _run_process(specs, workers, image_size, on_row, time_limit) -> None:
             log.warning("a worker died; resubmitting %d episode(s) to a new pool", len(todo))
 
 
-def _run_pool(ctx, workers, specs, image_size, on_row, time_limit) -> list[EpisodeSpec]:
+def _run_pool(ctx, workers, specs, image_size, on_row, time_limit, episodes_dir=None) -> list[EpisodeSpec]:
     """One pool for `specs` (inside run_specs' deferred block); returns the specs whose worker died, to resubmit.
     On a stop (Interrupted, or a KeyboardInterrupt outside the command line) the pool is ended and the stop goes
     on up."""
     pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=interrupt.ignore_sigint_in_worker)
     try:
         with interrupt.sigint_blocked():  # the workers spawn here, SIGINT blocked from their first instruction
-            futures = {pool.submit(_run_spec, (s, image_size, time_limit)): s for s in specs}
+            futures = {pool.submit(_run_spec, (s, image_size, time_limit, episodes_dir)): s for s in specs}
         pending, lost = set(futures), []
         while pending:
             interrupt.check()
@@ -161,7 +169,7 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
         thread.join(STOP_JOIN_S)
 
 
-def _run_ray(specs, workers, image_size, on_row, time_limit) -> None:
+def _run_ray(specs, workers, image_size, on_row, time_limit, episodes_dir=None) -> None:
     try:
         import ray
     except ImportError as err:
@@ -174,7 +182,7 @@ def _run_ray(specs, workers, image_size, on_row, time_limit) -> None:
         interrupt.rearm()  # ray.init puts in its own SIGTERM handler (sys.exit): a SIGTERM is a stop like SIGINT
         started = True
     remote = ray.remote(max_retries=WORKER_RETRIES)(_run_spec)  # a task whose worker dies is retried
-    pending = {remote.remote((s, image_size, time_limit)): s for s in specs}
+    pending = {remote.remote((s, image_size, time_limit, episodes_dir)): s for s in specs}
     try:
         while pending:
             interrupt.check()

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from agents.evaluation.pictures import save_step
+from agents.evaluation.replays import EpisodeRecorder, exact_action, replay_failure
 from agents.evaluation.rows import JSON_FIELDS, OUTCOME_FIELDS, ROW_FIELDS, TIMING_FIELDS, Failure, clean_outcome
 
 if TYPE_CHECKING:
@@ -120,7 +121,8 @@ def run_episode(
     """Run one episode; with `out`, save per-step pictures and a JSON log there. With `progress`, say
     what it is doing (perceiving and planning, executing step k) with the elapsed seconds, at INFO on
     the `agents.episode` logger (rollout and demo turn it on; eval has its own bar). With `out` and
-    `video_substeps` N > 0, also `out/rollout-episode-0.mp4`: a third-person frame every N physics steps."""
+    `video_substeps` N > 0, also `out/rollout-episode-0.mp4`: a third-person frame every N physics steps;
+    with `out` and no video, a failed episode's last step is re-simulated into `out/failure.gif` (replays)."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401
@@ -191,6 +193,8 @@ def run_episode(
             agent.close()
         env.close()
     if out:
+        if not row["success"] and not video_substeps:
+            log["replay"] = _replay(spec, image_size, log, out)
         (out / "episode.json").write_text(json.dumps(log, indent=2, default=_json_default))
     return row
 
@@ -199,16 +203,22 @@ def _play(env, agent, obs: dict, info: dict, row: dict, log: dict, out: Path | N
     """The agent's reset and its steps until the episode ends, into `row` and `log` (a NoPlan goes on up)."""
     t = time.perf_counter()
     say(f"perceiving ({agent.perception.name}) and planning")
+    record = EpisodeRecorder(out, env, agent) if out else None  # before reset: it notes what perception returns
     agent.reset(obs, info)
     row["planning_s"] += time.perf_counter() - t
     done = False
     while not done:
+        if record:
+            record.before_act(row["steps"], obs)
         t = time.perf_counter()
         action = agent.act(obs, info)  # info: reset's, updated by the last step's (its outcome)
         row["planning_s"] += time.perf_counter() - t
         k = row["steps"]  # decisions are numbered by step (declutter plans them all at reset)
         chosen = agent.decisions[k].instance_id if k < len(agent.decisions) else None
         say(f"step {k + 1}: executing the pick of object {chosen if chosen is not None else '?'}")
+        if record:
+            record.after_act(k, obs, info, action)  # the pictures of the observation the step was decided from
+        log.setdefault("actions", []).append(exact_action(action))  # unrounded, for the replay
         t = time.perf_counter()
         obs, reward, terminated, truncated, step_info = env.step(action)
         info = {**info, **step_info}
@@ -221,9 +231,21 @@ def _play(env, agent, obs: dict, info: dict, row: dict, log: dict, out: Path | N
             {k: step_info[k] for k in logged}
             | {"action": {k: np.asarray(v).round(5).tolist() for k, v in action.items()}}
         )
-        if out:
-            save_step(out, row["steps"], obs, env.render(), action["grasp"])
+        if record:
+            record.after_step(k, step_info)
         done = terminated or truncated
+    if record:
+        record.before_act(row["steps"], obs)  # the scene after the last step
+
+
+def _replay(spec: EpisodeSpec, image_size: int, log: dict, out: Path) -> dict:
+    """The failed episode's last step again, into `out/failure.gif`; never fails the episode (words instead)."""
+    actions = log.get("actions") or []
+    expected = log["steps"][-1] if log["steps"] and len(log["steps"]) == len(actions) else None
+    try:
+        return replay_failure(spec, image_size, actions, expected, out)
+    except Exception as err:  # noqa: BLE001 - an episode's row stands without its animation
+        return {"gif": None, "why": f"the replay failed: {type(err).__name__}: {err}"}
 
 
 def _score_step(row: dict, step_info: dict, terminated: bool, truncated: bool) -> None:

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from agents.evaluation.backends import run_specs
 from agents.evaluation.episode import EpisodeSpec
+from agents.evaluation.replays import EPISODES_DIR
 from agents.evaluation.results import EPISODES
 from agents.evaluation.run_folder import RunFolder, atomic_write, atomic_write_json
 from agents.evaluation.stats import summarize
@@ -212,6 +213,10 @@ def run_eval(s: EvalSettings) -> list[dict]:
             "recon_overrides": s.recon_overrides,  # the --set items as data (the agent keeps its name)
         }
         record = folder.write_config(identity | settings | ({"seeds": seeds} if s.seeds is not None else {}))
+        if s.overwrite:  # the old run's episode folders go with its rows
+            import shutil
+
+            shutil.rmtree(folder.path / EPISODES_DIR, ignore_errors=True)
         t = time.perf_counter()
         _run_episodes(s, folder, image_size, recon)
         rows = [r for r in folder.rows() if int(r["objects"]) in s.objects]
@@ -239,7 +244,7 @@ def _run_episodes(s: EvalSettings, folder: RunFolder, image_size: int, recon: Re
                 folder.append([row])
                 bar.update(1)
 
-            run_specs(specs, s.backend, s.workers, image_size, on_row, s.time_limit_s)
+            run_specs(specs, s.backend, s.workers, image_size, on_row, s.time_limit_s, folder.path / EPISODES_DIR)
     except Interrupted as stop:  # the rows written so far stay; the same command runs the rest
         stop.progress = folder.progress(wanted)
         raise

@@ -1,4 +1,5 @@
-"""Pictures of an episode step: the two input views with the chosen grasp drawn, and a third-person frame."""
+"""Pictures of an episode step: the two input views the step was decided from, with the chosen grasp (and in
+retrieval the target) drawn, and a third-person frame."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 from dreamgrasp_env.utils.transforms import quat_to_matrix
 
 APPROACH_DRAWN_M = 0.08  # length of the drawn approach axis
+TARGET_RING = (0, 255, 255)  # cyan ring at the target's pixel
 
 
 def project(K: np.ndarray, world2cam: np.ndarray, point: np.ndarray) -> tuple[float, float] | None:
@@ -35,17 +37,32 @@ def draw_grasp(rgb: np.ndarray, K: np.ndarray, cam2world: np.ndarray, grasp: np.
     return img
 
 
-def save_step(out: Path, k: int, obs: dict, frame: np.ndarray | None, grasp: np.ndarray | None) -> None:
-    """`step<k>_views.png` (both views side by side, the grasp drawn) and `step<k>_third_person.png`."""
+def draw_target(img, uv: tuple[float, float] | None):
+    """A cyan ring at the target's pixel (nothing where the view does not show it)."""
+    from PIL import ImageDraw
+
+    if uv is not None:
+        r = max(5.0, img.width / 24)
+        ImageDraw.Draw(img).ellipse([uv[0] - r, uv[1] - r, uv[0] + r, uv[1] + r], outline=TARGET_RING, width=2)
+    return img
+
+
+def save_step(
+    out: Path, k: int, obs: dict, frame: np.ndarray | None, grasp: np.ndarray | None, target: dict | None = None
+) -> None:
+    """`step<k>_views.png` (both views side by side: the observation step k is decided from, its grasp drawn, and
+    `target`'s pixel ringed: an env's `info["target"]`) and, with a frame, `step<k>_third_person.png`."""
     from PIL import Image
+
+    from agents.evaluation.replays import target_pixel
 
     out.mkdir(parents=True, exist_ok=True)
     views = []
     for v in range(obs["rgb"].shape[0]):
-        if grasp is None:
-            views.append(obs["rgb"][v])
-        else:
-            views.append(np.asarray(draw_grasp(obs["rgb"][v], obs["intrinsic_cv"][v], obs["cam2world"][v], grasp)))
+        img = Image.fromarray(obs["rgb"][v])
+        if grasp is not None:
+            img = draw_grasp(obs["rgb"][v], obs["intrinsic_cv"][v], obs["cam2world"][v], grasp)
+        views.append(np.asarray(draw_target(img, target_pixel(obs, v, target))))
     Image.fromarray(np.concatenate(views, axis=1)).save(out / f"step{k:02d}_views.png")
     if frame is not None:
         Image.fromarray(frame).save(out / f"step{k:02d}_third_person.png")
