@@ -103,11 +103,13 @@ def _episode_name(r: dict) -> str:
 
 
 def _replay(out: Path, r: dict, j: int) -> list[str]:
-    """One failed episode: its last step's animation, the views it was decided from, its 3D scene."""
+    """One episode (a failed one, or the first when none failed): its last step's animation, the views it was
+    decided from, its 3D scene."""
     folder = episode_folder(out / EPISODES_DIR, int(r["objects"]), int(r["seed"]))
     rel = folder.relative_to(out).as_posix()
+    state = "succeeded" if r.get("success") == "True" else r.get("failure") or "failed"
     head = [
-        f"<h3>{esc(_episode_name(r))}: {esc(r.get('failure') or 'failed')}</h3>",
+        f"<h3>{esc(_episode_name(r))}: {esc(state)}</h3>",
         f'<p>{esc(_short(r.get("reason", ""), 200))} (<a href="{esc(rel)}/">its folder</a>)</p>',
     ]
     log = read_log(folder)
@@ -116,7 +118,9 @@ def _replay(out: Path, r: dict, j: int) -> list[str]:
     steps = log.get("steps", [])
     k = len(steps) - 1  # the last executed step (a no-plan stop comes after it, a time limit inside it or after)
     replay = log.get("replay") or {}
-    if replay.get("gif"):
+    if r.get("success") == "True":
+        what = ""
+    elif replay.get("gif"):
         said = {True: "it ended as in the episode", False: "it did NOT end as in the episode", None: "not compared"}
         what = (
             f"step {replay.get('step', k) + 1} re-simulated from the seed and the actions, a frame every "
@@ -124,7 +128,7 @@ def _replay(out: Path, r: dict, j: int) -> list[str]:
         )
     else:
         what = f"no animation: {replay.get('why', 'none saved')}"
-    pictures = [gif_html(folder / str(replay.get("gif") or "failure.gif"), what)]
+    pictures = [gif_html(folder / str(replay.get("gif") or "failure.gif"), what)] if what else []
     if k >= 0:
         pictures.append(
             _views_html(
@@ -158,7 +162,8 @@ def _replays(out: Path, rows: list[dict]) -> list[str]:
     failed = [r for r in rows if r["success"] != "True"]
     sections = ["<h2>Failure replays</h2>"]
     if not failed:
-        return [*sections, '<p class="note">None: every episode succeeded.</p>']
+        note = '<p class="note">None: every episode succeeded. The first episode\'s last step:</p>'
+        return [*sections, note, *_replay(out, rows[0], 0)]
     for j, r in enumerate(failed[:MAX_REPLAYS]):
         sections += _replay(out, r, j)
     rest = failed[MAX_REPLAYS:]
