@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.evaluation.replays import EPISODES_DIR, episode_folder, read_log
+from agents.evaluation.rows import Failure
 from agents.evaluation.run_folder import atomic_write
 from recon.report import (
     ViewerMesh,
@@ -116,12 +117,18 @@ def _replay(out: Path, r: dict, j: int) -> list[str]:
     if not log:
         return [*head, '<p class="note">No episode folder (run before eval kept them).</p>']
     steps = log.get("steps", [])
-    k = len(steps) - 1  # the last executed step (a no-plan stop comes after it, a time limit inside it or after)
     replay = log.get("replay") or {}
+    # The failing step: the replayed one (the last executed, or the one a time limit stopped), else the last executed
+    # (a no-plan stop comes after it).
+    k = int(replay.get("step", len(steps) - 1))
     if r.get("success") == "True":
         what = ""
     elif replay.get("gif"):
-        said = {True: "it ended as in the episode", False: "it did NOT end as in the episode", None: "not compared"}
+        said = {
+            True: "it ended as in the episode",
+            False: "it did NOT end as in the episode",
+            None: "the episode stopped inside it: nothing to compare",
+        }
         what = (
             f"step {replay.get('step', k) + 1} re-simulated from the seed and the actions, a frame every "
             f"{replay.get('every_physics_steps')} physics steps ({said[replay.get('matches')]})"
@@ -133,11 +140,16 @@ def _replay(out: Path, r: dict, j: int) -> list[str]:
         pictures.append(
             _views_html(
                 folder / f"step{k:02d}_views.png",
-                f"step {k + 1}: the views it was decided from, the grasp "
-                "(red circle, yellow approach axis) and the target (cyan ring) drawn",
+                f"step {k + 1}: the views it was decided from, the grasp (red circle, yellow approach axis)"
+                + (" and the target (cyan ring)" if "Retrieval" in r.get("env", "") else "")
+                + " drawn",
             )
         )
-    if len(steps) == k + 1 and (folder / f"step{k + 1:02d}_views.png").is_file() and r.get("failure") == "no_plan":
+    if (
+        len(steps) == k + 1
+        and (folder / f"step{k + 1:02d}_views.png").is_file()
+        and r.get("failure") == Failure.NO_PLAN.value
+    ):
         pictures.append(_views_html(folder / f"step{k + 1:02d}_views.png", "the views it found no plan in"))
     elif k < 0:
         pictures.append(_views_html(folder / "step00_views.png", "the views at reset (no step was executed)"))

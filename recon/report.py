@@ -236,7 +236,8 @@ tr.bad td { background: #fde8e8; }
 .legend label.head { margin-top: 6px; } .swatch { display: inline-block; width: 11px; height: 11px; margin-left: 4px; }
 figure { margin: 6px 0 14px; } figure img { max-width: 100%; border: 1px solid #dde; }
 figcaption { font-size: 12px; color: #555; } .note { font-size: 12px; color: #555; }
-.replay { display: flex; gap: 12px; flex-wrap: wrap; align-items: flex-start; }
+.replay { display: flex; gap: 16px; flex-wrap: wrap; align-items: flex-start; }
+.replay figure { width: min-content; margin: 0 0 8px; } .replay figure img { max-width: none; }
 h3 { font-size: 14px; margin: 16px 0 4px; }
 """
 )

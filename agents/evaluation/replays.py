@@ -169,7 +169,8 @@ def decision_meshes(
 class EpisodeRecorder:
     """The pictures and decision scenes of an episode with a folder: `stepNN_views.png` are the views step NN was
     decided from (its grasp and the target drawn), `stepNN_third_person.png` the scene then, `decision_NN.glb` its
-    3D scene (written once the step's contacts are known); the last NN is the scene after the last step."""
+    3D scene (written at the decision, so that a step the time limit stopped has one too, and again once the step's
+    contacts are known when it had any); the last NN is the scene after the last step."""
 
     def __init__(self, out: Path, env, agent) -> None:
         self.out, self.env, self.beliefs = out, env, BeliefTracker(agent)
@@ -193,15 +194,18 @@ class EpisodeRecorder:
             "grasp": np.asarray(action["grasp"], dtype=float),
             "target": None if not target else target.get("id"),
         }
+        self._write(k, [])
 
     def after_step(self, k: int, step_info: dict) -> None:
-        if self._pending is None:
-            return
+        if self._pending is not None and step_info.get("contacts"):
+            self._write(k, step_info["contacts"])  # the collided bodies in red
+        self._pending = None
+
+    def _write(self, k: int, contacts: list[dict]) -> None:
         from recon.report import viewer_meshes, write_glb
 
-        meshes = decision_meshes(**self._pending, contacts=step_info.get("contacts") or [])
+        meshes = decision_meshes(**self._pending, contacts=contacts)
         write_glb(self.out / f"decision_{k:02d}.glb", viewer_meshes(meshes, DECISION_FACES))
-        self._pending = None
 
 
 def replay_failure(spec, image_size: int, actions: list[dict], expected: dict | None, out: Path) -> dict:
