@@ -23,6 +23,8 @@ from typing import Any, ClassVar, Literal
 
 import yaml
 
+from recon.files import atomic_write
+
 PRESET_SUFFIXES = (".yaml", ".yml")
 
 
@@ -429,10 +431,7 @@ def dump_config(config: ReconConfig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     head = f"# The resolved recon config of this run (preset {config.name!r} with every override applied).\n"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(head + yaml.safe_dump(config.to_dict(), sort_keys=False))
-    tmp.replace(path)
-    return path
+    return atomic_write(path, head + yaml.safe_dump(config.to_dict(), sort_keys=False))
 
 
 def available_presets() -> list[str]:

@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from recon.files import atomic_write
+
 VIEWER_FACES = 30000  # faces per 3D view; larger meshes are simplified by vertex clustering
 VIEWER_BACKGROUND = "#1e2430"  # the canvas colour (tests find the 3D area by it)
 PALETTE = [
@@ -343,10 +345,7 @@ def _has_viewer(sections: list[str]) -> bool:
 
 
 def write_text_atomic(path: Path, text: str) -> Path:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path
+    return atomic_write(path, text)
 
 
 def glb_bytes(meshes: list[ViewerMesh], colours: bool = True) -> bytes:
@@ -371,10 +370,7 @@ def write_glb(path: Path, meshes: list[ViewerMesh]) -> Path | None:
     """The meshes as one glTF binary (coloured per mesh), for other viewers; None when there are none."""
     if not meshes:
         return None
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(glb_bytes(meshes))
-    tmp.replace(path)
-    return path
+    return atomic_write(path, glb_bytes(meshes))
 
 
 TRUTH_COLOUR = (150, 156, 168)
