@@ -15,7 +15,6 @@ written by `recon.report.write_comparison_glb`).
 
 from __future__ import annotations
 
-import base64
 import csv
 import json
 from pathlib import Path
@@ -77,26 +76,9 @@ def scene_at_reset(env_id: str, objects: int, seed: int, split: str) -> tuple[li
 MAX_REPLAYS = 10  # failed episodes replayed on an eval page (3D views: a page has at most 16 WebGL contexts)
 
 
-def gif_html(path: Path, caption: str = "") -> str:
-    """A GIF embedded in the page (base64), with a caption; nothing if the file is missing."""
-    if not path.is_file():
-        return ""
-    data = base64.b64encode(path.read_bytes()).decode()
-    return (
-        f'<figure><img alt="{esc(path.name)}" src="data:image/gif;base64,{data}">'
-        f"<figcaption>{esc(caption or path.name)}</figcaption></figure>"
-    )
-
-
 def _views_html(path: Path, caption: str, width: int = 512) -> str:
     """A step's two views (a PNG) embedded at `width` px whatever the camera's size (small cameras scaled up)."""
-    if not path.is_file():
-        return ""
-    data = base64.b64encode(path.read_bytes()).decode()
-    return (
-        f'<figure><img alt="{esc(path.name)}" style="width:{int(width)}px;image-rendering:pixelated" '
-        f'src="data:image/png;base64,{data}"><figcaption>{esc(caption)}</figcaption></figure>'
-    )
+    return image_html(path, caption, width)
 
 
 def _episode_name(r: dict) -> str:
@@ -135,7 +117,7 @@ def _replay(out: Path, r: dict, j: int) -> list[str]:
         )
     else:
         what = f"no animation: {replay.get('why', 'none saved')}"
-    pictures = [gif_html(folder / str(replay.get("gif") or "failure.gif"), what)] if what else []
+    pictures = [image_html(folder / str(replay.get("gif") or "failure.gif"), what)] if what else []
     if k >= 0:
         pictures.append(
             _views_html(

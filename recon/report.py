@@ -293,14 +293,17 @@ def _cell(x: Any) -> str:
     return "-" if x is None or x == "" else str(x)
 
 
-def image_html(path: str | Path, caption: str = "") -> str:
-    """A PNG embedded in the page (base64), with a caption; nothing if the file is missing."""
+def image_html(path: str | Path, caption: str = "", width: int | None = None) -> str:
+    """A PNG or GIF embedded in the page (base64), with a caption, at `width` px if given (small camera images
+    scaled up without smoothing); nothing if the file is missing."""
     path = Path(path)
     if not path.is_file():
         return ""
     data = base64.b64encode(path.read_bytes()).decode()
+    mime = "image/gif" if path.suffix.lower() == ".gif" else "image/png"
+    style = f' style="width:{int(width)}px;image-rendering:pixelated"' if width else ""
     return (
-        f'<figure><img alt="{esc(path.name)}" src="data:image/png;base64,{data}">'
+        f'<figure><img alt="{esc(path.name)}"{style} src="data:{mime};base64,{data}">'
         f"<figcaption>{esc(caption or path.name)}</figcaption></figure>"
     )
 

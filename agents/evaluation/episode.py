@@ -71,6 +71,22 @@ class EpisodeSpec:
     obs_mode: str = "rgb+masks"  # "rgb": the agent sees the two images alone (its perception segments them)
     recon: ReconConfig | None = None
 
+    def make_env(self, image_size: int, render_mode: str | None = None, render_substeps: int = 0):
+        """This episode's env (its id, object count, split and obs mode), rendering as asked."""
+        import gymnasium as gym
+
+        import dreamgrasp_env  # noqa: F401
+
+        return gym.make(
+            self.env_id,
+            num_objects=self.objects,
+            object_split=self.object_split,
+            obs_mode=self.obs_mode,
+            image_size=image_size,
+            render_mode=render_mode,
+            **({"render_substeps": render_substeps} if render_substeps else {}),
+        )
+
 
 def empty_row(spec: EpisodeSpec) -> dict:
     """A row with every column; list cells hold JSON text already, so a row is the same in memory and on disk."""
@@ -189,19 +205,7 @@ def run_episode(
 
 def _make_env(spec: EpisodeSpec, image_size: int, out: Path | None, video_substeps: int):
     """The episode's env: rendering when pictures are saved, recorded to an MP4 with `video_substeps`."""
-    import gymnasium as gym
-
-    import dreamgrasp_env  # noqa: F401
-
-    env = gym.make(
-        spec.env_id,
-        num_objects=spec.objects,
-        object_split=spec.object_split,
-        obs_mode=spec.obs_mode,
-        image_size=image_size,
-        render_mode="rgb_array" if out else None,
-        **({"render_substeps": video_substeps} if out and video_substeps else {}),
-    )
+    env = spec.make_env(image_size, "rgb_array" if out else None, video_substeps if out else 0)
     if out and video_substeps:
         from dreamgrasp_env.wrappers import RecordVideo
 

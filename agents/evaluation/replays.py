@@ -191,21 +191,9 @@ class EpisodeRecorder:
 def replay_failure(spec, image_size: int, actions: list[dict], expected: dict | None, out: Path) -> dict:
     """Re-simulate the episode from its seed and `actions` in a second env, rendering the third-person camera every
     `REPLAY_SUBSTEPS` physics steps of the last action, into `out/failure.gif`; what it found, for episode.json."""
-    import gymnasium as gym
-
-    import dreamgrasp_env  # noqa: F401
-
     if not actions:
         return {"gif": None, "why": "no step was executed"}
-    env = gym.make(
-        spec.env_id,
-        num_objects=spec.objects,
-        object_split=spec.object_split,
-        obs_mode=spec.obs_mode,
-        image_size=image_size,
-        render_mode="rgb_array",
-        render_substeps=REPLAY_SUBSTEPS,
-    )
+    env = spec.make_env(image_size, "rgb_array", REPLAY_SUBSTEPS)  # an EpisodeSpec
     try:
         env.reset(seed=spec.seed)
         for a in actions[:-1]:
