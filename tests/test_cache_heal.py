@@ -235,3 +235,15 @@ def test_vertex_list_visual_shapes_go_through_a_file_and_render_the_same():
         if normals:
             np.testing.assert_array_equal(a.rgb, b.rgb)
     assert not os.listdir(bullet._mesh_dir())
+
+
+def test_a_first_use_build_says_so_once(caplog) -> None:
+    import logging
+
+    from dreamgrasp_env.objects import collision
+
+    collision._announced.discard("test-build")
+    with caplog.at_level(logging.INFO, logger=collision.log.name):
+        for _ in range(3):
+            collision.announce_once("test-build", "building %s (once)", "something")
+    assert [r.getMessage() for r in caplog.records] == ["building something (once)"]

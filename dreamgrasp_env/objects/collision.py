@@ -27,6 +27,14 @@ import numpy as np
 import trimesh
 
 log = logging.getLogger(__name__)
+_announced: set[str] = set()  # the first-use builds this process has said it is doing
+
+
+def announce_once(kind: str, message: str, *args) -> None:
+    """Log a first-use build (what is happening, how long it takes, where it is cached) once per process."""
+    if kind not in _announced:
+        _announced.add(kind)
+        log.info(message, *args)
 
 
 @dataclass(frozen=True)
@@ -155,6 +163,12 @@ def convex_pieces(mesh: trimesh.Trimesh, params: CoacdParams | None = None) -> t
             return read_pieces(path, key), True
         except CacheFileInvalid as error:
             log.warning("coacd cache file %s is invalid (%s); recomputing it", path, error)
+    announce_once(
+        "coacd",
+        "building convex collision pieces with coacd (once per object, 1-10 s each; cached in %s; "
+        "python -m agents.warm builds them all)",
+        cache_dir(),
+    )
     pieces = _run_coacd(mesh, params)
     _write_atomic(path, _pieces_npz(key, pieces))
     return pieces, False

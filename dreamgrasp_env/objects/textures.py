@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from dreamgrasp_env.objects.collision import _write_atomic, cache_dir
+from dreamgrasp_env.objects.collision import _write_atomic, announce_once, cache_dir
 
 TEXTURE_SIZE = 128
 KINDS = ("stripes", "label", "checks", "noise")
@@ -75,6 +75,7 @@ def texture_file(image: np.ndarray) -> Path:
                 return path
     except (OSError, ValueError):
         pass
+    announce_once("textures", "writing the hard split's textures as PNG files (once; cached in %s)", cache_dir())
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="PNG")
     _write_atomic(path, buf.getvalue())
