@@ -254,7 +254,7 @@ def test_a_changed_recon_config_is_another_run(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="device=cuda must fail in the worker to be seen")
-@pytest.mark.parametrize("backend", ["serial", "ray"])
+@pytest.mark.parametrize("backend", ["serial"])  # Ray pickles the same spec: test_agents runs its backend once
 def test_the_serial_and_ray_backends_get_the_config_through_the_spec(backend: str) -> None:
     """As the process backend (above): the worker's agent reconstructs with the spec's config, not the preset's."""
     if backend == "ray":

@@ -18,9 +18,10 @@ OUT_OF_DATE = r".*The environment DreamGrasp/\S+ is out of date\. You should con
 pytestmark = pytest.mark.filterwarnings(f"ignore:{OUT_OF_DATE}:DeprecationWarning")
 
 
-@pytest.fixture(scope="module", params=ENV_IDS)
+@pytest.fixture(scope="module", params=LATEST_ENV_IDS)
 def env_id(request) -> str:
-    """Every registered id (out-of-date versions too: they must pass the checker as well)."""
+    """The current id of each env. An out-of-date id makes the same class with other keyword defaults
+    (`test_out_of_date_ids_warn_and_make_the_current_env` checks that it makes the same scenes)."""
     return request.param
 
 
