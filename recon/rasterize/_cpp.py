@@ -28,6 +28,19 @@ def build_directory() -> Path:
     return root / "torch_ext" / f"gaussian_raster_{digest}"
 
 
+def _source_copy(directory: Path) -> Path:
+    """The C++ source, copied into its (content-keyed) build directory: ninja rebuilds when a source's path changes,
+    so compiling the package's own file made every other checkout or installed copy of the same source (a
+    worktree, the wheel test's venv) recompile the shared build, 30-60 s each time it alternated."""
+    from recon.files import atomic_write
+
+    copy = directory / SOURCE.name
+    data = SOURCE.read_bytes()
+    if not copy.is_file() or copy.read_bytes() != data:
+        atomic_write(copy, data)
+    return copy
+
+
 def _cpu_flags() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -59,7 +72,7 @@ def load() -> ModuleType | None:
         start = time.perf_counter()
         module = cpp_extension.load(
             name=NAME,
-            sources=[str(SOURCE)],
+            sources=[str(_source_copy(directory))],
             extra_cflags=["-O3", "-fopenmp", "-march=native", "-fno-math-errno", "-fno-trapping-math"],
             extra_ldflags=["-fopenmp"],
             build_directory=str(directory),
