@@ -133,10 +133,11 @@ def _check_stopped(run: Run, sig: int, seconds: float, out: Path, rows: int, tot
 EVAL = ["eval", "--env", DECLUTTER, "--agent", "oracle", "--objects", "1", "--episodes", "3", "--image-size", "32"]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_stopped_process_eval_ends_its_workers_keeps_its_rows_and_resumes(tmp_path, runs, sig) -> None:
-    """Stopped once its first row is on disk: workers ended and joined (none resubmitted), the rows whole, no
-    `pybullet build time` line from the workers; the same command then runs each remaining episode once."""
+def test_a_stopped_process_eval_ends_its_workers_keeps_its_rows_and_resumes(tmp_path, runs) -> None:
+    """Stopped (SIGINT) once its first row is on disk: workers ended and joined (none resubmitted), the rows whole,
+    no `pybullet build time` line from the workers; the same command then runs each remaining episode once. SIGTERM
+    takes the same path (agents.interrupt.handling); the serial test below sends it."""
+    sig = signal.SIGINT
     out = tmp_path / "run"
     cmd = [*EVAL, "--backend", "process", "--workers", "2", "--out", str(out)]
     run = runs("first", *cmd)
@@ -161,10 +162,10 @@ def test_a_stopped_serial_eval_keeps_its_rows_and_resumes(tmp_path, runs) -> Non
     run = runs("first", *cmd)
     _wait_for(lambda: _data_lines(out / "episodes.csv") >= 1 or run.proc.poll() is not None, 240, "a first row")
     assert run.proc.poll() is None, f"the eval ended before it was stopped: {run.stderr[-2000:]}"
-    seconds = run.stop(signal.SIGINT)
+    seconds = run.stop(signal.SIGTERM)  # the process test above sends SIGINT
     rows = read_rows(out / "episodes.csv")
     assert len(rows) == _data_lines(out / "episodes.csv") >= 1
-    _check_stopped(run, signal.SIGINT, seconds, out, len(rows), 3, "episodes")
+    _check_stopped(run, signal.SIGTERM, seconds, out, len(rows), 3, "episodes")
 
     again = runs("resume", *cmd, "-q")
     again.proc.wait(timeout=300)

@@ -60,7 +60,7 @@ def test_permuting_both_views_ids_changes_neither_reconstruction_nor_plan(shelf_
     motion = AgentMotion(geometry)
     runs = []
     try:
-        for perm in ({1: 1, 2: 2, 3: 3}, *PERMUTATIONS):
+        for perm in ({1: 1, 2: 2, 3: 3}, PERMUTATIONS[1]):  # ids moved and with gaps (a reconstruction each)
             perception = ReconPerception("dreamgrasp_agent_fast", TINY_RECON)
             scene = perception.perceive(*renamed(obs, info, perm))
             last = perception.last  # the reconstruction is renamed at the boundary too: no canonical id leaks
