@@ -244,7 +244,7 @@ def test_two_runs_into_one_folder_do_not_double_count(tmp_path) -> None:
         "--agent",
         "oracle",
         "--objects",
-        "2",
+        "1",
         "--episodes",
         "2",
         "--image-size",
