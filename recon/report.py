@@ -347,10 +347,6 @@ def _has_viewer(sections: list[str]) -> bool:
     return any("dgViewer(" in s for s in sections)
 
 
-def write_text_atomic(path: Path, text: str) -> Path:
-    return atomic_write(path, text)
-
-
 def glb_bytes(meshes: list[ViewerMesh], colours: bool = True) -> bytes:
     """The meshes as one glTF binary; each geometry named "group|name|visible|r,g,b" (what `load_meshes_glb` and the
     page's viewer read), coloured per face when `colours` (for other viewers; the page's viewer colours by name)."""
@@ -495,7 +491,7 @@ def write_recon_report(folder: str | Path) -> Path:
     if last:
         sections += ["<h2>Last coarse iteration</h2>", table_html(list(last), [list(last.values())], 0)]
     sections += ["<h2>Files</h2>", _files_list(folder), f'<p class="note">{esc(GAUSSIANS_NOTE)}</p>']
-    return write_text_atomic(folder / "index.html", page_html(f"Reconstruction {folder.name}", meta, sections))
+    return atomic_write(folder / "index.html", page_html(f"Reconstruction {folder.name}", meta, sections))
 
 
 def _files_list(folder: Path) -> str:

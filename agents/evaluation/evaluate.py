@@ -144,8 +144,8 @@ class EvalSettings:
             raise ValueError(f"--time-limit: must be positive, got {self.time_limit_s}")
 
 
-def object_range(env_id: str) -> tuple[int, int]:
-    """The object counts an env id accepts (ValueError for an unknown id)."""
+def _env_class(env_id: str) -> tuple[type, object]:
+    """The env class an id makes and its module (ValueError naming the known ids for an unknown one)."""
     import importlib
 
     import gymnasium as gym
@@ -153,10 +153,21 @@ def object_range(env_id: str) -> tuple[int, int]:
     import dreamgrasp_env
 
     if env_id not in dreamgrasp_env.ENV_IDS:
-        raise ValueError(f"unknown env {env_id!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
+        raise ValueError(f"unknown env {env_id!r}; known: {', '.join(dreamgrasp_env.LATEST_ENV_IDS)}")
     module, cls = gym.spec(env_id).entry_point.split(":")
     mod = importlib.import_module(module)
-    return int(getattr(mod, cls).min_objects), int(mod.MAX_OBJECTS)
+    return getattr(mod, cls), mod
+
+
+def object_range(env_id: str) -> tuple[int, int]:
+    """The object counts an env id accepts (ValueError for an unknown id)."""
+    cls, mod = _env_class(env_id)
+    return int(cls.min_objects), int(mod.MAX_OBJECTS)
+
+
+def task_of(env_id: str) -> str:
+    """The task an env id runs ("declutter", "retrieval"; ValueError for an unknown id)."""
+    return str(_env_class(env_id)[0].task_name)
 
 
 def flat_overrides(overrides: dict, prefix: str = "") -> list[str]:
@@ -168,20 +179,6 @@ def flat_overrides(overrides: dict, prefix: str = "") -> list[str]:
         else:
             items.append(f"{prefix}{key}={value if isinstance(value, str) else json.dumps(value)}")
     return items
-
-
-def task_of(env_id: str) -> str:
-    """The task an env id runs ("declutter", "retrieval"; ValueError for an unknown id)."""
-    import importlib
-
-    import gymnasium as gym
-
-    import dreamgrasp_env
-
-    if env_id not in dreamgrasp_env.ENV_IDS:
-        raise ValueError(f"unknown env {env_id!r}; known: {', '.join(dreamgrasp_env.ENV_IDS)}")
-    module, cls = gym.spec(env_id).entry_point.split(":")
-    return str(getattr(importlib.import_module(module), cls).task_name)
 
 
 def _renamed_env(key: str, was: object, now: object) -> str:
