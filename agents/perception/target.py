@@ -9,7 +9,9 @@ with ids shared across the views, in the agent's id space) and, where it has one
 within `radius` pixels. `TextResolver`: each instance scored by colour (the mean chromaticity of its masked
 pixels named with the env's colour table, `colour_name`), class (the segmenter's shape label where it has
 one) and, when the prompt says where, its place among the look-alikes (world position from the
-reconstruction, else from the two views' masks). `IdResolver`: the simulator id, valid only with masks.
+reconstruction, else from the two views' masks). `ClipResolver`: the instance whose crop a CLIP model (a local
+weights folder, `agents.perception.clip`) finds nearest the text. `IdResolver`: the simulator id, valid only
+with masks.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from scipy import ndimage
 
 from dreamgrasp_env.envs.target import COLOUR_HUES, colour_name, hue_distance, hue_saturation, parse
 
-TARGET_BY = ("id", "point", "text")
+TARGET_BY = ("id", "point", "text", "clip")
 
 
 class TargetUnresolved(ValueError):
@@ -262,30 +264,90 @@ class TextResolver:
     def resolve(self, prompt: dict, views: SegmentedViews, scene=None) -> int:
         if not prompt.get("text"):
             raise TargetUnresolved("the prompt has no text")
-        scores = self.scores(prompt, views, scene)
-        if not scores:
-            raise TargetUnresolved("perception found no instance to match the prompt's text against")
-        best = max(scores.values())
-        _, _, where = parse(str(prompt["text"]))
-        if where is None:
-            return max(scores, key=lambda i: (scores[i], -i))
-        group = [i for i, s in scores.items() if s >= self.tie * best]
-        if len(group) == 1:
-            return group[0]
-        xy = positions(views, scene)
-        key = {
-            "left": lambda i: xy[i][1],
-            "right": lambda i: -xy[i][1],
-            "back": lambda i: xy[i][0],
-            "front": lambda i: -xy[i][0],
-        }.get(where)
-        if key is None:  # "in the middle": nearest the look-alikes' centre
-            centre = np.mean([xy[i] for i in group], axis=0)
-            return min(group, key=lambda i: float(np.linalg.norm(xy[i] - centre)))
-        return max(group, key=key)
+        return pick(self.scores(prompt, views, scene), str(prompt["text"]), self.tie, views, scene)
 
 
-def make_resolver(target_by: str) -> TargetResolver:
+def pick(scores: dict[int, float], text: str, tie: float, views: SegmentedViews, scene=None) -> int:
+    """The best-scoring instance (the lowest id of equals); with a place word in `text`, the look-alikes (scoring
+    at least `tie` times the best) ranked by world position: "on the left" the largest y, "at the back" the
+    largest x, "in the middle" the nearest their centre."""
+    if not scores:
+        raise TargetUnresolved("perception found no instance to match the prompt's text against")
+    best = max(scores.values())
+    _, _, where = parse(text)
+    if where is None:
+        return max(scores, key=lambda i: (scores[i], -i))
+    group = [i for i, s in scores.items() if s >= tie * best]
+    if len(group) == 1:
+        return group[0]
+    xy = positions(views, scene)
+    key = {
+        "left": lambda i: xy[i][1],
+        "right": lambda i: -xy[i][1],
+        "back": lambda i: xy[i][0],
+        "front": lambda i: -xy[i][0],
+    }.get(where)
+    if key is None:  # "in the middle": nearest the look-alikes' centre
+        centre = np.mean([xy[i] for i in group], axis=0)
+        return min(group, key=lambda i: float(np.linalg.norm(xy[i] - centre)))
+    return max(group, key=key)
+
+
+@dataclass
+class ClipResolver:
+    """The instance whose crop CLIP finds nearest "a photo of <the colour and class words>" (`agents.perception.
+    clip`: a local weights folder, the `[clip]` extra). Each instance is cropped in the view where it shows
+    most; a place word ("on the left") is not CLIP's to judge from a crop: the look-alikes (a softmax share of
+    at least `tie` of the best's over CLIP's logit scale) are ranked by position, as `TextResolver` does."""
+
+    weights: str
+    margin: float = 0.15  # of the crop's size, around the mask's bounding box
+    tie: float = 0.5
+    prefix: str = "a photo of "
+    device: str = "cpu"
+    name: str = "clip"
+
+    def __post_init__(self) -> None:
+        from agents.perception.clip import ClipScorer
+
+        self.scorer = ClipScorer(self.weights, self.device)
+
+    def phrase(self, text: str) -> str:
+        """The prompt as CLIP reads it: the prefix, then the colour and class words (the place word left out)."""
+        colour, words, _ = parse(text)
+        said = " ".join(w for w in (colour, words) if w)
+        return self.prefix + (f"the {said}" if said else text.strip())
+
+    def similarities(self, prompt: dict, views: SegmentedViews) -> dict[int, float]:
+        """Each instance's cosine similarity to the prompt's phrase."""
+        from agents.perception.clip import instance_crops
+
+        crops = instance_crops(views.rgb, views.masks, views.ids, self.margin)
+        ids = sorted(crops)
+        sims = self.scorer.similarities(self.phrase(str(prompt["text"])), [crops[i] for i in ids])
+        return {i: float(s) for i, s in zip(ids, sims, strict=True)}
+
+    def scores(self, prompt: dict, views: SegmentedViews, scene=None) -> dict[int, float]:
+        """Each instance's softmax share over the scene's instances (CLIP's logit scale on the similarities)."""
+        sims = self.similarities(prompt, views)
+        if not sims:
+            return {}
+        z = self.scorer.logit_scale * np.array(list(sims.values()))
+        p = np.exp(z - z.max())
+        return {i: float(x) for i, x in zip(sims, p / p.sum(), strict=True)}
+
+    def resolve(self, prompt: dict, views: SegmentedViews, scene=None) -> int:
+        if not prompt.get("text"):
+            raise TargetUnresolved("the prompt has no text")
+        return pick(self.scores(prompt, views, scene), str(prompt["text"]), self.tie, views, scene)
+
+
+def make_resolver(target_by: str, clip_weights: str | None = None) -> TargetResolver:
+    """The resolver `target_by` names; "clip" loads the CLIP in the local folder `clip_weights`."""
+    if target_by == "clip":
+        if not clip_weights:
+            raise ValueError("target_by='clip' needs clip_weights, a local CLIP folder in the Hugging Face layout")
+        return ClipResolver(clip_weights)
     if target_by == "id":
         return IdResolver()
     if target_by == "point":

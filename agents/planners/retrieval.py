@@ -27,7 +27,13 @@ from agents.collision import Body
 from agents.grasps import Grasp, GraspConfig
 from agents.perception import Perception, SceneEstimate
 from agents.perception.consistency import contradicted, inside_fractions
-from agents.perception.target import TargetUnresolved, default_target_by, make_resolver, segmented_views
+from agents.perception.target import (
+    TARGET_BY,
+    TargetUnresolved,
+    default_target_by,
+    make_resolver,
+    segmented_views,
+)
 from agents.planners.common import (
     PlannerConfig,
     arm_clear,
@@ -67,9 +73,11 @@ class RetrievalConfig:
     # of 15 yaws at 4 spots and 2 heights, 0 and -30 degrees planned at all 8 and -105 at 6.
     table_yaws_deg: tuple[float, ...] = (0.0, -30.0, -100.0)
     # How the env's prompt (info["target"]) becomes an instance (agents.perception.target): "id" (the simulator's,
-    # obs_mode="rgb+masks" only), "point" (the pixel's instance) or "text" (colour, class, place). None: "id"
-    # where the observation has masks, else "point".
+    # obs_mode="rgb+masks" only), "point" (the pixel's instance), "text" (colour, class, place) or "clip" (the
+    # text against the instances' crops, with the CLIP in the local folder clip_weights). None: "id" where the
+    # observation has masks, else "point".
     target_by: str | None = None
+    clip_weights: str | None = None
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.samples < 1:
@@ -78,8 +86,14 @@ class RetrievalConfig:
             raise ValueError(f"unknown replan {self.replan!r}; choose predict or perceive")
         if self.place_region not in ("shelf", "side_table", "both"):
             raise ValueError(f"unknown place_region {self.place_region!r}; choose shelf, side_table or both")
-        if self.target_by is not None and self.target_by not in ("id", "point", "text"):
-            raise ValueError(f"unknown target_by {self.target_by!r}; choose id, point or text (or None: by obs mode)")
+        if self.target_by is not None and self.target_by not in TARGET_BY:
+            raise ValueError(
+                f"unknown target_by {self.target_by!r}; choose {', '.join(TARGET_BY)} (or None: by obs mode)"
+            )
+        if self.target_by == "clip" and not self.clip_weights:
+            raise ValueError("target_by='clip' needs clip_weights, a local CLIP folder in the Hugging Face layout")
+        if self.clip_weights and self.target_by != "clip":
+            raise ValueError(f"clip_weights is for target_by='clip', not {self.target_by!r}")
 
 
 @dataclass
@@ -195,7 +209,7 @@ class RetrievalAgent(Agent):
             return
         views = segmented_views(self.perception, obs, info)
         try:
-            self.target = make_resolver(self.target_by).resolve(info["target"], views, scene)
+            self.target = make_resolver(self.target_by, self.config.clip_weights).resolve(info["target"], views, scene)
         except TargetUnresolved as err:
             raise NoPlan(NoPlanStage.TARGET_LOST, f" (the prompt: {err})", lost_of(scene)) from None
         self.target_mask = np.asarray(views.masks) == self.target
