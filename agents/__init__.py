@@ -6,7 +6,8 @@ The public surface, imported lazily (so `dreamgrasp --help` does not load PyBull
 
 - the agent interface: `Agent` (`reset(obs, info)`, `act(obs, info) -> action`), `Decision`, `NoPlan` (with its
   `NoPlanStage` and the `Lost` instances it carries)
-- agents by name: `make_agent(name, env, seed, recon=None)`, `AgentSpec`, `AGENTS`, `check_agent_name`
+- agents by name: `make_agent(name, env, seed, recon=None, target_by=None, clip_weights=None)`, `AgentSpec`,
+  `AGENTS`, `check_agent_name`
 - perception: `SceneEstimate`, `InstanceEstimate`, `OraclePerception`, `ReconPerception`, `recon_input`
 - planners: `DeclutterAgent`, `RetrievalAgent`, `PlannerConfig`, `RetrievalConfig`
 - evaluation: `EpisodeSpec`, `run_episode`, `run_specs`, `EvalSettings`, `run_eval`, `summarize`, `wilson`

@@ -1,6 +1,7 @@
 """Agents by command-line name: `oracle`, the paper's baselines and DreamGrasp, `recon:<preset>`, or a user's
 factory `my_pkg.my_module:make_agent` (or `path/to/file.py:make_agent`). `AgentSpec.parse` reads a name (the one
-place that does); `make_agent(name, env, seed, recon)` builds the agent, with a resolved recon config when given.
+place that does); `make_agent(name, env, seed, recon, target_by, clip_weights)` builds the agent, with a resolved
+recon config and (retrieval) the way it resolves the env's target prompt when given.
 
 The Zero123* and DreamGrasp agents use the built-in prior and the CPU-fast presets: no weights needed. A factory
 is called as `factory(env, seed)` and returns an object with `reset(obs, info)` and `act(obs, info) -> action`
@@ -218,9 +219,13 @@ def checks_target_vs_obstacles(name: str, recon=None) -> bool:
     return (recon if recon is not None else spec.recon_config()).refine.iterations > 0
 
 
-def make_agent(name: str, env, seed: int, recon=None) -> Agent:
+def make_agent(
+    name: str, env, seed: int, recon=None, target_by: str | None = None, clip_weights: str | None = None
+) -> Agent:
     """An agent by command-line name (or a user's `module:factory`), for the env's task; a recon agent
-    reconstructs with `recon` (a resolved `ReconConfig`) when given, else with its preset.
+    reconstructs with `recon` (a resolved `ReconConfig`) when given, else with its preset. A built-in retrieval
+    agent resolves the env's prompt by `target_by` (`RetrievalConfig.target_by`, with `clip_weights` for "clip";
+    None: by obs mode); a factory or a declutter env refuses one.
 
     Baselines without a refinement stage plan without target-vs-obstacle checks (the paper's setting:
     their noisy instances collide falsely); the oracle and DreamGrasp check them. The setting is in
@@ -230,6 +235,8 @@ def make_agent(name: str, env, seed: int, recon=None) -> Agent:
     if spec.kind == "factory":
         if recon is not None:
             raise ValueError(f"agent {name!r} is a factory: it takes no recon config")
+        if target_by is not None:
+            raise ValueError(f"agent {name!r} is a factory: it resolves the target itself (no target_by)")
         return FactoryAgent(name, load_factory(spec.factory)(env, seed), seed)
     from agents.planners.common import PlannerConfig
     from agents.planners.declutter import DeclutterAgent
@@ -240,5 +247,8 @@ def make_agent(name: str, env, seed: int, recon=None) -> Agent:
     perception = make_perception(name, env, recon)
     planner = PlannerConfig(check_target_vs_obstacles=checks_target_vs_obstacles(name, recon))
     if env.unwrapped.task_name == "declutter":
+        if target_by is not None or clip_weights is not None:
+            raise ValueError("target_by and clip_weights are for a retrieval env: declutter has no target")
         return DeclutterAgent(perception, planner, seed=seed)
-    return RetrievalAgent(perception, RetrievalConfig(planner=planner), seed=seed)
+    config = RetrievalConfig(planner=planner, target_by=target_by, clip_weights=clip_weights)
+    return RetrievalAgent(perception, config, seed=seed)

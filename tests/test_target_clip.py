@@ -119,3 +119,28 @@ def test_retrieval_config_refuses_clip_without_weights(clip_folder) -> None:
     with pytest.raises(ValueError, match="clip_weights is for target_by='clip'"):
         RetrievalConfig(target_by="text", clip_weights=str(clip_folder))
     assert RetrievalConfig(target_by="clip", clip_weights=str(clip_folder)).clip_weights == str(clip_folder)
+
+
+def test_eval_resolves_the_target_with_clip_in_its_episodes(tmp_path, clip_folder, monkeypatch) -> None:
+    """`dreamgrasp eval --target-by clip --clip-weights DIR`: the episode's agent resolves the env's prompt with the
+    tiny CLIP (on the observation's masks), the folder is recorded absolute; planning is cut short after it."""
+    from agents.agent import NoPlan, NoPlanStage
+    from agents.cli import main
+    from agents.planners.retrieval import RetrievalAgent
+
+    resolved, resolve = [], RetrievalAgent._resolve_target
+
+    def resolve_then_stop(self, obs, info, scene):
+        resolve(self, obs, info, scene)
+        resolved.append((self.config.clip_weights, self.target, set(scene.instances)))
+        raise NoPlan(NoPlanStage.TARGET_LOST, " (stopped by the test)")
+
+    monkeypatch.setattr(RetrievalAgent, "_resolve_target", resolve_then_stop)
+    monkeypatch.chdir(clip_folder.parent)
+    out = tmp_path / "run"
+    argv = ["eval", "--env", "DreamGrasp/TargetRetrieval-v1", "--objects", "3", "--episodes", "1", "-q"]
+    argv += ["--image-size", "32", "--target-by", "clip", "--clip-weights", clip_folder.name, "--out", str(out)]
+    assert main(argv) == 0
+    [(weights, target, ids)] = resolved
+    assert weights == str(clip_folder.resolve()) and target in ids
+    assert json.loads((out / "config.json").read_text())["clip_weights"] == str(clip_folder.resolve())

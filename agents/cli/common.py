@@ -74,6 +74,41 @@ def check_agent(args, name: str) -> None:
         args.subparser.error(f"--agent: {error}")
 
 
+def add_target_options(p: argparse.ArgumentParser) -> None:
+    """--target-by and --clip-weights: how a built-in retrieval agent resolves the env's prompt (eval, rollout)."""
+    from agents.perception.target import TARGET_BY
+
+    p.add_argument(
+        "--target-by",
+        choices=TARGET_BY,
+        default=None,
+        help="retrieval, built-in agents: resolve the target prompt by the simulator's id (masks only), the "
+        "prompt's pixel, its words, or its words through CLIP (--clip-weights); default: id with masks, else "
+        "the pixel (words where the prompt has none)",
+    )
+    p.add_argument(
+        "--clip-weights",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="with --target-by clip: a local CLIP folder in the Hugging Face layout (openai/clip-vit-base-patch32's "
+        "files; extra [clip]); nothing is downloaded",
+    )
+
+
+def target_choice(args, env_id: str, obs_mode: str) -> tuple[str | None, str | None]:
+    """(target_by, the CLIP folder as an absolute path) of --target-by / --clip-weights; a one-line error when they
+    do not fit the env, agent or obs mode."""
+    from agents.evaluation.evaluate import check_target_by
+
+    clip = str(args.clip_weights.resolve()) if args.clip_weights is not None else None
+    try:
+        check_target_by(env_id, args.agent, obs_mode, args.target_by, clip)
+    except ValueError as error:
+        args.subparser.error(str(error))
+    return args.target_by, clip
+
+
 def overrides(args) -> dict:
     """The `--set KEY=VALUE` items as nested config overrides; a bad key, type or range is one argparse line."""
     from recon.config import ConfigError, parse_overrides

@@ -12,9 +12,11 @@ from agents.cli.common import (
     SPLIT_HELP,
     VIDEO_HINT,
     Subcommand,
+    add_target_options,
     check_agent,
     check_env,
     check_objects,
+    target_choice,
 )
 
 
@@ -80,6 +82,7 @@ def add_rollout(add: Subcommand) -> None:
     ro.add_argument("--video-substeps", type=int, default=24, help="physics steps per video frame (240 Hz physics)")
     ro.add_argument("--target", default=None, help="retrieval: name the target in words instead ('the red cup')")
     ro.add_argument("--target-point", default=None, help="retrieval: name it by a pixel VIEW,U,V (u column, v row)")
+    add_target_options(ro)
 
 
 def cmd_rollout(args) -> int:
@@ -97,8 +100,12 @@ def cmd_rollout(args) -> int:
         except ImportError:
             args.subparser.error(VIDEO_HINT)
         substeps = args.video_substeps
+    target = _rollout_target(args)
+    target_by, clip = target_choice(args, args.env, "rgb+masks")
+    _check_prompt_fits(args, target)
     spec = EpisodeSpec(args.env, args.agent, args.objects, args.seed, args.split)
-    row = run_episode(spec, args.out, progress=True, video_substeps=substeps, target=_rollout_target(args))
+    spec.target_by, spec.clip_weights = target_by, clip
+    row = run_episode(spec, args.out, progress=True, video_substeps=substeps, target=target)
     print(json.dumps(row, indent=2))
     print(f"pictures and episode.json in {args.out.resolve()}", file=sys.stderr)
     if substeps:
@@ -126,3 +133,15 @@ def _rollout_target(args) -> dict | None:
     if args.target is not None:
         prompt["text"] = args.target
     return prompt
+
+
+def _check_prompt_fits(args, target: dict | None) -> None:
+    """--target-by against the prompt --target / --target-point give (the env's own has a pixel, words and an id)."""
+    if target is None or args.target_by is None:
+        return
+    if args.target_by == "id":
+        args.subparser.error("--target-by: id needs the env's prompt; --target and --target-point give no simulator id")
+    if args.target_by == "point" and "point" not in target:
+        args.subparser.error("--target-by: point needs --target-point (--target gives words only)")
+    if args.target_by in ("text", "clip") and "text" not in target:
+        args.subparser.error(f"--target-by: {args.target_by} needs --target (--target-point gives a pixel only)")

@@ -11,6 +11,7 @@ from agents.cli.common import (
     SET_HELP,
     SPLIT_HELP,
     Subcommand,
+    add_target_options,
     check_agent,
     check_env,
     overrides,
@@ -71,6 +72,7 @@ def add_eval(add: Subcommand) -> None:
     ev.add_argument("--overwrite", action="store_true", help="replace another run's results in --out")
     ev.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds this run)")
     ev.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    add_target_options(ev)
 
 
 def _check_scene_options(args, given: list[str]) -> None:
@@ -113,6 +115,8 @@ def _settings(args, given: list[str], recon_config, items: dict):
         time_limit_s=args.time_limit,
         progress=not args.quiet,
         obs_mode=args.obs_mode,
+        target_by=args.target_by,
+        clip_weights=str(args.clip_weights.resolve()) if args.clip_weights is not None else None,
     )
     try:
         if args.protocol is not None:

@@ -61,7 +61,9 @@ class EpisodeTimeout(Exception):
 class EpisodeSpec:
     """One episode, everything a worker needs to run it: picklable, so the process (spawn) and Ray backends send
     it as it is. `agent` is the agent's name (the rows' agent column); `recon`, for a recon agent, the resolved
-    `ReconConfig` it reconstructs with (its preset with any `--set` overrides), None: the name's preset as it is."""
+    `ReconConfig` it reconstructs with (its preset with any `--set` overrides), None: the name's preset as it is.
+    `target_by` (retrieval, built-in agents): how the agent resolves the env's prompt (`RetrievalConfig.target_by`;
+    None: by obs mode), `clip_weights` the local CLIP folder `"clip"` loads."""
 
     env_id: str
     agent: str
@@ -70,6 +72,8 @@ class EpisodeSpec:
     object_split: str = "test"
     obs_mode: str = "rgb+masks"  # "rgb": the agent sees the two images alone (its perception segments them)
     recon: ReconConfig | None = None
+    target_by: str | None = None
+    clip_weights: str | None = None
 
     def make_env(self, image_size: int, render_mode: str | None = None, render_substeps: int = 0):
         """This episode's env (its id, object count, split and obs mode), rendering as asked."""
@@ -164,7 +168,7 @@ def run_episode(
             info = {**info, "target": dict(target)}  # the user's words or pixel, no id
         if out:
             save_step(out, 0, obs, env.render(), None)
-        agent = make_agent(spec.agent, env, spec.seed, spec.recon)
+        agent = make_agent(spec.agent, env, spec.seed, spec.recon, spec.target_by, spec.clip_weights)
         log["perception"] = agent.perception.name
         if progress and hasattr(agent.perception, "progress"):
             agent.perception.progress = True  # the reconstruction's own stage bars

@@ -26,7 +26,8 @@ from dreamgrasp_env.objects.library import OBJECT_SPLITS
 if TYPE_CHECKING:
     from recon.config import ReconConfig
 
-IDENTITY_DEFAULTS = {"obs_mode": "rgb+masks", "recon": None}  # for run folders written before the key existed
+# For run folders written before the key existed.
+IDENTITY_DEFAULTS = {"obs_mode": "rgb+masks", "recon": None, "target_by": None, "clip_weights": None}
 
 
 SPLITS = OBJECT_SPLITS
@@ -55,6 +56,10 @@ class EvalSettings:
     # nested) are recorded beside it as data, the agent keeps its name.
     recon: ReconConfig | None = None
     recon_overrides: dict = field(default_factory=dict)
+    # Retrieval, built-in agents: how the agent resolves the env's prompt (RetrievalConfig.target_by; None: by obs
+    # mode) and, for "clip", the local CLIP folder. Both are part of the run folder's identity.
+    target_by: str | None = None
+    clip_weights: str | None = None
 
     @classmethod
     def for_protocol(cls, name: str, agent: str, out: Path, limit: int | None = None, **kw) -> EvalSettings:
@@ -84,6 +89,8 @@ class EvalSettings:
 
     def title(self) -> str:
         seen = "" if self.obs_mode == "rgb+masks" else ", from RGB alone"
+        if self.target_by is not None:
+            seen += f", target by {self.target_by}"
         if self.recon_overrides:
             seen = f" (--set {' '.join(flat_overrides(self.recon_overrides))}){seen}"
         if not self.protocol:
@@ -134,6 +141,7 @@ class EvalSettings:
                     "--obs-mode rgb the env gives no target id; give the factory resolves_target = True once its "
                     "agent reads the point or text"
                 )
+        check_target_by(self.env, self.agent, self.obs_mode, self.target_by, self.clip_weights)
         if self.image_size is not None and not 16 <= self.image_size <= 2048:
             raise ValueError(f"--image-size: {self.image_size} is not within 16..2048")
         if self.backend not in BACKENDS:
@@ -168,6 +176,38 @@ def object_range(env_id: str) -> tuple[int, int]:
 def task_of(env_id: str) -> str:
     """The task an env id runs ("declutter", "retrieval"; ValueError for an unknown id)."""
     return str(_env_class(env_id)[0].task_name)
+
+
+def check_target_by(env: str, agent: str, obs_mode: str, target_by: str | None, clip_weights) -> None:
+    """`--target-by` and `--clip-weights` against the env's task, the agent and the obs mode: a one-line ValueError
+    naming the option (the CLIP folder's files checked too) before anything runs."""
+    from agents.perception.target import TARGET_BY
+    from agents.registry import AgentSpec
+
+    if clip_weights is not None and target_by != "clip":
+        raise ValueError("--clip-weights: only with --target-by clip")
+    if target_by is None:
+        return
+    if target_by not in TARGET_BY:
+        raise ValueError(f"--target-by: {target_by!r} is not one of {', '.join(TARGET_BY)}")
+    if task_of(env) != "retrieval":
+        raise ValueError(f"--target-by: only for a retrieval env, not {env}")
+    if AgentSpec.parse(agent).kind == "factory":
+        raise ValueError(f"--target-by: agent {agent!r} is a factory, which resolves the target itself")
+    if target_by == "id" and obs_mode == "rgb":
+        raise ValueError(
+            "--target-by: id needs --obs-mode rgb+masks (from RGB alone the env gives no simulator id); "
+            "choose point, text or clip"
+        )
+    if target_by == "clip":
+        if clip_weights is None:
+            raise ValueError("--target-by: clip needs --clip-weights DIR (a local CLIP folder, Hugging Face layout)")
+        from agents.perception.clip import ClipWeightsError, check_clip_folder
+
+        try:
+            check_clip_folder(clip_weights)
+        except (ClipWeightsError, ImportError) as error:
+            raise ValueError(f"--clip-weights: {error}") from None
 
 
 def flat_overrides(overrides: dict, prefix: str = "") -> list[str]:
@@ -205,6 +245,7 @@ def run_eval(s: EvalSettings) -> list[dict]:
     s.check()
     image_size = s.image_size or (64 if s.agent == "oracle" else 256)
     recon = s.recon if s.recon is not None else AgentSpec.parse(s.agent).recon_config(s.recon_overrides)
+    clip = str(Path(s.clip_weights).resolve()) if s.clip_weights is not None else None  # any cwd finds it
     identity = {  # a run folder holds one run: these must match for a rerun to resume
         "env": s.env,
         "agent": s.agent,
@@ -213,6 +254,8 @@ def run_eval(s: EvalSettings) -> list[dict]:
         "protocol": s.protocol,
         "obs_mode": s.obs_mode,
         "recon": None if recon is None else recon.to_dict(),  # the resolved config (--set included)
+        "target_by": s.target_by,
+        "clip_weights": clip,
     }
     folder = RunFolder(
         s.out, identity, EPISODES, overwrite=s.overwrite, defaults=IDENTITY_DEFAULTS, explain=_renamed_env
@@ -239,7 +282,7 @@ def run_eval(s: EvalSettings) -> list[dict]:
 
             shutil.rmtree(folder.path / EPISODES_DIR, ignore_errors=True)
         t = time.perf_counter()
-        _run_episodes(s, folder, image_size, recon)
+        _run_episodes(s, folder, image_size, recon, clip)
         rows = [r for r in folder.rows() if int(r["objects"]) in s.objects]
         if s.seeds is not None:  # a protocol's scenes only (an earlier --limit run into this folder included)
             rows = [r for r in rows if int(r["seed"]) in set(seeds)]
@@ -248,14 +291,19 @@ def run_eval(s: EvalSettings) -> list[dict]:
     return summary
 
 
-def _run_episodes(s: EvalSettings, folder: RunFolder, image_size: int, recon: ReconConfig | None) -> None:
+def _run_episodes(
+    s: EvalSettings, folder: RunFolder, image_size: int, recon: ReconConfig | None, clip: str | None
+) -> None:
     """The episodes not yet in the folder, each row appended as it finishes; a recon agent's workers get its
-    resolved config in the spec."""
+    resolved config in the spec, a retrieval agent's the target choice (and the CLIP folder, made absolute)."""
     from tqdm import tqdm
 
     folder.resume()
     wanted = [(n, seed) for n in s.objects for seed in s.seed_list]
-    specs = [EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode, recon) for n, seed in folder.todo(wanted)]
+    specs = [
+        EpisodeSpec(s.env, s.agent, n, seed, s.split, s.obs_mode, recon, s.target_by, clip)
+        for n, seed in folder.todo(wanted)
+    ]
     if folder.done:
         print(f"resuming: {len(folder.done)} episodes already in {folder.rows_path}, {len(specs)} to run")
     try:
