@@ -101,3 +101,15 @@ def test_the_choice_travels_in_the_spec_and_only_to_built_in_retrieval_agents() 
         make_agent(FACTORY, declutter, 0, target_by="text")
     retrieval = SimpleNamespace(unwrapped=SimpleNamespace(task_name="retrieval"))
     assert make_agent("oracle", retrieval, 0, target_by="point").config.target_by == "point"
+
+
+def test_a_folder_written_before_the_choice_existed_resumes_only_by_obs_mode(tmp_path) -> None:
+    from agents.evaluation.evaluate import EvalSettings, run_eval
+
+    old = {"env": RETRIEVAL, "agent": "oracle", "object_split": "test", "image_size": 32, "protocol": None}
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    settings = EvalSettings(RETRIEVAL, "oracle", tmp_path, objects=[3], episodes=1, image_size=32, progress=False)
+    settings.target_by = "point"
+    with pytest.raises(ValueError, match="target_by") as refused:
+        run_eval(settings)
+    assert "point" in str(refused.value) and "\n" not in str(refused.value)
