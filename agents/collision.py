@@ -7,6 +7,7 @@ grasp, and the lifted retreat with the object's hull attached would touch.
 from __future__ import annotations
 
 import functools
+from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal
@@ -132,7 +133,10 @@ class CollisionWorld:
         if wrong:
             raise ValueError(f"obstacle keys must be Body.object or Body.lost, got {wrong}")
         for name, hull in obstacles.items():
-            self.world.add(name, _convex(inflate(hull, margin)))
+            geom = _obstacle_convex(hull, margin)
+            if id(geom) in self.world.names:  # two instances with the very same hull: each its own geometry
+                geom = _convex(inflate(hull, margin))
+            self.world.add(name, geom)
         self.world.setup()
         self._hand: dict[float, list[fcl.Convex]] = {}
         self._open: dict[float, tuple[_Manager, list[fcl.CollisionObject]]] = {}
@@ -202,6 +206,27 @@ class CollisionWorld:
                     if name is not None and name not in self.shelf_parts and name not in ignore:
                         hit.add(name)
         return hit
+
+
+_OBSTACLE_CACHE: OrderedDict[tuple[bytes, bytes, float], fcl.Convex] = OrderedDict()
+OBSTACLE_CACHE_SIZE = 256  # hulls: a decision's MPC builds a world per predicted scene from a few dozen
+
+
+def _obstacle_convex(hull: trimesh.Trimesh, margin: float) -> fcl.Convex:
+    """The fcl convex of a hull grown by `margin`, shared by every world that holds the same hull: the MPC builds
+    a world for each predicted scene, in which every instance but the moved one is unchanged, and computing the
+    grown hull's convex hull again for each was a tenth of a retrieval decision. Keyed by the hull's numbers, so
+    a cached geometry is the one `_convex(inflate(hull, margin))` would build."""
+    v, f = np.ascontiguousarray(hull.vertices, dtype=np.float64), np.ascontiguousarray(hull.faces, dtype=np.int64)
+    key = (v.tobytes(), f.tobytes(), float(margin))
+    geom = _OBSTACLE_CACHE.get(key)
+    if geom is None:
+        geom = _OBSTACLE_CACHE[key] = _convex(inflate(hull, margin))
+        if len(_OBSTACLE_CACHE) > OBSTACLE_CACHE_SIZE:
+            _OBSTACLE_CACHE.popitem(last=False)
+    else:
+        _OBSTACLE_CACHE.move_to_end(key)
+    return geom
 
 
 @functools.lru_cache(maxsize=32)

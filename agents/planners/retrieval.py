@@ -372,12 +372,13 @@ class RetrievalAgent(Agent):
         out: dict[int, list[PickPlace]] = {}
         per_obstacle = max(budget[0] // max(len(cands), 1), 3)
         for j, grasps in cands.items():
-            free = [g for g in grasps if check(world, scene, g).cost == 0]
             acts, spent = [], 0
             spots = self.shelf_spots(scene, j) if region != "side_table" else []
-            for g in free:
+            for g in grasps:  # those with C(P) = 0, checked as they come: most decisions stop after a few
                 if spent >= per_obstacle or len(acts) >= 4 or not (free_slots or spots):
                     break
+                if check(world, scene, g).cost != 0:
+                    continue
                 if id(g) not in self.plans:
                     spent += 1
                     paths = self.motion.grasp_paths(g.pose)
@@ -449,33 +450,46 @@ class RetrievalAgent(Agent):
         actions = self._obstacle_actions(scene, budget)
         if not actions:
             raise NoPlan(NoPlanStage.NO_OBSTACLE_MOVE, ", and the target is blocked")
-        flat = [a for acts in actions.values() for a in acts]
-        best = None
-        for _ in range(self.config.samples):
-            first = flat[int(self.rng.integers(len(flat)))]
-            seq = [first]
-            predicted = scene.moved(first.grasp.instance_id, first.move)
-            moved = {first.grasp.instance_id}
-            for _ in range(self.config.horizon - 1):
-                if self.graspability(predicted)[0] == 0:
-                    break
-                rest = [a for a in flat if a.grasp.instance_id not in moved]
-                if not rest:
-                    break
-                nxt = rest[int(self.rng.integers(len(rest)))]
-                seq.append(nxt)
-                predicted = predicted.moved(nxt.grasp.instance_id, nxt.move)
-                moved.add(nxt.grasp.instance_id)
-            value = self.graspability(predicted)[0] - 0.01 * len(seq)
-            if best is None or value > best[0]:
-                best = (value, seq)
-        value, seq = best
+        value, seq = self._best_sequence(scene, [a for acts in actions.values() for a in acts])
         self.predicted = scene
         self._predict(seq[0])
         self.pending = seq[0]
         note = f"obstacle move, predicted graspability {value:+.2f}"
         # No target trajectory is collision-free (that is why an obstacle moves): after_collision 0.
         return self._record(t, ik0, seq[0], note, score, 0, self.config.samples, perceived)
+
+    def _best_sequence(self, scene: SceneEstimate, flat: list[PickPlace]) -> tuple[float, list[PickPlace]]:
+        """The MPC: `samples` random sequences of up to `horizon` obstacle moves, each valued by the predicted
+        scene's graspability less a small cost per move; the best (value, sequence).
+
+        The samples repeat prefixes (8 samples of a few actions), so each distinct prefix's predicted scene and
+        graspability are computed once: the same numbers, the same random draws, one world per prefix."""
+        memo: dict[tuple[int, ...], tuple[SceneEstimate, int]] = {(): (scene, 0)}
+
+        def after(seq: list[PickPlace]) -> tuple[SceneEstimate, int]:
+            key = tuple(id(a) for a in seq)
+            if key not in memo:
+                before, _ = after(seq[:-1])
+                predicted = before.moved(seq[-1].grasp.instance_id, seq[-1].move)
+                memo[key] = (predicted, self.graspability(predicted)[0])
+            return memo[key]
+
+        best = None
+        for _ in range(self.config.samples):
+            seq = [flat[int(self.rng.integers(len(flat)))]]
+            moved = {seq[0].grasp.instance_id}
+            for _ in range(self.config.horizon - 1):
+                if after(seq)[1] == 0:
+                    break
+                rest = [a for a in flat if a.grasp.instance_id not in moved]
+                if not rest:
+                    break
+                seq.append(rest[int(self.rng.integers(len(rest)))])
+                moved.add(seq[-1].grasp.instance_id)
+            value = after(seq)[1] - 0.01 * len(seq)
+            if best is None or value > best[0]:
+                best = (value, seq)
+        return best
 
     def _record(
         self,
