@@ -30,6 +30,7 @@ from dreamgrasp_env.envs.scene import (
 )
 from dreamgrasp_env.objects.library import OBJECT_SPLITS, ObjectLibrary, default_library
 from dreamgrasp_env.protocol import ActionMode, StepReason
+from dreamgrasp_env.sim.bin import Bin
 from dreamgrasp_env.sim.bullet import BodyKind, BulletSim
 from dreamgrasp_env.sim.camera import DEFAULT_LIGHTING, CameraConfig, Lighting, random_lighting, render
 from dreamgrasp_env.sim.kinematics import PandaKinematics
@@ -75,6 +76,11 @@ class ShelfEnv(gym.Env):
     straight approach along the gripper's z axis, close with 40 N, lift, straight retreat, carry,
     release, home. All segments are planned before anything moves; an infeasible pose is a failed
     step (`info["reason"] == "unreachable"`) and the robot stays put.
+
+    The scene: the compartment in front of the robot (`ShelfConfig`), the side table where retrieval may put
+    obstacles down, and the bin on its small table under the hand at home (`dreamgrasp_env.sim.bin`): an
+    object carried out is released there, falls into the bin, is counted out and then taken out of the
+    simulation. The third-person camera shows the bin; neither observation camera sees it.
 
     `info` after a step: `is_success`, `collision` (bool), `collision_bodies` (pairs of names),
     `contacts` (the same as data: a list of {"a", "b", "phase", "early"}, each side {"kind", "id", "label", "link"}),
@@ -151,6 +157,7 @@ class ShelfEnv(gym.Env):
         ]
         b = self.shelf.interior_bounds
         self.side_table = ShelfBox("side_table", (0.36, -0.72, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
+        self.bin = Bin()  # under the hand at home; not a kinematic obstacle: no planned move comes near it
 
         self.sim = BulletSim(gui=render_mode == "human")
         self._start_substep_frames(int(render_substeps))
@@ -264,6 +271,7 @@ class ShelfEnv(gym.Env):
                 break
         else:
             raise RuntimeError(f"no valid scene in {self.max_draws} draws; fewer objects or a larger shelf would fit")
+        self.bin.build(self.sim)  # after the scene has settled: the objects' bodies and settling are as without it
         self.lighting = random_lighting(rng) if self.hard else DEFAULT_LIGHTING
         self.objects = {o.instance_id: o for o in objects}
         for o in objects:
