@@ -16,13 +16,14 @@ from dreamgrasp_env.sim.camera import render
 
 
 def _in_bin(u, body: int) -> bool:
-    """The body's centre of mass is over the bin's opening and its lowest point between the bin's floor and rim
-    (lying, standing or leaning in it; AABBs carry PyBullet's collision margins)."""
+    """The body touches the bin and not the floor, its centre of mass over the bin's opening (lying, standing
+    or leaning in it; an AABB would not do: a turned object's AABB reaches below it)."""
     c = u.sim.client
     com = np.array(c.getBasePositionAndOrientation(body)[0])
-    low = c.getAABB(body)[0][2]
-    (x0, y0, floor), (x1, y1, rim) = u.bin.opening
-    return bool(x0 <= com[0] <= x1 and y0 <= com[1] <= y1 and floor - 0.01 <= low <= rim)
+    (x0, y0, _), (x1, y1, _) = u.bin.opening
+    on_bin = bool(c.getContactPoints(bodyA=body, bodyB=u.bin.body_id))
+    on_floor = bool(c.getContactPoints(bodyA=body, bodyB=u.plane))
+    return bool(x0 <= com[0] <= x1 and y0 <= com[1] <= y1 and on_bin and not on_floor)
 
 
 def _views(env) -> list[np.ndarray]:

@@ -3,10 +3,9 @@
 The arm's home pose turns the hand to the robot's right (-y), behind the front cameras; the bin's opening
 lies under the hand there, found from the Panda's forward kinematics at `HOME_Q`, so that an object
 released at home falls into it. One static body of five boxes (a floor and four thin walls, kind
-`BodyKind.FIXTURE`) standing on the floor: the moves between home and the shelf swing the hand and forearm
-down to 0.13-0.18 m over this spot (their AABBs, recorded with the oracle on declutter-2-dev), so the rim
-stays at 0.10 m, and no table fits under it. The bin changes no plan and no outcome, and it is in neither
-observation camera's view.
+`BodyKind.FIXTURE`) standing on the floor: a low tray, because the moves between home and the shelf swing
+the forearm and a carried object low over that spot (docs/envs.md#the-bin-and-the-side-table), and no table
+fits under it. The bin changes no plan and no outcome, and it is in neither observation camera's view.
 """
 
 from __future__ import annotations
@@ -40,14 +39,15 @@ class BinConfig:
     """Sizes (metres) of the bin; the opening is centred `offset` from under the hand at home.
 
     The opening (inner 0.40 x 0.40 m) takes the library's longest object (the 26 cm `wine_glass/02`) lying,
-    standing or leaning in it; the wall on the robot's side keeps 1.6 cm from the Panda's base.
+    standing or leaning in it; the wall on the robot's side keeps 1.6 cm from the Panda's base, the one on
+    the shelf's side ends at x = 0.13 m.
     """
 
     inner_x: float = 0.40
     inner_y: float = 0.40
-    rim_z: float = 0.10  # under the lowest the arm sweeps over the bin (0.135 m, link AABBs), with 3.5 cm to spare
+    rim_z: float = 0.06  # under the lowest the forearm sweeps over the bin (0.099 m, link AABBs)
     wall: float = 0.01  # walls and floor; the floor lies on the ground
-    offset: tuple[float, float] = (-0.02, -0.018)  # away from the shelf and from the robot's base
+    offset: tuple[float, float] = (-0.08, -0.018)  # back from the shelf: carries sweep near the floor at x > 0.13
 
 
 class Bin:
