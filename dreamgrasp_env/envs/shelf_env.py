@@ -548,6 +548,8 @@ class ShelfDeclutterEnv(ShelfEnv):
 
     * v1: objects at least 2 cm apart (`FINGER_ROOM`): the scenes of protocol v2 (the published
       `declutter-*` protocols); `object_split` defaults to "test", as every CLI command does.
+      Later, without a new version: the bin under the hand at home (`dreamgrasp_env.sim.bin`), where the
+      object now lands instead of on the floor; the observations and the oracle's rows are unchanged.
     * v0: objects at least 8 mm apart (`GAP`, protocol v1 scenes) until protocol v2 changed the sampler
       under this id; since then `DreamGrasp/ShelfDeclutter-v0` makes v1's env and scenes with v0's default
       `object_split="train"` (so runs that name it still resume), and `gym.make` warns that it is out of date.
@@ -619,6 +621,8 @@ class TargetRetrievalEnv(ShelfEnv):
     * v1: the target is named as a person would (`info["target"]`: `point`, `text`; `id` with masks only), and
       with `obs_mode="rgb"` no simulator id, label map or instance name is in `info`; `object_split` defaults
       to "test", as every CLI command does. The scenes (and the published `retrieval-*` protocols) are v0's.
+      Later, without a new version: the bin under the hand at home (`dreamgrasp_env.sim.bin`), where the
+      object now lands instead of on the floor; the observations and the oracle's rows are unchanged.
     * v0: the target named by its simulator id (`info["target"] = {"id", "label"}`) in both obs modes;
       `object_split` defaulted to "train". `DreamGrasp/TargetRetrieval-v0` now makes v1's env with that
       default (so runs that name it still resume), and `gym.make` warns that it is out of date.
