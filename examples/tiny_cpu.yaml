@@ -4,7 +4,7 @@
 # average 8-9; an idle machine is faster): the pipeline 6.0 s (coarse 3.8 s), the whole `dreamgrasp reconstruct`
 # command 26 s wall, 8.2 s CPU. Its meshes are blobs: on `capture --objects 4 --seed 2` a 25.1 cm bottle came
 # out 2.3 cm tall, a 20.3 cm bottle 10.6 cm, a 19.1 cm cup 18.2 cm, and the wine glass was lost (Chamfer-L1
-# 11-47 mm, F@1cm 0.00-0.41). For meshes to look at or measure, use cgc_fast or dreamgrasp_agent_fast.
+# 11-47 mm, F@1cm 0.00-0.41). For meshes to look at or measure, use a fuller preset (docs/recon.md#configs-and-presets).
 base: cgc_fast
 resolution: 96
 model:
