@@ -10,8 +10,13 @@ out without a collision. An object below the acceptance rate does not enter the 
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from dreamgrasp_env.envs.hard import PoseDraw, fixed_pose, pose_draws
 
 ACCEPT_RATE = 0.95
 
@@ -26,6 +31,8 @@ class Trial:
     executed: bool | None  # None when not executed
     reason: str
     seconds: float
+    pose: str = ""  # the hard split's pose class ("" for the easy library: upright)
+    funnel: str = ""  # the planner's candidates: sampled / collision-free / IK-feasible (of those checked)
 
     @property
     def ok(self) -> bool:
@@ -35,8 +42,17 @@ class Trial:
         return asdict(self) | {"ok": self.ok}
 
 
-def check_object(name: str, seeds: list[int], execute: bool = False, env=None, agent=None) -> list[Trial]:
-    """Trials of `name` at each seed's placement; pass `env`/`agent` to reuse them across objects."""
+def check_object(
+    name: str,
+    seeds: list[int],
+    execute: bool = False,
+    env=None,
+    agent=None,
+    poses: list[PoseDraw] | None = None,
+    pose_label: str = "",
+) -> list[Trial]:
+    """Trials of `name` at each seed's placement; pass `env`/`agent` to reuse them across objects. With
+    `poses` (a hard-split env) the k-th seed stands the object in `poses[k % len(poses)]` (`envs.hard.fixed_pose`)."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401 - registers the envs
@@ -48,21 +64,25 @@ def check_object(name: str, seeds: list[int], execute: bool = False, env=None, a
     agent = agent or make_agent("oracle", env, seed=0)
     trials = []
     try:
-        for seed in seeds:
+        for k, seed in enumerate(seeds):
             t = time.perf_counter()
-            obs, info = env.reset(seed=seed, options={"objects": [name]})
+            with fixed_pose(poses[k % len(poses)]) if poses else contextlib.nullcontext():
+                obs, info = env.reset(seed=seed, options={"objects": [name]})
             agent.seed = seed
+            agent.decisions = []
             try:
                 agent.reset(obs, info)
                 planned, reason = bool(agent.sequence), agent.stop_reason
             except Exception as e:  # NoPlan and perception errors alike: not graspable here
                 planned, reason = False, f"{type(e).__name__}: {e}"
+            funnel = _funnel(agent.decisions[0]) if agent.decisions else ""
             executed = None
             if planned and execute:
                 _, _, terminated, _, step_info = env.step(agent.act(obs, info))
                 executed = bool(terminated and step_info.get("is_success"))
                 reason = reason if executed else f"{step_info.get('reason')}: {step_info.get('detail', '')}"
-            trials.append(Trial(name, seed, planned, executed, reason, round(time.perf_counter() - t, 2)))
+            seconds = round(time.perf_counter() - t, 2)
+            trials.append(Trial(name, seed, planned, executed, reason, seconds, pose_label, funnel))
     finally:
         if own_agent:
             agent.close()
@@ -73,3 +93,29 @@ def check_object(name: str, seeds: list[int], execute: bool = False, env=None, a
 
 def rate(trials: list[Trial]) -> float:
     return sum(t.ok for t in trials) / max(len(trials), 1)
+
+
+def _funnel(d) -> str:
+    """The first decision's candidates: sampled, then collision-free, then IK-feasible (of the IK plans made)."""
+    return f"{d.candidates_sampled} sampled, {d.after_collision} free, {d.after_ik} IK ({d.ik_checks} checked)"
+
+
+def pose_classes(library, name: str, tol: float = 0.006) -> list[tuple[str, list[PoseDraw]]]:
+    """The hard split's poses of an instance (`envs.hard.pose_draws`), the lying ones grouped where they rest
+    the object alike (height and footprint sides within `tol`: a box on either of its wide faces), labelled
+    "lying h6.2 6.4x16.7" (the first's height, then its footprint's sides, cm)."""
+    mesh = library.mesh(name)
+    rests = library.lying_poses(name)
+    out: dict[str, list[PoseDraw]] = {}
+    signatures: dict[str, np.ndarray] = {}
+    for draw in pose_draws(library, name):
+        label = str(draw)
+        if draw.kind == "lying":
+            e = np.ptp(mesh.vertices @ rests[draw.index].T, axis=0)
+            sig = np.r_[e[2], sorted(e[:2])]
+            label = next((k for k, v in signatures.items() if np.all(np.abs(v - sig) <= tol)), None) or (
+                "lying h{:.1f} {:.1f}x{:.1f}".format(*(sig * 100))
+            )
+            signatures.setdefault(label, sig)
+        out.setdefault(label, []).append(draw)
+    return list(out.items())

@@ -11,6 +11,9 @@ protocols) are unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,13 +39,58 @@ class HardStyle:
         return {"poses": list(self.poses), "textures": len(self.textures)}
 
 
+@dataclass(frozen=True)
+class PoseDraw:
+    """One pose the split can draw for an instance: upright (random yaw), lying on rest pose `index`
+    (`ObjectLibrary.lying_poses`), or an upright mug with its handle to camera `index`."""
+
+    kind: str  # "upright", "lying", "handle"
+    index: int = 0
+
+    def __str__(self) -> str:
+        return {"upright": "upright", "lying": f"lying {self.index}", "handle": f"handle to camera {self.index}"}[
+            self.kind
+        ]
+
+
+_FIXED: ContextVar[PoseDraw | None] = ContextVar("hard_fixed_pose", default=None)
+
+
+@contextmanager
+def fixed_pose(draw: PoseDraw) -> Iterator[None]:
+    """Within the block, hard scenes stand every object in `draw` instead of drawing its pose (the placement,
+    yaw, texture and light are still drawn): the acceptance check (`agents.evaluation.library_check`) tries
+    each pose the split draws, one object at a time."""
+    token = _FIXED.set(draw)
+    try:
+        yield
+    finally:
+        _FIXED.reset(token)
+
+
+def pose_draws(library: ObjectLibrary, name: str, handles: int = 2) -> list[PoseDraw]:
+    """Every pose a hard scene can draw for the instance: upright, each of its lying poses, and for a mug
+    the handle turned to each of the `handles` cameras."""
+    out = [PoseDraw("upright")]
+    out += [PoseDraw("lying", k) for k in range(len(library.lying_poses(name)))]
+    if library.spec(name).category == "mug":
+        out += [PoseDraw("handle", c) for c in range(handles)]
+    return out
+
+
 def lay_down(rng: np.random.Generator, library: ObjectLibrary, assets: list[ObjectAsset], style: HardStyle) -> list:
     """Each asset on one of its side rest poses with `LYING_PROBABILITY` (when it has one)."""
     out = []
+    fixed = _FIXED.get()
     for asset in assets:
         poses = library.lying_poses(asset.spec.name)
-        if poses and rng.uniform() < LYING_PROBABILITY:
-            out.append(library.posed_asset(asset.spec.name, poses[int(rng.integers(len(poses)))]))
+        if fixed is not None:
+            lying = fixed.kind == "lying"
+        else:
+            lying = bool(poses) and rng.uniform() < LYING_PROBABILITY
+        if lying:
+            k = fixed.index if fixed is not None else int(rng.integers(len(poses)))
+            out.append(library.posed_asset(asset.spec.name, poses[k]))
             style.poses.append("lying")
         else:
             out.append(asset)
@@ -54,11 +102,13 @@ def turn_handles(
     rng: np.random.Generator, assets: list[ObjectAsset], placements, cameras: list[CameraConfig], style: HardStyle
 ) -> None:
     """Turn upright mugs so the handle (the mesh's +x) points at a camera, with some jitter."""
+    fixed = _FIXED.get()
     for k, (asset, pl) in enumerate(zip(assets, placements, strict=True)):
         if asset.spec.category != "mug" or style.poses[k] != "upright":
             continue
-        if rng.uniform() < HANDLE_TO_CAMERA_PROBABILITY:
-            c = int(rng.integers(len(cameras)))
+        turn = fixed.kind == "handle" if fixed is not None else rng.uniform() < HANDLE_TO_CAMERA_PROBABILITY
+        if turn:
+            c = fixed.index if fixed is not None else int(rng.integers(len(cameras)))
             eye = np.asarray(cameras[c].eye, dtype=float)
             pl.yaw = float(np.arctan2(eye[1] - pl.xy[1], eye[0] - pl.xy[0]) + rng.uniform(-1, 1) * HANDLE_YAW_JITTER)
             style.poses[k] = f"handle to camera {c}"
