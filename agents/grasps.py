@@ -10,7 +10,7 @@ front. Each grasp is scored; the best are kept.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
@@ -33,28 +33,10 @@ class GraspConfig:
     min_forward: float = 0.45  # approach . +x (into the shelf) at least this
     max_pitch_down_deg: float = 60.0
     max_pitch_up_deg: float = 10.0
-    min_top_down_deg: float = 91.0  # approaches steeper than this come from above; off here: see `steep`
+    min_top_down_deg: float = 91.0  # approaches steeper than this come from above; off: the arm cannot enter
     keep: int = 300  # candidates kept per instance, after the finger-clearance check
     pool: int = 4000  # best-scored candidates the clearance check walks through to find `keep`
     seen_weight: float = 0.15  # score added per contact on surface some view saw (reconstructions only)
-    # The steep family (`steep`), which the declutter planner samples only where the front family leaves it
-    # nothing executable: approaches at least this far down (top-down and nearly so; 78.5 degrees keeps the
-    # approach's +x part under 0.2, so its pre-grasp lies 10 cm above the grasp inside the compartment, as
-    # `dreamgrasp_env.sim.motion.approach_distance` plans it, and the arm reaches it along OMPL's joint path).
-    steep_min_pitch_deg: float = 78.5
-    steep_rolls: int = 36  # rolls about the closing axis in the steep family (its window is only ~23 degrees)
-
-
-def steep(cfg: GraspConfig) -> GraspConfig:
-    """The steep family's settings: no front approaches; from above at `steep_min_pitch_deg` or more.
-
-    What it is for (the hard split): a lying bottle or a pack on its face is 5-6 cm high, and a front
-    approach low enough to close across it puts the palm (6.6 cm across the grasp frame's x) or the
-    fingertips within the 12 mm obstacle margin of the board; a pack lying across the shelf has its
-    narrow side along the depth, where no front approach is perpendicular to the closing axis. From
-    above, the fingers straddle it with the board out of the way.
-    """
-    return replace(cfg, min_forward=2.0, min_top_down_deg=cfg.steep_min_pitch_deg, approach_rolls=cfg.steep_rolls)
 
 
 @dataclass

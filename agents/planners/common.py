@@ -32,23 +32,16 @@ class PlannerConfig:
     grasp: GraspConfig = field(default_factory=GraspConfig)
     check_target_vs_obstacles: bool = True  # the paper turns this off for the noisy baselines
     max_ik_checks: int = 25  # per decision: IK is the expensive part
-    # Where no front grasp of any instance left is executable, the declutter planner samples the steep family
-    # (`agents.grasps.steep`: top-down and nearly so) for those instances and tries again.
-    steep_fallback: bool = True
 
 
-def candidate_grasps(
-    scene: SceneEstimate, rng: np.random.Generator, cfg: GraspConfig, only: set[int] | None = None
-) -> dict[int, list[Grasp]]:
-    """The best `cfg.keep` antipodal grasps per instance (of `only`, when given) whose open fingers reach the
-    grasp without cutting the object, found by walking the best `cfg.pool` in score order (on a wide bottle the
+def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspConfig) -> dict[int, list[Grasp]]:
+    """The best `cfg.keep` antipodal grasps per instance whose open fingers reach the grasp without
+    cutting the object, found by walking the best `cfg.pool` in score order (on a wide bottle the
     best-scored body grasps leave the fingers no room; its neck grasps score lower). Instances are sampled in
     the scene's order (perception's canonical order), not by id, so renaming them changes no draw."""
     out = {}
     pool = replace(cfg, keep=cfg.pool)
     for i, inst in scene.instances.items():
-        if only is not None and i not in only:
-            continue
         clear = FingerClearance(inst.collision_mesh if inst.collision_mesh is not None else inst.mesh)
         kept: list[Grasp] = []
         for g in sample_antipodal(inst.mesh, i, rng, pool, inst.seen_faces):

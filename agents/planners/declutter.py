@@ -14,7 +14,7 @@ import numpy as np
 
 from agents.agent import Agent, Decision, NoPlan, NoPlanStage
 from agents.collision import Body
-from agents.grasps import Grasp, steep
+from agents.grasps import Grasp
 from agents.motion import AgentMotion
 from agents.perception import Perception, SceneEstimate
 from agents.planners.common import (
@@ -39,86 +39,63 @@ def plan_declutter(
 ) -> tuple[list[Grasp], list[Decision], NoPlan | None]:
     """The pick sequence, one Decision per pick, and why it stopped early (None when complete)."""
     t0 = time.perf_counter()
-    search = _Search(motion, rng, cfg, candidate_grasps(scene, rng, cfg.grasp))
+    cands = candidate_grasps(scene, rng, cfg.grasp)
+    # IK and the carry past the shelf depend on the shelf only, so they carry over between picks:
+    # id(grasp) -> (joint paths, wrist link poses along them), or None where infeasible.
+    plans: dict[int, tuple[list, list] | None] = {}
+    # What each grasp's approach and retreat touch, checked once in the full scene: a pick only takes
+    # an obstacle away, so later a grasp is free when everything it touched has been picked.
+    touched: dict[int, set[Body]] = {}
     sequence, decisions = [], []
     remaining = scene
-    steep_for: set[int] = set()  # instances the steep family has been sampled for
+    gone: set[Body] = set()
     while remaining.instances:
         t = time.perf_counter()
         world = world_of(remaining, shelf)
-        before = motion.ik_checks
-        chosen, free = search.choose(world, remaining)
-        left = set(remaining.instances) - steep_for
-        if chosen is None and cfg.steep_fallback and left:
-            # No front grasp is executable: only then the steep family (top-down and nearly so), so that a
-            # scene the front approaches clear plans exactly as before.
-            for i, gs in candidate_grasps(remaining, rng, steep(cfg.grasp), only=left).items():
-                search.cands[i] = search.cands.get(i, []) + gs
-            steep_for |= left
-            chosen, free = search.choose(world, remaining)
+        for i in remaining.instances:
+            for g in cands.get(i, []):
+                if id(g) not in touched:
+                    touched[id(g)] = check(world, remaining, g, attach_hull=cfg.check_target_vs_obstacles).hits
+        free = [g for i in remaining.instances for g in cands.get(i, []) if touched[id(g)] <= gone]
+        order = rng.permutation(len(free))
+        chosen, checked, before = None, 0, motion.ik_checks
+        for k in order:
+            g = free[int(k)]
+            key = id(g)
+            if key not in plans:
+                if checked >= cfg.max_ik_checks:
+                    break
+                checked += 1
+                paths = motion.grasp_paths(g.pose)
+                ok = paths is not None and carry_clear(world, remaining, g, motion, paths)
+                plans[key] = (paths, motion.arm_link_poses(paths)) if ok else None
+            # The wrist against the objects still there: a blocker removed earlier frees it.
+            if plans[key] is not None and arm_clear(world, g, plans[key][1]):
+                chosen = g
+                break
         decisions.append(
             Decision(
                 step=len(sequence),
                 planning_time=time.perf_counter() - t + (t - t0 if not sequence else 0.0),
-                candidates_sampled=sum(len(search.cands.get(i, [])) for i in remaining.instances),
+                candidates_sampled=sum(len(cands.get(i, [])) for i in remaining.instances),
                 after_collision=len(free),
-                after_ik=sum(1 for g in free if search.plans.get(id(g)) is not None),
+                after_ik=sum(1 for g in free if plans.get(id(g)) is not None),
                 ik_checks=motion.ik_checks - before,
                 instance_id=None if chosen is None else chosen.instance_id,
                 grasp=None if chosen is None else chosen.action().round(5).tolist(),
                 note="" if chosen else "no collision-free, IK-feasible grasp left",
                 extra={}
                 if chosen is None
-                else {"motion_s": round(motion.trajectory(search.plans[id(chosen)][0]).duration, 2)},  # ruckig-timed
+                else {"motion_s": round(motion.trajectory(plans[id(chosen)][0]).duration, 2)},  # ruckig-timed
             )
         )
         if chosen is None:
-            names = ", ".join(f"{i} ({remaining.instances[i].label})" for i in sorted(remaining.instances))
-            return sequence, decisions, NoPlan(NoPlanStage.NO_GRASP, f" for {names}")
+            left = ", ".join(f"{i} ({remaining.instances[i].label})" for i in sorted(remaining.instances))
+            return sequence, decisions, NoPlan(NoPlanStage.NO_GRASP, f" for {left}")
         sequence.append(chosen)
-        search.gone.add(Body.object(chosen.instance_id))
+        gone.add(Body.object(chosen.instance_id))
         remaining = remaining.without(chosen.instance_id)
     return sequence, decisions, None
-
-
-class _Search:
-    """The declutter planner's memory across picks: candidates per instance, and per grasp its joint plan and
-    what its approach and retreat touch (both checked once)."""
-
-    def __init__(self, motion: AgentMotion, rng: np.random.Generator, cfg: PlannerConfig, cands: dict) -> None:
-        self.motion, self.rng, self.cfg, self.cands = motion, rng, cfg, cands
-        # IK and the carry past the shelf depend on the shelf only, so they carry over between picks:
-        # id(grasp) -> (joint paths, wrist link poses along them), or None where infeasible.
-        self.plans: dict[int, tuple[list, list] | None] = {}
-        # What each grasp's approach and retreat touch, checked once in the scene it was first seen in: a pick
-        # only takes an obstacle away, so later a grasp is free when everything it touched has been picked.
-        self.touched: dict[int, set[Body]] = {}
-        self.gone: set[Body] = set()
-
-    def choose(self, world, remaining: SceneEstimate) -> tuple[Grasp | None, list[Grasp]]:
-        """A random (seeded) executable grasp among the free ones, at most `max_ik_checks` new IK plans; and
-        the free ones (approach and retreat touching nothing left)."""
-        for i in remaining.instances:
-            for g in self.cands.get(i, []):
-                if id(g) not in self.touched:
-                    attach = self.cfg.check_target_vs_obstacles
-                    self.touched[id(g)] = check(world, remaining, g, attach_hull=attach).hits
-        free = [g for i in remaining.instances for g in self.cands.get(i, []) if self.touched[id(g)] <= self.gone]
-        checked = 0
-        for k in self.rng.permutation(len(free)):
-            g = free[int(k)]
-            key = id(g)
-            if key not in self.plans:
-                if checked >= self.cfg.max_ik_checks:
-                    break
-                checked += 1
-                paths = self.motion.grasp_paths(g.pose)
-                ok = paths is not None and carry_clear(world, remaining, g, self.motion, paths)
-                self.plans[key] = (paths, self.motion.arm_link_poses(paths)) if ok else None
-            # The wrist against the objects still there: a blocker removed earlier frees it.
-            if self.plans[key] is not None and arm_clear(world, g, self.plans[key][1]):
-                return g, free
-        return None, free
 
 
 class DeclutterAgent(Agent):

@@ -19,13 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
-from dreamgrasp_env.objects.library import ObjectAsset, ObjectLibrary
+from dreamgrasp_env.objects.library import GRASP_SPAN, ObjectAsset, ObjectLibrary
 from dreamgrasp_env.objects.textures import procedural_texture, texture_file
 from dreamgrasp_env.sim.camera import CameraConfig
 
 LYING_PROBABILITY = 0.5
 HANDLE_TO_CAMERA_PROBABILITY = 0.5
 HANDLE_YAW_JITTER = np.deg2rad(20.0)
+# An object whose footprint is not round (a pack, a flat bottle, anything lying on its side) turns its narrow
+# side across the shelf, within NARROW_YAW_SPAN of the shelf's width, as a lab stands what its hand can take.
+# The hand closes across the narrow side only (the wide one is over the 7 cm a grasp spans), and its closing
+# axis must be perpendicular to an approach that the Panda can execute in this compartment: measured, those
+# enter from the front within 63 degrees of +x (`GraspConfig.min_forward`); approaches from the side (0 of 16
+# poses planned, approach . +x 0-0.4) or top-down (the wrist meets the top board 5 cm above a grasp 2-6 cm over
+# the board, inside the primitive's 4 cm lift) are not. A pack with its narrow side along the depth had an
+# executable grasp at 4 of 8 placements (box/01, box/03 upright).
+NARROW_YAW_SPAN = np.deg2rad(30.0)
 
 
 @dataclass
@@ -98,13 +107,30 @@ def lay_down(rng: np.random.Generator, library: ObjectLibrary, assets: list[Obje
     return out
 
 
+def narrow_direction(asset: ObjectAsset) -> float | None:
+    """Yaw (rad, asset frame) of the horizontal direction across which the footprint is narrowest; None when
+    the hand spans it in every direction (at most `GRASP_SPAN` across)."""
+    theta = np.deg2rad(np.arange(0.0, 180.0, 2.0))
+    xy = np.asarray(asset.mesh.vertices)[:, :2]
+    widths = np.ptp(xy @ np.stack([np.cos(theta), np.sin(theta)]), axis=0)
+    if widths.max() <= GRASP_SPAN:
+        return None
+    return float(theta[int(np.argmin(widths))])
+
+
 def turn_handles(
     rng: np.random.Generator, assets: list[ObjectAsset], placements, cameras: list[CameraConfig], style: HardStyle
 ) -> None:
-    """Turn upright mugs so the handle (the mesh's +x) points at a camera, with some jitter."""
+    """Turn upright mugs so the handle (the mesh's +x) points at a camera, with some jitter, half the time; and
+    every other object whose footprint is not round so its narrow side spans the shelf's width
+    (`NARROW_YAW_SPAN`)."""
     fixed = _FIXED.get()
     for k, (asset, pl) in enumerate(zip(assets, placements, strict=True)):
         if asset.spec.category != "mug" or style.poses[k] != "upright":
+            narrow = narrow_direction(asset)
+            if narrow is not None:
+                flip = np.pi * int(rng.integers(2))
+                pl.yaw = float(np.pi / 2 - narrow + flip + rng.uniform(-1, 1) * NARROW_YAW_SPAN)
             continue
         turn = fixed.kind == "handle" if fixed is not None else rng.uniform() < HANDLE_TO_CAMERA_PROBABILITY
         if turn:
