@@ -1,0 +1,71 @@
+"""The hard split's acceptance test, a sample: hard objects in poses the split draws, alone in the shelf, have an
+executable oracle grasp (`agents.evaluation.library_check` with a fixed pose, `dreamgrasp_env.envs.hard.fixed_pose`).
+
+What it asserts: planning only (collision-free approach and retreat, IK along the motion, wrist clear) at one
+placement (seed 101, which the benchmark does not use) per sampled (object, pose), for the poses the narrow-side
+turn made graspable. The full table, every hard object in every pose at 8 placements with the >= 95 % bar, is
+`python benchmarks/hard_graspability.py --seeds 8`.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import dreamgrasp_env  # noqa: F401
+from agents.evaluation.library_check import check_object, pose_classes
+from agents.registry import make_agent
+from dreamgrasp_env.envs.hard import NARROW_YAW_SPAN, PoseDraw, fixed_pose, pose_draws
+from dreamgrasp_env.objects.library import GRASP_SPAN, default_library
+
+SAMPLE = [
+    ("box/03", "upright"),  # a pack 4.9 cm across its narrow side
+    ("box/00", "lying h6.2 6.4x16.7"),  # a pack on its face, the narrow side across the shelf
+    ("beer_bottle/09", "lying h5.2 5.2x14.2"),  # a round bottle on its side
+    ("mug/09", "handle to camera 0"),
+]
+SEED = 101
+
+
+@pytest.fixture(scope="module")
+def env_and_agent():
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=1, image_size=32, object_split="hard")
+    agent = make_agent("oracle", env, seed=0)
+    yield env, agent
+    agent.close()
+    env.close()
+
+
+def test_the_pose_draws_are_every_pose_the_split_draws_and_no_pack_lies_on_a_face_too_wide() -> None:
+    lib = default_library()
+    assert [str(d) for d in pose_draws(lib, "mug/09")][-2:] == ["handle to camera 0", "handle to camera 1"]
+    for name in lib.names("hard"):
+        if lib.spec(name).category != "box":
+            continue
+        mesh = lib.mesh(name)
+        for R in lib.lying_poses(name):
+            assert min(np.ptp((mesh.vertices @ R.T)[:, :2], axis=0)) <= GRASP_SPAN, name
+    labels = [label for label, _ in pose_classes(lib, "box/03")]
+    assert labels == ["upright", "lying h7.5 4.9x9.1", "lying h9.1 4.9x7.5"]
+
+
+def test_a_fixed_pose_stands_the_object_so_and_its_narrow_side_spans_the_shelf(env_and_agent) -> None:
+    env, _ = env_and_agent
+    with fixed_pose(PoseDraw("lying", 0)):
+        _, info = env.reset(seed=3, options={"objects": ["box/00"]})
+    assert info["hard"]["poses"] == ["lying"]
+    xy = np.asarray(env.unwrapped.ground_truth().instances[1].mesh.vertices)[:, :2]
+    theta = np.deg2rad(np.arange(0.0, 180.0, 2.0))
+    narrow = theta[np.argmin(np.ptp(xy @ np.stack([np.cos(theta), np.sin(theta)]), axis=0))]
+    off_y = abs(np.rad2deg(narrow) - 90.0)
+    assert off_y <= np.rad2deg(NARROW_YAW_SPAN) + 5.0, f"the narrow side is {off_y:.0f} degrees off the shelf's width"
+
+
+@pytest.mark.parametrize(("name", "pose"), SAMPLE)
+def test_hard_objects_have_an_executable_oracle_grasp_in_the_poses_the_split_draws(name, pose, env_and_agent) -> None:
+    env, agent = env_and_agent
+    draws = dict(pose_classes(default_library(), name))[pose]
+    trials = check_object(name, [SEED], False, env, agent, draws, pose)
+    failed = [(t.seed, t.reason, t.funnel) for t in trials if not t.ok]
+    assert not failed, failed
