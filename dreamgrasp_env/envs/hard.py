@@ -30,10 +30,12 @@ HANDLE_YAW_JITTER = np.deg2rad(20.0)
 # side across the shelf, within NARROW_YAW_SPAN of the shelf's width, as a lab stands what its hand can take.
 # The hand closes across the narrow side only (the wide one is over the 7 cm a grasp spans), and its closing
 # axis must be perpendicular to an approach that the Panda can execute in this compartment: measured, those
-# enter from the front within 63 degrees of +x (`GraspConfig.min_forward`); approaches from the side (0 of 16
-# poses planned, approach . +x 0-0.4) or top-down (the wrist meets the top board 5 cm above a grasp 2-6 cm over
-# the board, inside the primitive's 4 cm lift) are not. A pack with its narrow side along the depth had an
-# executable grasp at 4 of 8 placements (box/01, box/03 upright).
+# enter from the front within 63 degrees of +x (`GraspConfig.min_forward`). Measured (2026-12-21): approaches
+# from the side (approach . +x 0 to 0.4, 4 places, both sides) planned for 0 of 32 poses; top-down ones for 0 of
+# 15 free grasps of a lying bottle (5 cm above a grasp 2-4 cm over the board, 7 of 8 arm configurations are in
+# the top board's margin, and the primitive lifts 4 cm). Before this turn every pack had an executable grasp at
+# 4 of 8 placements only (box/01-09 upright, at the yaws with the narrow side along the depth); box/03 upright
+# and box/00 on its face 8 of 8 after it (benchmarks/hard_graspability.py).
 NARROW_YAW_SPAN = np.deg2rad(30.0)
 
 
