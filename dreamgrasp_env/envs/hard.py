@@ -11,18 +11,32 @@ protocols) are unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from dreamgrasp_env.objects.library import ObjectAsset, ObjectLibrary
+from dreamgrasp_env.objects.library import GRASP_SPAN, ObjectAsset, ObjectLibrary
 from dreamgrasp_env.objects.textures import procedural_texture, texture_file
 from dreamgrasp_env.sim.camera import CameraConfig
 
 LYING_PROBABILITY = 0.5
 HANDLE_TO_CAMERA_PROBABILITY = 0.5
 HANDLE_YAW_JITTER = np.deg2rad(20.0)
+# An object whose footprint is not round (a pack, a flat bottle, anything lying on its side) turns its narrow
+# side across the shelf, within NARROW_YAW_SPAN of the shelf's width, as a lab stands what its hand can take.
+# The hand closes across the narrow side only (the wide one is over the 7 cm a grasp spans), and its closing
+# axis must be perpendicular to an approach that the Panda can execute in this compartment: measured, those
+# enter from the front within 63 degrees of +x (`GraspConfig.min_forward`). Measured (2026-12-21): approaches
+# from the side (approach . +x 0 to 0.4, 4 places, both sides) planned for 0 of 32 poses; top-down ones for 0 of
+# 15 free grasps of a lying bottle (5 cm above a grasp 2-4 cm over the board, 7 of 8 arm configurations are in
+# the top board's margin, and the primitive lifts 4 cm). Before this turn every pack had an executable grasp at
+# 4 of 8 placements only (box/01-09 upright, at the yaws with the narrow side along the depth); box/03 upright
+# and box/00 on its face 8 of 8 after it (benchmarks/hard_graspability.py).
+NARROW_YAW_SPAN = np.deg2rad(30.0)
 
 
 @dataclass
@@ -36,13 +50,58 @@ class HardStyle:
         return {"poses": list(self.poses), "textures": len(self.textures)}
 
 
+@dataclass(frozen=True)
+class PoseDraw:
+    """One pose the split can draw for an instance: upright (random yaw), lying on rest pose `index`
+    (`ObjectLibrary.lying_poses`), or an upright mug with its handle to camera `index`."""
+
+    kind: str  # "upright", "lying", "handle"
+    index: int = 0
+
+    def __str__(self) -> str:
+        return {"upright": "upright", "lying": f"lying {self.index}", "handle": f"handle to camera {self.index}"}[
+            self.kind
+        ]
+
+
+_FIXED: ContextVar[PoseDraw | None] = ContextVar("hard_fixed_pose", default=None)
+
+
+@contextmanager
+def fixed_pose(draw: PoseDraw) -> Iterator[None]:
+    """Within the block, hard scenes stand every object in `draw` instead of drawing its pose (the placement,
+    yaw, texture and light are still drawn): the acceptance check (`agents.evaluation.library_check`) tries
+    each pose the split draws, one object at a time."""
+    token = _FIXED.set(draw)
+    try:
+        yield
+    finally:
+        _FIXED.reset(token)
+
+
+def pose_draws(library: ObjectLibrary, name: str, handles: int = 2) -> list[PoseDraw]:
+    """Every pose a hard scene can draw for the instance: upright, each of its lying poses, and for a mug
+    the handle turned to each of the `handles` cameras."""
+    out = [PoseDraw("upright")]
+    out += [PoseDraw("lying", k) for k in range(len(library.lying_poses(name)))]
+    if library.spec(name).category == "mug":
+        out += [PoseDraw("handle", c) for c in range(handles)]
+    return out
+
+
 def lay_down(rng: np.random.Generator, library: ObjectLibrary, assets: list[ObjectAsset], style: HardStyle) -> list:
     """Each asset on one of its side rest poses with `LYING_PROBABILITY` (when it has one)."""
     out = []
+    fixed = _FIXED.get()
     for asset in assets:
         poses = library.lying_poses(asset.spec.name)
-        if poses and rng.uniform() < LYING_PROBABILITY:
-            out.append(library.posed_asset(asset.spec.name, poses[int(rng.integers(len(poses)))]))
+        if fixed is not None:
+            lying = fixed.kind == "lying"
+        else:
+            lying = bool(poses) and rng.uniform() < LYING_PROBABILITY
+        if lying:
+            k = fixed.index if fixed is not None else int(rng.integers(len(poses)))
+            out.append(library.posed_asset(asset.spec.name, poses[k]))
             style.poses.append("lying")
         else:
             out.append(asset)
@@ -50,15 +109,34 @@ def lay_down(rng: np.random.Generator, library: ObjectLibrary, assets: list[Obje
     return out
 
 
+def narrow_direction(asset: ObjectAsset) -> float | None:
+    """Yaw (rad, asset frame) of the horizontal direction across which the footprint is narrowest; None when
+    the hand spans it in every direction (at most `GRASP_SPAN` across)."""
+    theta = np.deg2rad(np.arange(0.0, 180.0, 2.0))
+    xy = np.asarray(asset.mesh.vertices)[:, :2]
+    widths = np.ptp(xy @ np.stack([np.cos(theta), np.sin(theta)]), axis=0)
+    if widths.max() <= GRASP_SPAN:
+        return None
+    return float(theta[int(np.argmin(widths))])
+
+
 def turn_handles(
     rng: np.random.Generator, assets: list[ObjectAsset], placements, cameras: list[CameraConfig], style: HardStyle
 ) -> None:
-    """Turn upright mugs so the handle (the mesh's +x) points at a camera, with some jitter."""
+    """Turn upright mugs so the handle (the mesh's +x) points at a camera, with some jitter, half the time; and
+    every other object whose footprint is not round so its narrow side spans the shelf's width
+    (`NARROW_YAW_SPAN`)."""
+    fixed = _FIXED.get()
     for k, (asset, pl) in enumerate(zip(assets, placements, strict=True)):
         if asset.spec.category != "mug" or style.poses[k] != "upright":
+            narrow = narrow_direction(asset)
+            if narrow is not None:
+                flip = np.pi * int(rng.integers(2))
+                pl.yaw = float(np.pi / 2 - narrow + flip + rng.uniform(-1, 1) * NARROW_YAW_SPAN)
             continue
-        if rng.uniform() < HANDLE_TO_CAMERA_PROBABILITY:
-            c = int(rng.integers(len(cameras)))
+        turn = fixed.kind == "handle" if fixed is not None else rng.uniform() < HANDLE_TO_CAMERA_PROBABILITY
+        if turn:
+            c = fixed.index if fixed is not None else int(rng.integers(len(cameras)))
             eye = np.asarray(cameras[c].eye, dtype=float)
             pl.yaw = float(np.arctan2(eye[1] - pl.xy[1], eye[0] - pl.xy[0]) + rng.uniform(-1, 1) * HANDLE_YAW_JITTER)
             style.poses[k] = f"handle to camera {c}"
