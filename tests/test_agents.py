@@ -162,7 +162,7 @@ def test_perception_with_no_instances_is_a_recorded_failure() -> None:
 
 
 def test_process_backend_gives_the_serial_rows() -> None:
-    specs = [EpisodeSpec(ENV_IDS[0], "oracle", 2, s) for s in (1, 2)]
+    specs = [EpisodeSpec(ENV_IDS[0], "oracle", 1, s) for s in (1, 2)]  # 1 object: the rows, not the planning
     serial, process = [], []
     run_specs(specs, "serial", 1, 32, serial.append)
     run_specs(specs, "process", 2, 32, process.append)
@@ -175,7 +175,7 @@ def test_process_backend_gives_the_serial_rows() -> None:
 
 def test_ray_backend_gives_the_serial_rows() -> None:
     pytest.importorskip("ray")
-    specs = [EpisodeSpec(ENV_IDS[0], "oracle", 2, 1)]
+    specs = [EpisodeSpec(ENV_IDS[0], "oracle", 1, 1)]
     serial, remote = [], []
     run_specs(specs, "serial", 1, 32, serial.append)
     run_specs(specs, "ray", 1, 32, remote.append)

@@ -201,7 +201,7 @@ def test_a_killed_worker_loses_no_episode(tmp_path) -> None:
         "--agent",
         "oracle",
         "--objects",
-        "2",
+        "1",
         "--episodes",
         "3",
         "--image-size",
