@@ -47,6 +47,12 @@ class SegmenterConfig:
     merge_chroma: float = 0.012  # fragments this close in mean chromaticity, with an occluder between, are joined
     occluder_fraction: float = 0.9  # share of the line between two fragments that must be foreground to join them
     open_iterations: int = 0  # binary opening of the foreground (0: none; the renderer does not antialias)
+    # Printed surfaces (the hard split's stripes, checks, labels, mottled noise) split one object into many regions:
+    region_k: float = 3.0  # Felzenszwalb's k: a region of n pixels joins a neighbour whose colour steps < k / n more
+    texture_chroma: float = 0.03  # regions this close in mean chromaticity are one print colour (within a blob)
+    texture_contacts: int = 3  # two print colours whose regions touch this often (and ...
+    texture_share: float = 0.7  # ... at least this share of either colour's most frequent contacts) are one print
+    sandwich_share: float = 0.5  # a region with one other directly above and below it in this share of columns joins it
 
 
 def check_inputs(rgb: np.ndarray, K: np.ndarray, cam2world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -225,6 +231,121 @@ def _absorb_small(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cf
     return labels
 
 
+def _adjacency(labels: np.ndarray) -> dict[tuple[int, int], int]:
+    """Touching region pairs (a < b, 4-neighbours, background excluded) -> the length of their shared boundary."""
+    n = int(labels.max()) + 1
+    codes = []
+    for a, b in ((labels[:, :-1], labels[:, 1:]), (labels[:-1, :], labels[1:, :])):
+        m = (a != b) & (a > 0) & (b > 0)
+        lo, hi = np.minimum(a[m], b[m]).astype(np.int64), np.maximum(a[m], b[m]).astype(np.int64)
+        codes.append(lo * n + hi)
+    pair, count = np.unique(np.concatenate(codes), return_counts=True)
+    return {(int(c // n), int(c % n)): int(k) for c, k in zip(pair, count, strict=True)}
+
+
+class _Groups:
+    """Union-find over region ids, with the merged label image."""
+
+    def __init__(self, n: int) -> None:
+        self.parent = list(range(n))
+
+    def root(self, i: int) -> int:
+        while self.parent[i] != i:
+            self.parent[i] = self.parent[self.parent[i]]
+            i = self.parent[i]
+        return i
+
+    def join(self, a: int, b: int) -> int:
+        ra, rb = self.root(a), self.root(b)
+        self.parent[rb] = ra
+        return ra
+
+    def apply(self, labels: np.ndarray) -> np.ndarray:
+        return np.array([self.root(i) for i in range(len(self.parent))], dtype=labels.dtype)[labels]
+
+
+def _felzenszwalb_merge(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
+    """Felzenszwalb and Huttenlocher's criterion on the region graph: in order of the mean-chromaticity step between
+    touching regions, two groups join when the step is within each group's own largest step plus region_k over its
+    size. A mottled print (many small patches, small steps) grows into one region; two large plain objects do not
+    join (their own steps are 0 and k / size is small)."""
+    n = int(labels.max()) + 1
+    means = _region_means(labels, chroma, bright, cfg.dark)
+    size = np.bincount(labels.ravel(), minlength=n).astype(float)
+    inner = np.zeros(n)
+    groups = _Groups(n)
+    edges = sorted((float(np.linalg.norm(means[a] - means[b])), a, b) for a, b in _adjacency(labels))
+    for w, a, b in edges:
+        ra, rb = groups.root(a), groups.root(b)
+        if ra != rb and w <= min(inner[ra] + cfg.region_k / size[ra], inner[rb] + cfg.region_k / size[rb]):
+            r = groups.join(ra, rb)
+            size[r], inner[r] = size[ra] + size[rb], max(w, inner[ra], inner[rb])
+    return groups.apply(labels)
+
+
+def _print_colours(labels: np.ndarray, means: dict[int, np.ndarray], cfg: SegmenterConfig) -> dict[int, int]:
+    """Region -> print colour: regions of one 8-connected blob within texture_chroma in mean chromaticity (chained)."""
+    blob, _ = ndimage.label(labels > 0, structure=np.ones((3, 3)))
+    ids = sorted(means)
+    where = {i: int(blob[labels == i][0]) for i in ids}
+    groups = _Groups(int(labels.max()) + 1)
+    for k, a in enumerate(ids):
+        for b in ids[k + 1 :]:
+            if where[a] == where[b] and np.linalg.norm(means[a] - means[b]) < cfg.texture_chroma:
+                groups.join(a, b)
+    return {i: groups.root(i) for i in ids}
+
+
+def _texture_merge(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
+    """Join the regions of two print colours that touch again and again (stripes, checks: A B A B); two objects
+    that touch along one outline meet in one or two places, and a print's colour meets its partner more often
+    than it meets a neighbouring object."""
+    colour = _print_colours(labels, _region_means(labels, chroma, bright, cfg.dark), cfg)
+    pairs = [(a, b, *sorted((colour[a], colour[b]))) for a, b in _adjacency(labels)]
+    contacts: dict[tuple[int, int], int] = {}
+    for _, _, p, q in pairs:
+        if p != q:
+            contacts[(p, q)] = contacts.get((p, q), 0) + 1
+    most: dict[int, int] = {}
+    for (p, q), k in contacts.items():
+        most[p], most[q] = max(most.get(p, 0), k), max(most.get(q, 0), k)
+    groups = _Groups(int(labels.max()) + 1)
+    for a, b, p, q in pairs:
+        k = contacts.get((p, q), 0)
+        if p != q and k >= cfg.texture_contacts and k >= cfg.texture_share * max(most[p], most[q]):
+            groups.join(a, b)
+    return groups.apply(labels)
+
+
+def _above_below(sel: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The labels directly above and below a region's top and bottom pixel, per column it covers (0 off the image)."""
+    H = labels.shape[0]
+    cols = np.flatnonzero(sel.any(0))
+    top = sel[:, cols].argmax(0)
+    bottom = H - 1 - sel[::-1, cols].argmax(0)
+    above = np.where(top > 0, labels[np.maximum(top - 1, 0), cols], 0)
+    below = np.where(bottom < H - 1, labels[np.minimum(bottom + 1, H - 1), cols], 0)
+    return above, below
+
+
+def _sandwich_merge(labels: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
+    """A region with one other region directly above and directly below it (a printed band on a bottle) is part of
+    it: an object in front of another stands lower in the image, with the board or a nearer object below it."""
+    labels = labels.copy()
+    changed = True
+    while changed:
+        changed = False
+        for i in np.unique(labels[labels > 0]):
+            sel = labels == i
+            above, below = _above_below(sel, labels)
+            both = (above == below) & (above > 0)
+            if both.mean() >= cfg.sandwich_share:
+                labels[sel] = np.bincount(above[both]).argmax()
+                changed = True
+                break
+    return labels
+
+
 def _join_fragments(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
     """Join regions of one colour when the straight line between their nearest pixels runs over foreground, or
     when both border the same other region (an occluder cut one object in two); two separate objects of one
@@ -291,6 +412,9 @@ class ShelfSegmenter:
         for v in range(len(rgb)):
             labels = _chroma_regions(chroma[v], bright[v], fg[v], self.config)
             labels = _absorb_small(labels, chroma[v], bright[v], self.config)
+            labels = _felzenszwalb_merge(labels, chroma[v], bright[v], self.config)
+            labels = _texture_merge(labels, chroma[v], bright[v], self.config)
+            labels = _sandwich_merge(labels, self.config)
             labels = _join_fragments(labels, chroma[v], bright[v], self.config)
             out.append(_relabel(labels))
         return np.stack(out).astype(np.int32)
