@@ -94,3 +94,45 @@ def test_recon_perception_runs_on_rgb_alone(touching):
     assert len(scene.instances) + len(scene.lost_instances) == 2
     assert perception.last_input.labels.keys() == {1, 2}
     assert set(perception.last_input.labels.values()) <= {"cup", "mug", "bottle", "wine glass", "toy", NEUTRAL_LABEL}
+
+
+def _painted(obs: dict, paint: dict) -> np.ndarray:
+    """The views with each object's pixels (simulator masks) repainted: id -> a function (v, u) -> [..., 3] colour in
+    0..1, times the rendered shading (the pixel's brightness over the object's brightest), as a print would be."""
+    rgb = obs["rgb"].astype(float)
+    out = rgb.copy()
+    for v in range(len(rgb)):
+        for i, colour in paint.items():
+            sel = obs["masks"][v] == i
+            rows, cols = np.nonzero(sel)
+            shade = rgb[v][sel].mean(-1)
+            out[v][sel] = 255 * colour(rows, cols) * (shade / shade.max())[:, None]
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
+def _plain(a):
+    return lambda r, c: np.tile(np.array(a, dtype=float), (len(r), 1))
+
+
+def test_touching_plain_objects_of_different_colours_stay_two(touching):
+    """The texture-aware merging (issue 30) leaves two touching plain objects, a blue cup and a yellow bottle, apart."""
+    obs, info = touching
+    rgb = _painted(obs, {1: _plain((0.15, 0.3, 0.9)), 2: _plain((0.9, 0.8, 0.1))})
+    masks = ShelfSegmenter().segment(rgb, obs["intrinsic_cv"], obs["cam2world"], info["shelf"])
+    for v in range(2):
+        _, ious = match_instances(masks[v], obs["masks"][v])
+        assert len(np.unique(masks[v])) == 3 and min(ious.values()) > 0.9, (v, ious)
+
+
+def test_printed_objects_of_a_hard_scene_are_one_instance_each():
+    """Hard dev scene 3 (four objects printed with the hard split's textures, its seeded light): in the first view
+    each object is one instance (the colour regions alone gave it in pieces: 20 extra in this scene)."""
+    env = gym.make(
+        "DreamGrasp/ShelfDeclutter-v1", num_objects=4, object_split="hard", image_size=256, obs_mode="rgb+masks"
+    )
+    obs, info = env.reset(seed=3)
+    env.close()
+    masks = ShelfSegmenter().segment(obs["rgb"], obs["intrinsic_cv"], obs["cam2world"], info["shelf"])
+    _, ious = match_instances(masks[0], obs["masks"][0])
+    assert len(ious) == 4 and min(ious.values()) > 0.95, ious
+    assert len(np.unique(masks[0])) == 5
