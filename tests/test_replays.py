@@ -21,7 +21,7 @@ import dreamgrasp_env  # noqa: F401
 from agents.cli import main
 from agents.evaluation.episode import EpisodeSpec, run_episode
 from agents.evaluation.pictures import TARGET_RING, project, save_step, target_pixel
-from agents.evaluation.replays import COLLISION_COLOUR, GIF_WIDTH, GRIPPER_COLOUR, collided
+from agents.evaluation.replays import COLLISION_COLOUR, GIF_WIDTH, GRIPPER_COLOUR, collided, env_action, exact_action
 
 REPO = Path(__file__).resolve().parents[1]
 FAILING_AGENT = "tests/replay_agent.py:make_agent"  # grasps 1 cm below the board: a collision at the first step
@@ -151,3 +151,15 @@ def test_replay_scene_shows_the_collided_body_in_red_and_the_gripper(failing_run
     box, _ = viewer_area(screenshot(hidden, tmp_path / "h.png", tmp_path))
     assert near(box, GRIPPER_COLOUR).sum() < 10 and near(box, COLLISION_COLOUR).sum() > 300
     print(f"replay {j}: red {red} px, gripper {blue} px, gripper hidden: 0")
+
+
+def test_a_retrieval_action_replays_from_its_logged_form() -> None:
+    """episode.json keeps actions as lists (`exact_action`); the replay gives them back to the env. A retrieval
+    action's mode went back as float32, the env refused it, and no retrieval failure had its animation."""
+    env = gym.make("DreamGrasp/TargetRetrieval-v1", num_objects=3, image_size=32)
+    env.reset(seed=0)
+    far = np.array([0.9, 0.9, 0.9, 0.0, 0.0, 0.0, 1.0], dtype=np.float32)  # out of reach: refused before moving
+    logged = json.loads(json.dumps(exact_action({"mode": 0, "grasp": far, "place": far})))
+    *_, info = env.step(env_action(logged))
+    env.close()
+    assert info["reason"] is not None and "mode" not in str(info.get("detail", ""))

@@ -197,9 +197,9 @@ def replay_failure(spec, image_size: int, actions: list[dict], expected: dict | 
     try:
         env.reset(seed=spec.seed)
         for a in actions[:-1]:
-            env.step({k: np.asarray(v, dtype=np.float32) for k, v in a.items()})
+            env.step(env_action(a))
         before = env.render()
-        *_, info = env.step({k: np.asarray(v, dtype=np.float32) for k, v in actions[-1].items()})
+        *_, info = env.step(env_action(actions[-1]))
         frames = [before, *env.unwrapped.substep_frames, env.render()]
     finally:
         env.close()
@@ -234,6 +234,12 @@ def save_gif(path: Path, frames: list[np.ndarray]) -> Path:
 def exact_action(action: dict) -> dict:
     """An action as JSON lists of its exact values (float32 to Python floats and back is exact)."""
     return {k: np.asarray(v).tolist() for k, v in action.items()}
+
+
+def env_action(stored: dict) -> dict:
+    """An action of episode.json (`exact_action`'s lists) as the env takes it: poses as float32, a retrieval action's
+    `mode` as the integer it was (as float32 the env refuses it, and every retrieval replay failed so)."""
+    return {k: int(v) if k == "mode" else np.asarray(v, dtype=np.float32) for k, v in stored.items()}
 
 
 def read_log(folder: Path) -> dict:
