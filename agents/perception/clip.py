@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
+from agents.perception.weights import check_weights_folder
+
 TOKENIZER_FILES = (("tokenizer.json",), ("vocab.json", "merges.txt"))
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)  # CLIP's normalisation (its preprocessor_config.json has them too)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -33,17 +34,7 @@ class ClipWeightsError(FileNotFoundError):
 def check_clip_folder(folder: str | Path) -> Path:
     """The folder, if it holds a CLIP model and tokenizer in the Hugging Face layout and transformers imports; a
     one-line error otherwise (no model is loaded: a run checks this before its first episode)."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise ClipWeightsError(
-            f"CLIP weights folder {folder} does not exist (give a local folder with config.json, "
-            f"{' or '.join(WEIGHT_FILES)} and the tokenizer files; nothing is downloaded)"
-        )
-    if not (folder / "config.json").is_file() or not any((folder / f).is_file() for f in WEIGHT_FILES):
-        raise ClipWeightsError(
-            f"CLIP weights folder {folder} lacks config.json or {' / '.join(WEIGHT_FILES)} "
-            "(the Hugging Face layout of openai/clip-vit-*)"
-        )
+    folder = check_weights_folder(folder, "CLIP", "openai/clip-vit-*", ClipWeightsError)
     if not any(all((folder / f).is_file() for f in files) for files in TOKENIZER_FILES):
         raise ClipWeightsError(
             f"CLIP weights folder {folder} lacks the tokenizer: tokenizer.json, or vocab.json and merges.txt"

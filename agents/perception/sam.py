@@ -22,8 +22,7 @@ import numpy as np
 from scipy import ndimage
 
 from agents.perception.segmentation import ShelfSegmenter, _relabel, check_inputs
-
-WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
+from agents.perception.weights import check_weights_folder
 
 
 class SamWeightsError(FileNotFoundError):
@@ -46,17 +45,7 @@ class SamConfig:
 
 def load_sam(folder: str | Path, device: str = "cpu"):
     """(SamModel, SamImageProcessor) from a local folder in the Hugging Face layout; one-line errors otherwise."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise SamWeightsError(
-            f"SAM weights folder {folder} does not exist (give a local folder with config.json and "
-            f"{' or '.join(WEIGHT_FILES)}; nothing is downloaded)"
-        )
-    if not (folder / "config.json").is_file() or not any((folder / f).is_file() for f in WEIGHT_FILES):
-        raise SamWeightsError(
-            f"SAM weights folder {folder} lacks config.json or {' / '.join(WEIGHT_FILES)} "
-            "(the Hugging Face layout of facebook/sam-vit-*)"
-        )
+    folder = check_weights_folder(folder, "SAM", "facebook/sam-vit-*", SamWeightsError)
     try:
         from transformers import SamModel
 
