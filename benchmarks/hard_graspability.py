@@ -12,7 +12,6 @@ belongs out of the split's pose draw (`dreamgrasp_env.objects.library.lying_pose
 from __future__ import annotations
 
 import argparse
-import csv
 import time
 from collections import Counter
 from pathlib import Path
@@ -20,8 +19,8 @@ from pathlib import Path
 import gymnasium as gym
 
 import dreamgrasp_env  # noqa: F401 - registers the envs
-from agents.evaluation.library_check import ACCEPT_RATE, Trial, check_object, pose_classes, rate
-from agents.evaluation.run_folder import atomic_write_json
+from agents.evaluation.library_check import ACCEPT_RATE, Trial, check_object, pose_classes, rate, write_acceptance
+from agents.evaluation.run_folder import atomic_write
 from agents.registry import make_agent
 from dreamgrasp_env.objects.library import default_library
 
@@ -81,25 +80,11 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     trials = run(names, args.seeds, args.execute, args.poses)
-    rows = [t.as_dict() for t in trials]
-    with (args.out / "trials.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
     text, per = table(trials)
     print(text)
-    below = sorted(k for k, v in per.items() if v["rate"] < ACCEPT_RATE)
-    summary = {
-        "seeds": args.seeds,
-        "execute": args.execute,
-        "accept_rate": ACCEPT_RATE,
-        "rows": per,
-        "below": below,
-        "overall": rate(trials),
-        "seconds": round(time.perf_counter() - t0, 1),
-    }
-    atomic_write_json(args.out / "summary.json", summary)
-    (args.out / "table.md").write_text(text + "\n")
+    settings = {"seeds": args.seeds, "execute": args.execute}
+    below = write_acceptance(args.out, trials, per, "rows", settings, t0)
+    atomic_write(args.out / "table.md", text + "\n")
     print(f"\n{sum(t.ok for t in trials)}/{len(trials)} trials ok; {len(below)} of {len(per)} rows below {ACCEPT_RATE}")
 
 

@@ -10,7 +10,6 @@ the acceptance rate belong in `dreamgrasp_env.objects.library.EXCLUDED` with the
 from __future__ import annotations
 
 import argparse
-import csv
 import time
 from pathlib import Path
 
@@ -18,8 +17,7 @@ import gymnasium as gym
 from tqdm import tqdm
 
 import dreamgrasp_env  # noqa: F401 - registers the envs
-from agents.evaluation.library_check import ACCEPT_RATE, Trial, check_object, rate
-from agents.evaluation.run_folder import atomic_write_json
+from agents.evaluation.library_check import ACCEPT_RATE, Trial, check_object, rate, write_acceptance
 from agents.registry import make_agent
 from dreamgrasp_env.objects.library import default_library
 
@@ -47,11 +45,6 @@ def main() -> None:
     finally:
         agent.close()
         env.close()
-    rows = [t.as_dict() for t in trials]
-    with (args.out / "trials.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
     per = {}
     print("| object | ok | rate | failures |\n|---|---|---|---|")
     for name in names:
@@ -60,17 +53,7 @@ def main() -> None:
         fails = "; ".join(f"seed {t.seed}: {t.reason[:70]}" for t in mine if not t.ok)
         flag = "" if per[name]["rate"] >= ACCEPT_RATE else " **below**"
         print(f"| {name} | {per[name]['ok']}/{per[name]['n']} | {per[name]['rate']:.2f}{flag} | {fails} |")
-    below = sorted(n for n, v in per.items() if v["rate"] < ACCEPT_RATE)
-    summary = {
-        "seeds": args.seeds,
-        "execute": args.execute,
-        "accept_rate": ACCEPT_RATE,
-        "objects": per,
-        "below": below,
-        "overall": rate(trials),
-        "seconds": round(time.perf_counter() - t0, 1),
-    }
-    atomic_write_json(args.out / "summary.json", summary)
+    below = write_acceptance(args.out, trials, per, "objects", {"seeds": args.seeds, "execute": args.execute}, t0)
     print(f"\n{sum(t.ok for t in trials)}/{len(trials)} trials ok; below {ACCEPT_RATE}: {below or 'none'}")
 
 

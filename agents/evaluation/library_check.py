@@ -11,8 +11,11 @@ out without a collision. An object below the acceptance rate does not enter the 
 from __future__ import annotations
 
 import contextlib
+import csv
+import io
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -89,6 +92,24 @@ def check_object(
         if own_env:
             env.close()
     return trials
+
+
+def write_acceptance(out: Path, trials: list[Trial], per: dict, key: str, settings: dict, t0: float) -> list[str]:
+    """The acceptance check's files in `out`, each written atomically: `trials.csv` (one row per trial) and
+    `summary.json` (`settings`, the rate per row of `per` under `key`, the rows below ACCEPT_RATE, the overall rate
+    and the seconds since `t0`); returns the rows below."""
+    from agents.evaluation.run_folder import atomic_write, atomic_write_json
+
+    rows = [t.as_dict() for t in trials]
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write(out / "trials.csv", text.getvalue())
+    below = sorted(k for k, v in per.items() if v["rate"] < ACCEPT_RATE)
+    summary = {**settings, "accept_rate": ACCEPT_RATE, key: per, "below": below, "overall": rate(trials)}
+    atomic_write_json(out / "summary.json", summary | {"seconds": round(time.perf_counter() - t0, 1)})
+    return below
 
 
 def rate(trials: list[Trial]) -> float:
