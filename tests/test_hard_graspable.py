@@ -1,5 +1,5 @@
 """The hard split's acceptance test, a sample: hard objects in poses the split draws, alone in the shelf, have an
-executable oracle grasp (`agents.evaluation.library_check` with a fixed pose, `dreamgrasp_env.envs.hard.fixed_pose`).
+executable oracle grasp (`agents.evaluation.library_check`, each pose fixed by `reset(options={"pose": ...})`).
 
 What it asserts: planning only (collision-free approach and retreat, IK along the motion, wrist clear) at one
 placement (seed 101, which the benchmark does not use) per sampled (object, pose), for the poses the narrow-side
@@ -16,7 +16,7 @@ import pytest
 import dreamgrasp_env  # noqa: F401
 from agents.evaluation.library_check import check_object, pose_classes
 from agents.registry import make_agent
-from dreamgrasp_env.envs.hard import NARROW_YAW_SPAN, PoseDraw, fixed_pose, pose_draws
+from dreamgrasp_env.envs.hard import NARROW_YAW_SPAN, pose_draws
 from dreamgrasp_env.objects.library import GRASP_SPAN, default_library
 
 SAMPLE = [
@@ -52,14 +52,43 @@ def test_the_pose_draws_are_every_pose_the_split_draws_and_no_pack_lies_on_a_fac
 
 def test_a_fixed_pose_stands_the_object_so_and_its_narrow_side_spans_the_shelf(env_and_agent) -> None:
     env, _ = env_and_agent
-    with fixed_pose(PoseDraw("lying", 0)):
-        _, info = env.reset(seed=3, options={"objects": ["box/00"]})
+    _, info = env.reset(seed=3, options={"objects": ["box/00"], "pose": "lying 0"})
     assert info["hard"]["poses"] == ["lying"]
     xy = np.asarray(env.unwrapped.ground_truth().instances[1].mesh.vertices)[:, :2]
     theta = np.deg2rad(np.arange(0.0, 180.0, 2.0))
     narrow = theta[np.argmin(np.ptp(xy @ np.stack([np.cos(theta), np.sin(theta)]), axis=0))]
     off_y = abs(np.rad2deg(narrow) - 90.0)
     assert off_y <= np.rad2deg(NARROW_YAW_SPAN) + 5.0, f"the narrow side is {off_y:.0f} degrees off the shelf's width"
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"objects": ["box/00"], "pose": "sideways"}, "pose 'sideways': expected 'upright', 'lying K' or"),
+        ({"objects": ["box/00"], "pose": "lying 12"}, "pose 'lying 12': box/00 has 9 lying pose(s) (0..8)"),
+        ({"objects": ["box/00"], "pose": "handle to camera 0"}, "only a mug turns its handle"),
+        ({"pose": "upright"}, "'pose' needs 'objects'"),
+    ],
+)
+def test_a_pose_the_split_never_draws_is_refused_in_one_line(options, message, env_and_agent) -> None:
+    env, _ = env_and_agent
+    with pytest.raises(ValueError) as err:
+        env.reset(seed=0, options=options)
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_only_the_hard_declutter_scenes_take_a_pose() -> None:
+    easy = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=1, image_size=32)
+    hard_retrieval = gym.make("DreamGrasp/TargetRetrieval-v1", image_size=32, object_split="hard")
+    try:
+        with pytest.raises(ValueError, match=r"only the hard split \(object_split='hard'\) draws poses"):
+            easy.reset(seed=0, options={"objects": ["box/00"], "pose": "upright"})
+        names = ["cup/04", "box/00", "mug/04", "bottle/04"]
+        with pytest.raises(ValueError, match="a retrieval scene stands every object upright"):
+            hard_retrieval.reset(seed=0, options={"objects": names, "pose": "upright"})
+    finally:
+        easy.close()
+        hard_retrieval.close()
 
 
 @pytest.mark.parametrize(("name", "pose"), SAMPLE)

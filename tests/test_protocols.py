@@ -39,11 +39,13 @@ def test_protocols_are_fifty_test_scenes_with_dev_variants() -> None:
         "retrieval-4": (RETRIEVAL, 4),
         "retrieval-6": (RETRIEVAL, 6),
     }
-    assert set(PROTOCOLS) == set(base) | {f"{n}-dev" for n in base}
-    for name, (env, n) in base.items():
+    hard = {"declutter-4-hard": (DECLUTTER, 4), "retrieval-4-hard": (RETRIEVAL, 4)}
+    assert set(PROTOCOLS) == {f"{n}{s}" for n in base | hard for s in ("", "-dev")}
+    for name, (env, n) in (base | hard).items():
+        split = "hard" if name in hard else "test"
         p, dev = get_protocol(name), get_protocol(f"{name}-dev")
-        assert (p.env, p.objects, p.split, p.seeds) == (env, n, "test", tuple(range(1000, 1050)))
-        assert (dev.env, dev.objects, dev.split, dev.seeds) == (env, n, "test", tuple(range(50)))
+        assert (p.env, p.objects, p.split, p.seeds) == (env, n, split, tuple(range(1000, 1050)))
+        assert (dev.env, dev.objects, dev.split, dev.seeds) == (env, n, split, tuple(range(50)))
         assert not p.dev and dev.dev
     with pytest.raises(AttributeError):
         p.objects = 3  # frozen
@@ -120,6 +122,9 @@ def test_compare_scene_names_the_first_difference() -> None:
     assert "object 2 at [70.0, -3.0] cm, published [70.0, -5.0] cm" in compare_scene(
         p, placed, placed | {"xy_cm": {"1": [80.0, 3.0], "2": [70.0, -3.0]}}
     )
+    posed = published | {"poses": ["lying", "upright"]}
+    assert compare_scene(p, posed, dict(posed)) is None
+    assert "poses to ['upright', 'upright']" in compare_scene(p, posed, posed | {"poses": ["upright", "upright"]})
 
 
 # ---------------------------------------------------------------------------- the failure table
@@ -359,7 +364,7 @@ def test_a_tampered_published_scene_stops_the_run_with_one_line(tmp_path, monkey
 def test_the_published_first_scenes_are_what_the_env_resets_to() -> None:
     """The shipped files are fresh: the env resets each published protocol's first scene to its instances. A
     change to the object library or a scene sampler fails here; regenerate with benchmarks/make_protocols.py."""
-    for name in ("declutter-2-dev", "retrieval-4"):
+    for name in ("declutter-2-dev", "retrieval-4", "declutter-4-hard-dev", "retrieval-4-hard"):
         check_published(get_protocol(name))
 
 

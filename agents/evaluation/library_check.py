@@ -10,7 +10,6 @@ out without a collision. An object below the acceptance rate does not enter the 
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import time
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dreamgrasp_env.envs.hard import PoseDraw, fixed_pose, pose_draws
+from dreamgrasp_env.envs.hard import PoseDraw, pose_draws
 
 ACCEPT_RATE = 0.95
 
@@ -55,7 +54,8 @@ def check_object(
     pose_label: str = "",
 ) -> list[Trial]:
     """Trials of `name` at each seed's placement; pass `env`/`agent` to reuse them across objects. With
-    `poses` (a hard-split env) the k-th seed stands the object in `poses[k % len(poses)]` (`envs.hard.fixed_pose`)."""
+    `poses` (a hard-split env) the k-th seed stands the object in `poses[k % len(poses)]`
+    (`reset(options={"pose": ...})`)."""
     import gymnasium as gym
 
     import dreamgrasp_env  # noqa: F401 - registers the envs
@@ -69,8 +69,8 @@ def check_object(
     try:
         for k, seed in enumerate(seeds):
             t = time.perf_counter()
-            with fixed_pose(poses[k % len(poses)]) if poses else contextlib.nullcontext():
-                obs, info = env.reset(seed=seed, options={"objects": [name]})
+            pose = {"pose": poses[k % len(poses)]} if poses else {}
+            obs, info = env.reset(seed=seed, options={"objects": [name], **pose})
             agent.seed = seed
             agent.decisions = []
             try:

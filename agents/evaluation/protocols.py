@@ -1,5 +1,8 @@
 """Named evaluation protocols: a fixed (env, object count, object split, 50 seeds) to report numbers on.
 
+`declutter-2/4/6` and `retrieval-4/6` draw the easy (test) split; `declutter-4-hard` and `retrieval-4-hard` the
+hard one. Every protocol has a `-dev` twin.
+
 As Search-for-Grasp publishes 50 initial scenes per object count, each protocol names its 50 seeds
 and publishes the scenes they reset to (`protocols/<name>.json` beside this module: per seed, the
 object instance behind each id). `dreamgrasp eval --protocol NAME` runs exactly those seeds and
@@ -47,13 +50,23 @@ class Protocol:
         )
 
 
+# (task, env, object counts, object split, name tag): the easy split's protocols carry no tag; the hard split's
+# (packs, lying bottles, mugs by their handles, prints and varied light: `dreamgrasp_env.envs.hard`) are "-hard".
+FAMILIES = (
+    ("declutter", DECLUTTER, (2, 4, 6), "test", ""),
+    ("retrieval", RETRIEVAL, (4, 6), "test", ""),
+    ("declutter", DECLUTTER, (4,), "hard", "-hard"),
+    ("retrieval", RETRIEVAL, (4,), "hard", "-hard"),
+)
+
+
 def _protocols() -> dict[str, Protocol]:
     out = {}
-    for task, env, counts in (("declutter", DECLUTTER, (2, 4, 6)), ("retrieval", RETRIEVAL, (4, 6))):
+    for task, env, counts, split, tag in FAMILIES:
         for n in counts:
             for suffix, seed0 in (("", EVAL_SEED0), ("-dev", DEV_SEED0)):
-                name = f"{task}-{n}{suffix}"
-                out[name] = Protocol(name, env, n, "test", tuple(range(seed0, seed0 + SCENES)))
+                name = f"{task}-{n}{tag}{suffix}"
+                out[name] = Protocol(name, env, n, split, tuple(range(seed0, seed0 + SCENES)))
     return out
 
 
@@ -84,6 +97,8 @@ def scene_of(seed: int, info: dict, env=None) -> dict:
     scene: dict = {"seed": int(seed), "instances": {str(i): str(n) for i, n in sorted(info["instances"].items())}}
     if "target" in info:
         scene["target"] = int(info["target"]["id"])
+    if "hard" in info:  # the hard split's pose per object (upright, lying, a mug's handle turned)
+        scene["poses"] = [str(x) for x in info["hard"]["poses"]]
     if env is not None:
         base = env.unwrapped
         c = base.sim.client
@@ -170,6 +185,8 @@ def compare_scene(p: Protocol, published: dict, actual: dict) -> str | None:
             return f"seed {seed} resets object {i} to {got[i]!r}, published {want[i]!r}"
     if "target" in published and published["target"] != actual.get("target"):
         return f"seed {seed} resets the target to {actual.get('target')}, published {published['target']}"
+    if "poses" in published and published["poses"] != actual.get("poses"):
+        return f"seed {seed} resets the objects' poses to {actual.get('poses')}, published {published['poses']}"
     if "xy_cm" in published and "xy_cm" in actual:  # files written before positions were published have none
         for i in sorted(published["xy_cm"], key=int):
             a, b = published["xy_cm"][i], actual["xy_cm"].get(i)

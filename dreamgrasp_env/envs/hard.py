@@ -11,9 +11,6 @@ protocols) are unchanged.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
-from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -63,20 +60,25 @@ class PoseDraw:
             self.kind
         ]
 
+    @classmethod
+    def parse(cls, text: str) -> PoseDraw:
+        """The draw `str(draw)` names ("upright", "lying K", "handle to camera K"); ValueError, one line, otherwise."""
+        words = str(text).split()
+        if words == ["upright"]:
+            return cls("upright")
+        if len(words) == 2 and words[0] == "lying" and words[1].isdigit():
+            return cls("lying", int(words[1]))
+        if len(words) == 4 and words[:3] == ["handle", "to", "camera"] and words[3].isdigit():
+            return cls("handle", int(words[3]))
+        raise ValueError(f"pose {text!r}: expected 'upright', 'lying K' or 'handle to camera K'")
 
-_FIXED: ContextVar[PoseDraw | None] = ContextVar("hard_fixed_pose", default=None)
-
-
-@contextmanager
-def fixed_pose(draw: PoseDraw) -> Iterator[None]:
-    """Within the block, hard scenes stand every object in `draw` instead of drawing its pose (the placement,
-    yaw, texture and light are still drawn): the acceptance check (`agents.evaluation.library_check`) tries
-    each pose the split draws, one object at a time."""
-    token = _FIXED.set(draw)
-    try:
-        yield
-    finally:
-        _FIXED.reset(token)
+    def check(self, library: ObjectLibrary, name: str, cameras: int = 2) -> None:
+        """ValueError, one line, when the split never draws this pose for instance `name`."""
+        lying = len(library.lying_poses(name))
+        if self.kind == "lying" and self.index >= lying:
+            raise ValueError(f"pose {str(self)!r}: {name} has {lying} lying pose(s) (0..{lying - 1})")
+        if self.kind == "handle" and (library.spec(name).category != "mug" or self.index >= cameras):
+            raise ValueError(f"pose {str(self)!r}: only a mug turns its handle, to camera 0..{cameras - 1}")
 
 
 def pose_draws(library: ObjectLibrary, name: str, handles: int = 2) -> list[PoseDraw]:
@@ -89,10 +91,16 @@ def pose_draws(library: ObjectLibrary, name: str, handles: int = 2) -> list[Pose
     return out
 
 
-def lay_down(rng: np.random.Generator, library: ObjectLibrary, assets: list[ObjectAsset], style: HardStyle) -> list:
-    """Each asset on one of its side rest poses with `LYING_PROBABILITY` (when it has one)."""
+def lay_down(
+    rng: np.random.Generator,
+    library: ObjectLibrary,
+    assets: list[ObjectAsset],
+    style: HardStyle,
+    fixed: PoseDraw | None = None,
+) -> list:
+    """Each asset on one of its side rest poses with `LYING_PROBABILITY` (when it has one); with `fixed`
+    (`reset(options={"pose": ...})`) every asset in that pose instead of a drawn one."""
     out = []
-    fixed = _FIXED.get()
     for asset in assets:
         poses = library.lying_poses(asset.spec.name)
         if fixed is not None:
@@ -121,12 +129,16 @@ def narrow_direction(asset: ObjectAsset) -> float | None:
 
 
 def turn_handles(
-    rng: np.random.Generator, assets: list[ObjectAsset], placements, cameras: list[CameraConfig], style: HardStyle
+    rng: np.random.Generator,
+    assets: list[ObjectAsset],
+    placements,
+    cameras: list[CameraConfig],
+    style: HardStyle,
+    fixed: PoseDraw | None = None,
 ) -> None:
-    """Turn upright mugs so the handle (the mesh's +x) points at a camera, with some jitter, half the time; and
-    every other object whose footprint is not round so its narrow side spans the shelf's width
-    (`NARROW_YAW_SPAN`)."""
-    fixed = _FIXED.get()
+    """Turn upright mugs so the handle (the mesh's +x) points at a camera, with some jitter, half the time (with
+    `fixed`, as it says); and every other object whose footprint is not round so its narrow side spans the
+    shelf's width (`NARROW_YAW_SPAN`)."""
     for k, (asset, pl) in enumerate(zip(assets, placements, strict=True)):
         if asset.spec.category != "mug" or style.poses[k] != "upright":
             narrow = narrow_direction(asset)

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from dreamgrasp_env.envs.blocking import is_retrieval_scene
 from dreamgrasp_env.envs.executor import BIN_Q, PickPlaceExecutor, StepOutcome
 from dreamgrasp_env.envs.ground_truth import GroundTruth, instance_truth
-from dreamgrasp_env.envs.hard import HardStyle, draw_textures, lay_down, turn_handles
+from dreamgrasp_env.envs.hard import HardStyle, PoseDraw, draw_textures, lay_down, turn_handles
 from dreamgrasp_env.envs.scene import (
     FINGER_ROOM,
     GAP,
@@ -258,7 +258,7 @@ class ShelfEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
-        self._requested = self._check_options(options)
+        self._requested, self._pose = self._check_options(options)
         for draw in range(self.max_draws):  # noqa: B007 - `draw` is reported after the loop
             self._build_world()
             n = int(rng.integers(self.num_objects_range[0], self.num_objects_range[1] + 1))
@@ -283,14 +283,28 @@ class ShelfEnv(gym.Env):
         self._scene_draws = draw + 1
         return self._observation(), self._reset_info()
 
-    def _check_options(self, options: dict | None) -> list[str] | None:
-        """`options={"objects": [names]}` stands exactly these library instances in the shelf (any split)."""
+    def _check_options(self, options: dict | None) -> tuple[list[str] | None, PoseDraw | None]:
+        """`options={"objects": [names]}` stands exactly these library instances in the shelf (any split);
+        `"pose": "upright" | "lying K" | "handle to camera K"` (hard split, with "objects") stands each of them in
+        that pose instead of a drawn one, as the acceptance check (`agents.evaluation.library_check`) needs."""
         if not options:
-            return None
-        unknown = sorted(set(options) - {"objects"})
+            return None, None
+        unknown = sorted(set(options) - {"objects", "pose"})
         if unknown:
-            raise ValueError(f"reset options: unknown key(s) {unknown}; the only option is 'objects'")
-        names = options["objects"]
+            raise ValueError(f"reset options: unknown key(s) {unknown}; the options are 'objects' and 'pose'")
+        if "objects" not in options:
+            raise ValueError("reset options: 'pose' needs 'objects', the instances to stand in it")
+        names = self._check_objects(options["objects"])
+        if "pose" not in options:
+            return names, None
+        if not self.hard:
+            raise ValueError("reset options['pose']: only the hard split (object_split='hard') draws poses")
+        pose = options["pose"] if isinstance(options["pose"], PoseDraw) else PoseDraw.parse(options["pose"])
+        for name in names:
+            pose.check(self.library, name, len(self.cameras))
+        return names, pose
+
+    def _check_objects(self, names) -> list[str]:
         if isinstance(names, str) or not isinstance(names, list | tuple) or not names:
             raise ValueError(f"reset options['objects'] must be a non-empty list of instance names, got {names!r}")
         missing = [n for n in names if n not in self.library.specs]
@@ -325,12 +339,12 @@ class ShelfEnv(gym.Env):
             assets = choose_instances(rng, self.library, self.object_pool, n)
         style = self.hard_style = HardStyle() if self.hard else None
         if style is not None:
-            assets = lay_down(rng, self.library, assets, style)
+            assets = lay_down(rng, self.library, assets, style, self._pose)
         placements = sample_placements(rng, assets, self.shelf, gap=self.object_gap)
         if placements is None:
             return None
         if style is not None:
-            turn_handles(rng, assets, placements, self.cameras, style)
+            turn_handles(rng, assets, placements, self.cameras, style, self._pose)
         return build_scene(self.sim.client, self.shelf, assets, placements, rng, self._textures(rng, len(assets)))
 
     def _textures(self, rng: np.random.Generator, n: int) -> list | None:
@@ -660,6 +674,8 @@ class TargetRetrievalEnv(ShelfEnv):
         return ActionMode(int(arr))
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
+        if self._pose is not None:
+            raise ValueError("reset options['pose']: a retrieval scene stands every object upright")
         if self._requested:  # the first name is the target
             if len(self._requested) < self.min_objects:
                 raise ValueError(f"reset options['objects']: a retrieval scene has at least {self.min_objects} objects")
