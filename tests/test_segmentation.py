@@ -138,3 +138,53 @@ def test_no_printed_object_of_a_hard_scene_is_shattered():
     _, ious = match_instances(masks[0], obs["masks"][0])
     assert len(ious) == 4 and min(ious.values()) > 0.7, ious
     assert len(np.unique(masks[0])) - 1 <= 4 + 4
+
+
+def _painted(regions: dict[int, tuple[slice, slice]], colours: dict[int, tuple[float, float, float]], shape=(40, 40)):
+    """A label image of rectangles and the chromaticity/brightness images that colour them (plain, one per region)."""
+    labels = np.zeros(shape, dtype=np.int32)
+    chroma = np.zeros((*shape, 3))
+    for i, (rows, cols) in regions.items():
+        labels[rows, cols] = i
+        chroma[rows, cols] = colours[i]
+    return labels, chroma, np.full(shape, 0.6)
+
+
+def test_an_occluder_across_three_pieces_of_one_object_is_not_a_print():
+    """Retrieval-4 seed 1011: a plain cup in front of the plain target cuts it into three pieces; the cup touches
+    the target's colour three times, as a print's two colours do. A print repeats both its colours (stripes), or
+    one colour lies on the other, whose pieces reach further down the image (a label on a bottle); the occluder,
+    standing in front, reaches lowest."""
+    from agents.perception.segmentation import SegmenterConfig, _texture_merge
+
+    purple, green = (0.31, 0.20, 0.49), (0.20, 0.59, 0.21)
+
+    def joined(regions: dict, colours: dict) -> int:
+        labels, chroma, bright = _painted(regions, colours)
+        return len(np.unique(_texture_merge(labels, chroma, bright, SegmenterConfig()))) - 1
+
+    cut = {1: (slice(5, 30), slice(0, 8)), 3: (slice(5, 30), slice(20, 28)), 4: (slice(0, 5), slice(8, 20))}
+    occluder = {**cut, 2: (slice(5, 36), slice(8, 20))}  # in front: its bottom is the lowest
+    assert joined(occluder, {1: purple, 2: green, 3: purple, 4: purple}) == 4  # nothing joined
+    label = {**cut, 2: (slice(5, 22), slice(8, 20)), 5: (slice(22, 30), slice(8, 20))}  # the bottle below it too
+    assert joined(label, {1: purple, 2: green, 3: purple, 4: purple, 5: purple}) == 1
+    stripes = {k + 1: (slice(5, 30), slice(6 * k, 6 * k + 6)) for k in range(5)}  # A B A B A
+    assert joined(stripes, {k + 1: (purple, green)[k % 2] for k in range(5)}) == 1  # one print
+
+
+def test_a_band_is_joined_to_its_bottle_but_a_piece_of_a_cut_object_is_left_to_its_own():
+    """A band with one region above and below it is part of that region (a label on a bottle); a region whose
+    colour another region has is a piece of an occluded object (retrieval-4 seed 1041), not a band."""
+    from agents.perception.segmentation import SegmenterConfig, _sandwich_merge
+
+    red, blue, yellow = (0.6, 0.2, 0.2), (0.2, 0.2, 0.6), (0.45, 0.45, 0.1)
+    bottle = {1: (slice(0, 10), slice(10, 20)), 2: (slice(10, 14), slice(10, 20)), 3: (slice(14, 30), slice(10, 20))}
+    labels, chroma, bright = _painted(bottle, {1: red, 2: blue, 3: red})
+    labels[14:30, 10:20] = 1  # the bottle is one region above and below its band
+    joined = _sandwich_merge(labels, chroma, bright, SegmenterConfig())
+    assert set(np.unique(joined)) == {0, 1}
+    labels, chroma, bright = _painted(
+        {**bottle, 4: (slice(30, 40), slice(0, 6))}, {1: red, 2: yellow, 3: red, 4: yellow}
+    )
+    labels[14:30, 10:20] = 1
+    assert set(np.unique(_sandwich_merge(labels, chroma, bright, SegmenterConfig()))) == {0, 1, 2, 4}

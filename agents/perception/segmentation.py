@@ -16,6 +16,7 @@ between neighbouring pixels, and fragments of one colour that an occluder cuts a
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -296,15 +297,33 @@ def _print_colours(labels: np.ndarray, means: dict[int, np.ndarray], cfg: Segmen
     return {i: groups.root(i) for i in ids}
 
 
+def _may_print(p: int, q: int, regions: Counter, bottom: dict[int, int]) -> bool:
+    """Can colours p and q be one print? A print repeats both its colours (A B A B), or one colour lies on the
+    other (a label on a bottle, the bottle's colour in pieces around it and reaching lower down the image). One
+    region that reaches lowest, touching several pieces of another colour, is an occluder in front of the object
+    it cuts apart (retrieval-4 seed 1011: a plain cup across the hidden plain target), not a print."""
+    if min(regions[p], regions[q]) >= 2:
+        return True
+    single, pieces = (p, q) if regions[p] == 1 else (q, p)
+    return bottom[pieces] > bottom[single]
+
+
 def _texture_merge(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
-    """Join the regions of two print colours that touch again and again (stripes, checks: A B A B); two objects
-    that touch along one outline meet in one or two places, and a print's colour meets its partner more often
-    than it meets a neighbouring object."""
+    """Join the regions of two print colours that touch again and again (stripes, checks: A B A B, each colour in
+    two regions or more); two objects that touch along one outline meet in one or two places, and a print's colour
+    meets its partner more often than it meets a neighbouring object."""
     colour = _print_colours(labels, _region_means(labels, chroma, bright, cfg.dark), cfg)
+    regions = Counter(colour.values())
+    low = np.zeros(int(labels.max()) + 1, dtype=int)  # each region's lowest row in the image
+    r, c = np.nonzero(labels)
+    np.maximum.at(low, labels[r, c], r)
+    bottom: dict[int, int] = {}
+    for i, col in colour.items():
+        bottom[col] = max(bottom.get(col, 0), int(low[i]))
     pairs = [(a, b, *sorted((colour[a], colour[b]))) for a, b in _adjacency(labels)]
     contacts: dict[tuple[int, int], int] = {}
     for _, _, p, q in pairs:
-        if p != q:
+        if p != q and _may_print(p, q, regions, bottom):
             contacts[(p, q)] = contacts.get((p, q), 0) + 1
     most: dict[int, int] = {}
     for (p, q), k in contacts.items():
@@ -328,14 +347,20 @@ def _above_below(sel: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.nd
     return above, below
 
 
-def _sandwich_merge(labels: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
+def _sandwich_merge(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
     """A region with one other region directly above and directly below it (a printed band on a bottle) is part of
-    it: an object in front of another stands lower in the image, with the board or a nearer object below it."""
+    it: an object in front of another stands lower in the image, with the board or a nearer object below it. A
+    region whose colour another region has (within merge_chroma) is a piece of an object cut apart by an occluder,
+    which `_join_fragments` joins to its own (retrieval-4 seed 1041: a sliver of a cup seen past a bottle)."""
     labels = labels.copy()
+    means = _region_means(labels, chroma, bright, cfg.dark)
+    twins = {i for i in means for j in means if i != j and np.linalg.norm(means[i] - means[j]) < cfg.merge_chroma}
     changed = True
     while changed:
         changed = False
         for i in np.unique(labels[labels > 0]):
+            if i in twins:
+                continue
             sel = labels == i
             above, below = _above_below(sel, labels)
             both = (above == below) & (above > 0)
@@ -414,7 +439,7 @@ class ShelfSegmenter:
             labels = _absorb_small(labels, chroma[v], bright[v], self.config)
             labels = _felzenszwalb_merge(labels, chroma[v], bright[v], self.config)
             labels = _texture_merge(labels, chroma[v], bright[v], self.config)
-            labels = _sandwich_merge(labels, self.config)
+            labels = _sandwich_merge(labels, chroma[v], bright[v], self.config)
             labels = _join_fragments(labels, chroma[v], bright[v], self.config)
             out.append(_relabel(labels))
         return np.stack(out).astype(np.int32)
