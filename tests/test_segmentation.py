@@ -188,3 +188,17 @@ def test_a_band_is_joined_to_its_bottle_but_a_piece_of_a_cut_object_is_left_to_i
     )
     labels[14:30, 10:20] = 1
     assert set(np.unique(_sandwich_merge(labels, chroma, bright, SegmenterConfig()))) == {0, 1, 2, 4}
+
+
+def test_a_plain_hidden_target_is_not_joined_to_the_cup_in_front_of_it():
+    """Retrieval-4 seed 1011 (and 1016): a plain cup in front of the plain target cuts it into three pieces in view
+    0; the texture joining once took the three contacts for a print and joined them."""
+    env = gym.make("DreamGrasp/TargetRetrieval-v1", image_size=256, obs_mode="rgb+masks")
+    try:
+        obs, info = env.reset(seed=1011)
+    finally:
+        env.close()
+    masks = ShelfSegmenter().segment(obs["rgb"], obs["intrinsic_cv"], obs["cam2world"], info["shelf"])
+    _, ious = match_instances(masks[0], obs["masks"][0])
+    assert min(ious.values()) > 0.95, ious  # joined, the cup and the target were one instance at IoU 0.6
+    assert len(np.unique(masks[1])) - 1 >= len(np.unique(obs["masks"][1])) - 1  # nor anything joined in view 1
