@@ -107,3 +107,22 @@ def test_an_oracle_declutter_step_drops_the_object_into_the_bin_before_it_is_rem
     assert info["is_success"] and info["reason"] is None and rests == [True]
     assert len(info["removed"]) == 1 and not u.ground_truth().instances  # counted out and gone from the scene
     env.close()
+
+
+def test_the_env_plans_its_moves_clear_of_the_bin() -> None:
+    """The executor's IK and free moves keep clear of the bin's walls (a move from home to a low pre-grasp once
+    swung the forearm onto the rim by the base, declutter-4-hard-dev seed 7), and the fixed base stands far
+    enough from the bin that a detour's clearance (`DETOUR_CLEARANCE`) can be kept at all."""
+    from dreamgrasp_env.sim.free_motion import DETOUR_CLEARANCE
+    from dreamgrasp_env.sim.panda import HOME_Q
+
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", image_size=32)
+    kin = env.unwrapped.kin
+    try:
+        wall = next(b for b in env.unwrapped.bin.boxes if b.name == "bin/inner")  # the wall on the base's side
+        down = Rotation.from_euler("xz", [180, 90], degrees=True).as_quat()  # pointing down, fingers along the wall
+        q = kin.solve_ik(np.array([wall.center[0], wall.center[1], 0.05]), down, avoid_obstacles=False).q
+        assert q is not None and kin.in_collision(q)  # the hand on the wall's rim
+        assert not kin.in_collision(HOME_Q, margin=DETOUR_CLEARANCE + 0.01)
+    finally:
+        env.close()

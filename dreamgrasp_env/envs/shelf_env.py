@@ -157,12 +157,15 @@ class ShelfEnv(gym.Env):
         ]
         b = self.shelf.interior_bounds
         self.side_table = ShelfBox("side_table", (0.36, -0.72, (b[0, 2]) / 2), (0.16, 0.14, b[0, 2] / 2))
-        self.bin = Bin()  # under the hand at home; not a kinematic obstacle: no planned move comes near it
+        self.bin = Bin()  # under the hand at home (dreamgrasp_env.sim.bin)
 
         self.sim = BulletSim(gui=render_mode == "human")
         self._start_substep_frames(int(render_substeps))
         self.kin = PandaKinematics()
-        self.kin.add_box_obstacles([*self.shelf.boxes, self.side_table])
+        # The executor's IK and free moves keep clear of the furniture: the shelf, the side table and the bin's
+        # walls (a move from home to a low pre-grasp can swing the forearm down to the bin's rim near the base,
+        # declutter-4-hard-dev seed 7; then the free move detours around it, `sim.free_motion`).
+        self.kin.add_box_obstacles([*self.shelf.boxes, self.side_table, *self.bin.boxes])
         self._bin_q = BIN_Q
         self.objects: dict[int, PlacedObject] = {}
         self.removed: list[int] = []

@@ -39,7 +39,7 @@ class BinConfig:
     """Sizes (metres) of the bin; the opening is centred `offset` from under the hand at home.
 
     The opening (inner 0.40 x 0.40 m) takes the library's longest object (the 26 cm `wine_glass/02`) lying,
-    standing or leaning in it; the wall on the robot's side keeps 1.6 cm from the Panda's base, the one on
+    standing or leaning in it; the wall on the robot's side keeps 4.9 cm from the Panda's base, the one on
     the shelf's side ends at x = 0.13 m.
     """
 
@@ -47,7 +47,9 @@ class BinConfig:
     inner_y: float = 0.40
     rim_z: float = 0.06  # under the lowest the forearm sweeps over the bin (0.099 m, link AABBs)
     wall: float = 0.01  # walls and floor; the floor lies on the ground
-    offset: tuple[float, float] = (-0.08, -0.018)  # back from the shelf: carries sweep near the floor at x > 0.13
+    # Back from the shelf (carries sweep near the floor at x > 0.13) and out from the base: the base keeps 4.9 cm
+    # from the wall on its side, over the free-motion planner's detour clearance (2.5 cm, `sim.free_motion`).
+    offset: tuple[float, float] = (-0.08, -0.048)
 
 
 class Bin:
