@@ -46,6 +46,9 @@ class BinConfig:
     inner_x: float = 0.40
     inner_y: float = 0.40
     rim_z: float = 0.06  # under the lowest the forearm sweeps over the bin (0.099 m, link AABBs)
+    # The wall on the shelf's side is a low lip: a carry out of the shelf comes in over it, low (declutter-4-dev
+    # seed 2: a carried bottle's bottom 5.9 cm above the floor at x = 0.13 m touched a 6 cm wall there).
+    near_rim_z: float = 0.02
     wall: float = 0.01  # walls and floor; the floor lies on the ground
     # Back from the shelf (carries sweep near the floor at x > 0.13) and out from the base: the base keeps 4.9 cm
     # from the wall on its side, over the free-motion planner's detour clearance (2.5 cm, `sim.free_motion`).
@@ -67,9 +70,10 @@ class Bin:
         x, y = self.center_xy
         ox, oy, w = c.inner_x / 2 + c.wall, c.inner_y / 2 + c.wall, c.wall / 2
         zm, hz = (c.wall + c.rim_z) / 2, (c.rim_z - c.wall) / 2
+        near_zm, near_hz = (c.wall + c.near_rim_z) / 2, (c.near_rim_z - c.wall) / 2
         return [
             ShelfBox("bin/floor", (x, y, w), (ox, oy, w)),
-            ShelfBox("bin/near", (x + ox - w, y, zm), (w, oy, hz)),  # the wall on the shelf's side
+            ShelfBox("bin/near", (x + ox - w, y, near_zm), (w, oy, near_hz)),  # the lip on the shelf's side
             ShelfBox("bin/far", (x - ox + w, y, zm), (w, oy, hz)),
             ShelfBox("bin/inner", (x, y + oy - w, zm), (ox, w, hz)),  # the wall on the robot's side
             ShelfBox("bin/outer", (x, y - oy + w, zm), (ox, w, hz)),
