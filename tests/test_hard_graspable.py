@@ -17,7 +17,7 @@ import dreamgrasp_env  # noqa: F401
 from agents.evaluation.library_check import check_object, pose_classes
 from agents.registry import make_agent
 from dreamgrasp_env.envs.hard import NARROW_YAW_SPAN, pose_draws
-from dreamgrasp_env.objects.library import GRASP_SPAN, default_library
+from dreamgrasp_env.objects.library import GRASP_SPAN, SOLID_SLABS, default_library
 
 SAMPLE = [
     ("box/03", "upright"),  # a pack 4.9 cm across its narrow side
@@ -37,11 +37,11 @@ def env_and_agent():
     env.close()
 
 
-def test_the_pose_draws_are_every_pose_the_split_draws_and_no_pack_lies_on_a_face_too_wide() -> None:
+def test_the_pose_draws_are_every_pose_the_split_draws_and_no_pack_or_flat_bottle_lies_on_a_face_too_wide() -> None:
     lib = default_library()
     assert [str(d) for d in pose_draws(lib, "mug/09")][-2:] == ["handle to camera 0", "handle to camera 1"]
     for name in lib.names("hard"):
-        if lib.spec(name).category != "box":
+        if lib.spec(name).category not in SOLID_SLABS:
             continue
         mesh = lib.mesh(name)
         for R in lib.lying_poses(name):

@@ -47,6 +47,7 @@ LYING_MAX_RADIUS = 0.09  # nor one whose footprint would not leave room for othe
 # The widest a Panda grasp spans: the hand opens 8 cm and a grasp keeps 1 cm spare for the approach
 # (`agents.grasps.GraspConfig.width_margin`).
 GRASP_SPAN = 0.07
+SOLID_SLABS = ("box", "flat_bottle")  # categories with no rim, handle or neck a finger could take on the face
 
 # Instances that fail the library's acceptance check (`agents.evaluation.library_check`: alone in
 # the shelf, the oracle grasps and carries them out at >= 95 % of seeded placements), with the
@@ -214,7 +215,8 @@ class ObjectLibrary:
     def lying_poses(self, name: str) -> list[np.ndarray]:
         """Rotations [3,3] that rest the instance on its side, most likely first (trimesh's stable poses of
         its convex hull, the upright one and those lower than `LYING_MIN_HEIGHT` or wider than
-        `LYING_MAX_RADIUS` left out, and a pack's on its face when both sides of its footprint are over `GRASP_SPAN`);
+        `LYING_MAX_RADIUS` left out, and a pack's or a flat bottle's on its face when both sides of its footprint
+        are over `GRASP_SPAN`);
         empty for an instance with none."""
         return [r.copy() for r in self._lying_poses(name)]
 
@@ -230,10 +232,11 @@ class ObjectLibrary:
             v = mesh.vertices @ R.T
             if np.ptp(v[:, 2]) < LYING_MIN_HEIGHT or np.max(np.linalg.norm(v[:, :2], axis=1)) > LYING_MAX_RADIUS:
                 continue
-            if self.spec(name).category == "box" and min(np.ptp(v[:, :2], axis=0)) > GRASP_SPAN:
-                # A pack on its face, 4.9-6.5 cm high and 7.5-9.2 cm across its narrower side (box/03, 05, 06, 07,
-                # 09): the hand spans only its height, and a vertical closing axis puts a finger under the board.
-                # Measured: 0 of 8 placements had an executable grasp (benchmarks/hard_graspability.py).
+            if self.spec(name).category in SOLID_SLABS and min(np.ptp(v[:, :2], axis=0)) > GRASP_SPAN:
+                # A pack or a flat bottle on its face, 4.8-6.5 cm high and 7.5-10.6 cm across its narrower side
+                # (box/03, 05, 06, 07, 09; flat_bottle/01, 06, 07): the hand spans only its height, and a vertical
+                # closing axis puts a finger under the board. Measured (benchmarks/hard_graspability.py, 8
+                # placements): the packs 0 of 8, the flat bottles 1, 1 and 2 of 8.
                 continue
             out.append(R)
         return tuple(out)
