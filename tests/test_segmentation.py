@@ -140,7 +140,9 @@ def test_no_printed_object_of_a_hard_scene_is_shattered():
     assert len(np.unique(masks[0])) - 1 <= 4 + 4
 
 
-def _painted(regions: dict[int, tuple[slice, slice]], colours: dict[int, tuple[float, float, float]], shape=(40, 40)):
+def _label_rects(
+    regions: dict[int, tuple[slice, slice]], colours: dict[int, tuple[float, float, float]], shape=(40, 40)
+):
     """A label image of rectangles and the chromaticity/brightness images that colour them (plain, one per region)."""
     labels = np.zeros(shape, dtype=np.int32)
     chroma = np.zeros((*shape, 3))
@@ -160,7 +162,7 @@ def test_an_occluder_across_three_pieces_of_one_object_is_not_a_print():
     purple, green = (0.31, 0.20, 0.49), (0.20, 0.59, 0.21)
 
     def joined(regions: dict, colours: dict) -> int:
-        labels, chroma, bright = _painted(regions, colours)
+        labels, chroma, bright = _label_rects(regions, colours)
         return len(np.unique(_texture_merge(labels, chroma, bright, SegmenterConfig()))) - 1
 
     cut = {1: (slice(5, 30), slice(0, 8)), 3: (slice(5, 30), slice(20, 28)), 4: (slice(0, 5), slice(8, 20))}
@@ -179,11 +181,11 @@ def test_a_band_is_joined_to_its_bottle_but_a_piece_of_a_cut_object_is_left_to_i
 
     red, blue, yellow = (0.6, 0.2, 0.2), (0.2, 0.2, 0.6), (0.45, 0.45, 0.1)
     bottle = {1: (slice(0, 10), slice(10, 20)), 2: (slice(10, 14), slice(10, 20)), 3: (slice(14, 30), slice(10, 20))}
-    labels, chroma, bright = _painted(bottle, {1: red, 2: blue, 3: red})
+    labels, chroma, bright = _label_rects(bottle, {1: red, 2: blue, 3: red})
     labels[14:30, 10:20] = 1  # the bottle is one region above and below its band
     joined = _sandwich_merge(labels, chroma, bright, SegmenterConfig())
     assert set(np.unique(joined)) == {0, 1}
-    labels, chroma, bright = _painted(
+    labels, chroma, bright = _label_rects(
         {**bottle, 4: (slice(30, 40), slice(0, 6))}, {1: red, 2: yellow, 3: red, 4: yellow}
     )
     labels[14:30, 10:20] = 1
