@@ -88,6 +88,9 @@ class ShelfEnv(gym.Env):
     `removed` (instance ids out of the compartment), `reason` (a `StepReason` value or None on a clean
     step), `detail` (words made from those fields), `sim_time` (s), `steps`.
 
+    `reset(options=...)`: `{"objects": [instance names]}` stands exactly these instances in the shelf; with
+    `"pose": "upright" | "lying K" | "handle to camera K"` (hard declutter scenes) each stands in that pose.
+
     A malformed action (not a dict, a missing or unknown key, a wrong shape, NaN or inf, a bad
     mode) raises `ValueError`; a quaternion far from unit norm is a failed step with reason
     `"invalid_action"`, a position out of reach one with `"unreachable"`.
