@@ -309,9 +309,9 @@ def _may_print(p: int, q: int, regions: Counter, bottom: dict[int, int]) -> bool
 
 
 def _texture_merge(labels: np.ndarray, chroma: np.ndarray, bright: np.ndarray, cfg: SegmenterConfig) -> np.ndarray:
-    """Join the regions of two print colours that touch again and again (stripes, checks: A B A B, each colour in
-    two regions or more); two objects that touch along one outline meet in one or two places, and a print's colour
-    meets its partner more often than it meets a neighbouring object."""
+    """Join the regions of two print colours that touch again and again (stripes, checks: A B A B; a label amid
+    its bottle's pieces, `_may_print`); two objects that touch along one outline meet in one or two places, and a
+    print's colour meets its partner more often than it meets a neighbouring object."""
     colour = _print_colours(labels, _region_means(labels, chroma, bright, cfg.dark), cfg)
     regions = Counter(colour.values())
     low = np.zeros(int(labels.max()) + 1, dtype=int)  # each region's lowest row in the image
