@@ -664,6 +664,11 @@ class TargetRetrievalEnv(ShelfEnv):
     def _action_space(self) -> spaces.Dict:
         return spaces.Dict({"mode": spaces.Discrete(len(ActionMode)), "grasp": pose_space(), "place": pose_space()})
 
+    def _check_options(self, options: dict | None) -> tuple[list[str] | None, PoseDraw | None]:
+        if options and "pose" in options:  # refused before the base class builds or checks anything
+            raise ValueError("reset options['pose']: a retrieval scene stands every object upright")
+        return super()._check_options(options)
+
     def _parse_action(self, action: Any) -> tuple[np.ndarray, np.ndarray | None]:
         self._check_keys(action)
         mode = self._parse_mode(action["mode"])
@@ -680,8 +685,6 @@ class TargetRetrievalEnv(ShelfEnv):
         return ActionMode(int(arr))
 
     def _sample_scene(self, rng: np.random.Generator, n: int) -> list[PlacedObject] | None:
-        if self._pose is not None:
-            raise ValueError("reset options['pose']: a retrieval scene stands every object upright")
         if self._requested:  # the first name is the target
             if len(self._requested) < self.min_objects:
                 raise ValueError(f"reset options['objects']: a retrieval scene has at least {self.min_objects} objects")
