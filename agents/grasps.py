@@ -36,6 +36,12 @@ class GraspConfig:
     min_top_down_deg: float = 91.0  # approaches steeper than this come from above; off: the arm cannot enter
     keep: int = 300  # candidates kept per instance, after the finger-clearance check
     pool: int = 4000  # best-scored candidates the clearance check walks through to find `keep`
+    # A low or small object (a toy or a mug on its side) leaves few grasps whose hand clears the board: when
+    # fewer than `refill_below` of the kept ones clear the shelf, up to `refill_rounds` more draws are sampled
+    # with `refill_rolls` approach rolls (finer pitch steps: the hand clears the board in a 15-30 degree band).
+    refill_below: int = 60
+    refill_rounds: int = 2
+    refill_rolls: int = 36
     seen_weight: float = 0.15  # score added per contact on surface some view saw (reconstructions only)
 
 

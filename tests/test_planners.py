@@ -355,3 +355,41 @@ def test_a_seeded_retrieval_episode_succeeds_from_a_single_recognition() -> None
     finally:
         agent.close()
         env.close()
+
+
+def _lying_cylinder(i: int, radius: float, length: float, xy: tuple[float, float], z0: float) -> InstanceEstimate:
+    """A solid of revolution on its side, its axis along the shelf's depth (as the hard split lays them)."""
+    mesh = trimesh.creation.cylinder(radius=radius, height=length, sections=32)
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    mesh.apply_translation([xy[0], xy[1], z0 + radius])
+    return InstanceEstimate(i, "cylinder", mesh, mesh.convex_hull)
+
+
+def test_kept_grasps_of_a_low_lying_object_clear_the_shelf() -> None:
+    """On a 5.4 cm toy-sized cylinder lying on the board most sampled grasps put the hand into the board: with the
+    shelf given, the kept grasps are only those whose approach and retreat clear it, sampled again at finer
+    pitch steps when few do, so the planner still finds one; without it most kept grasps touch the shelf."""
+    from agents.collision import Body, CollisionWorld, check_grasp_trajectory
+
+    shelf = Shelf()
+    geometry = ShelfGeometry.from_dict(shelf.as_dict())
+    (x0, _, z0), _ = shelf.interior_bounds
+    scene = SceneEstimate({1: _lying_cylinder(1, 0.027, 0.065, (x0 + 0.24, 0.16), z0)}, "hand-made")
+    shelf_only = CollisionWorld(geometry, {})
+    hull = scene.instances[1].hull
+
+    def clear(g) -> bool:
+        return not check_grasp_trajectory(shelf_only, g.pose, g.width, hull, ignore={Body.object(1)}).hits
+
+    plain = candidate_grasps(scene, np.random.default_rng(0), GRASPS)[1]
+    kept = candidate_grasps(scene, np.random.default_rng(0), GRASPS, geometry)[1]
+    assert kept and all(clear(g) for g in kept)
+    assert sum(clear(g) for g in plain) < len(kept), "the shelf filter and the refill keep more usable grasps"
+    motion = AgentMotion(geometry)
+    try:
+        sequence, _, why = plan_declutter(
+            scene, geometry, motion, np.random.default_rng(0), PlannerConfig(grasp=GRASPS)
+        )
+    finally:
+        motion.close()
+    assert sequence, why

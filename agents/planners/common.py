@@ -34,23 +34,60 @@ class PlannerConfig:
     max_ik_checks: int = 25  # per decision: IK is the expensive part
 
 
-def candidate_grasps(scene: SceneEstimate, rng: np.random.Generator, cfg: GraspConfig) -> dict[int, list[Grasp]]:
+def candidate_grasps(
+    scene: SceneEstimate,
+    rng: np.random.Generator,
+    cfg: GraspConfig,
+    shelf: ShelfGeometry | None = None,
+    attach_hull: bool = True,
+) -> dict[int, list[Grasp]]:
     """The best `cfg.keep` antipodal grasps per instance whose open fingers reach the grasp without
     cutting the object, found by walking the best `cfg.pool` in score order (on a wide bottle the
     best-scored body grasps leave the fingers no room; its neck grasps score lower). Instances are sampled in
-    the scene's order (perception's canonical order), not by id, so renaming them changes no draw."""
+    the scene's order (perception's canonical order), not by id, so renaming them changes no draw.
+
+    With `shelf`, a grasp whose approach or retreat touches the shelf itself is skipped in the walk (no pick
+    ever frees it), and an instance left with fewer than `cfg.refill_below` is sampled again
+    (`cfg.refill_rounds` draws at `cfg.refill_rolls` rolls): on a toy lying on the board 4 of 336 kept grasps
+    cleared the shelf, so the kept set, not the planner, decided that it had none."""
     out = {}
-    pool = replace(cfg, keep=cfg.pool)
+    shelf_only = CollisionWorld(shelf, {}) if shelf is not None else None
     for i, inst in scene.instances.items():
-        clear = FingerClearance(inst.collision_mesh if inst.collision_mesh is not None else inst.mesh)
-        kept: list[Grasp] = []
-        for g in sample_antipodal(inst.mesh, i, rng, pool, inst.seen_faces):
-            if clear(g):
-                kept.append(g)
-                if len(kept) >= cfg.keep:
-                    break
-        out[i] = kept
+        out[i] = _kept_grasps(i, inst, rng, cfg, shelf_only, inst.hull if attach_hull else None)
     return out
+
+
+def _kept_grasps(
+    instance_id: int,
+    inst,
+    rng: np.random.Generator,
+    cfg: GraspConfig,
+    shelf_only: CollisionWorld | None,
+    hull,
+) -> list[Grasp]:
+    """One instance's kept grasps, best first (`candidate_grasps`)."""
+    clear = FingerClearance(inst.collision_mesh if inst.collision_mesh is not None else inst.mesh)
+    ignore = {Body.object(instance_id)}
+    pool = replace(cfg, keep=cfg.pool)
+    draws = [pool] + (
+        [replace(pool, approach_rolls=cfg.refill_rolls)] * cfg.refill_rounds if shelf_only is not None else []
+    )
+    kept: list[Grasp] = []
+    for r, draw in enumerate(draws):
+        if r > 0 and len(kept) >= cfg.refill_below:
+            break
+        for g in sample_antipodal(inst.mesh, instance_id, rng, draw, inst.seen_faces):
+            if not clear(g):
+                continue
+            if shelf_only is not None and check_grasp_trajectory(shelf_only, g.pose, g.width, hull, ignore).hits:
+                continue
+            kept.append(g)
+            if len(kept) >= cfg.keep:
+                break
+        if len(kept) >= cfg.keep:
+            break
+    kept.sort(key=lambda g: -g.score)  # stable: a single draw keeps its order
+    return kept
 
 
 def world_of(scene: SceneEstimate, shelf: ShelfGeometry) -> CollisionWorld:

@@ -39,7 +39,7 @@ def plan_declutter(
 ) -> tuple[list[Grasp], list[Decision], NoPlan | None]:
     """The pick sequence, one Decision per pick, and why it stopped early (None when complete)."""
     t0 = time.perf_counter()
-    cands = candidate_grasps(scene, rng, cfg.grasp)
+    cands = candidate_grasps(scene, rng, cfg.grasp, shelf, cfg.check_target_vs_obstacles)
     # IK and the carry past the shelf depend on the shelf only, so they carry over between picks:
     # id(grasp) -> (joint paths, wrist link poses along them), or None where infeasible.
     plans: dict[int, tuple[list, list] | None] = {}

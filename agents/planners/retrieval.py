@@ -172,7 +172,8 @@ class RetrievalAgent(Agent):
         others = scene.without(self.target)
         kept = {j: self.obstacle_grasps[j] for j in others.instances if j in unmoved}
         fresh = SceneEstimate({j: v for j, v in others.instances.items() if j not in kept}, scene.source)
-        self.obstacle_grasps = kept | candidate_grasps(fresh, self.rng, self.config.obstacle_grasp)
+        attach = self.config.planner.check_target_vs_obstacles
+        self.obstacle_grasps = kept | candidate_grasps(fresh, self.rng, self.config.obstacle_grasp, self.shelf, attach)
         # id(grasp) -> (joint paths of its pick, wrist link poses along them), carry home checked; None if not.
         # The kept grasps' plans hold: they depend on the grasp pose and the shelf only.
         live = {id(g) for gs in kept.values() for g in gs}
@@ -184,6 +185,8 @@ class RetrievalAgent(Agent):
             SceneEstimate({self.target: scene.instances[self.target]}, scene.source),
             self.rng,
             self.config.planner.grasp,
+            self.shelf,
+            attach,
         )[self.target]
         self.target_set: list[Grasp] = []
         self.target_arm: list[list] = []  # wrist link poses along each target trajectory
