@@ -329,17 +329,22 @@ def reconstruct(
     workspace,
     config: ReconConfig | str | dict | None = None,
     progress: bool = True,
+    shared_ids: bool = False,
 ) -> Reconstruction:
     """Fit Gaussians to the views (coarse stage), segment instances, and export meshes and hulls.
 
     views: dict or Views with rgb [V,H,W,3] (uint8 or float), masks [V,H,W] (0 = background),
     K [V,3,3], cam2world [V,4,4]; labels: mask id -> text; workspace: (lower, upper) box or dict.
+    shared_ids: the masks' ids already name the same instance in every view (the simulator's masks, or the RGB
+    path's own association), so they are kept; otherwise `recon.association` matches the views' instances, and
+    an instance it cannot match becomes two (a textured pack behind another, hard split, 5 objects seed 100).
     """
     clock = StageClock()
     config = resolve_config(config)
     views_in, labels = make_views(views, labels)
     ws = Workspace.from_any(workspace)
-    views_in, labels = associate_views(views_in, labels, ws, config.segmentation.representative_view)  # shared ids
+    if not shared_ids:
+        views_in, labels = associate_views(views_in, labels, ws, config.segmentation.representative_view)
     device = resolve_device(config.device)
     fitted = views_in.resized(config.resolution).to(device)
     generator = torch.Generator().manual_seed(config.seed)

@@ -96,3 +96,15 @@ def test_an_over_segmented_object_is_joined_in_either_view(scene):
     masks[0][(scene["masks"][0] == 2) & (np.arange(masks.shape[1])[:, None] > rows.mean())] = 9
     out = associate(masks, scene["rgb"], scene["K"], scene["cam2world"], SHELF_WORKSPACE)
     assert np.array_equal(out.masks[0], scene["masks"][0]) and out.mapping[0][9] == 2  # also in the reference view
+
+
+def test_shared_ids_are_kept_as_given(scene):
+    """`reconstruct(..., shared_ids=True)` (the agents' and the benchmark's input: the simulator's masks or the RGB
+    path's own association) does not associate again: view 1's ids stay as given, where association would rename
+    them (and, where it fails to match, split one object in two)."""
+    other = permuted(scene, 1, {1: 3, 2: 1, 3: 2})
+    config = load_preset("dreamgrasp_builtin_fast", {**TINY_RECON, "resolution": 96})  # the scene's own size
+    run = reconstruct(other, LABELS, SHELF_WORKSPACE, config, False, shared_ids=True)
+    masks = run.views.masks.cpu().numpy()
+    assert np.array_equal(masks, other["masks"]) and not np.array_equal(masks, scene["masks"])
+    assert sorted(i.id for i in run.instances) == [1, 2, 3]

@@ -173,7 +173,7 @@ def _predict(preset: str, obs: dict, info: dict, gt, cams, recon=None) -> tuple[
         given = recon_input(obs, info)
         t = time.perf_counter()
         config = recon if recon is not None else preset
-        result = reconstruct(given.views, given.labels, given.workspace, config, progress=False)
+        result = reconstruct(given.views, given.labels, given.workspace, config, progress=False, shared_ids=True)
         recon_s = time.perf_counter() - t
         # Named as the observation names them (the env's ids with masks): pictures colour each object as the
         # ground truth does. Scoring matches instances by overlap, so it does not depend on names.

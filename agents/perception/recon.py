@@ -64,7 +64,9 @@ class ReconPerception:
             self.segmenter = ShelfSegmenter()  # kept: its empty-shelf render serves every decision
         given = recon_input(obs, info, self.segmenter)
         self.last_input = given
-        result = reconstruct(given.views, given.labels, given.workspace, self.config, progress=self.progress)
+        result = reconstruct(
+            given.views, given.labels, given.workspace, self.config, progress=self.progress, shared_ids=True
+        )
         self.last = result.renamed(given.source_ids)
         instances, lost, alternatives = {}, {}, {}
         for inst in result.instances:
