@@ -34,6 +34,12 @@ SYMMETRIES = ("rotational", "mirror", "central", "box", "prism", "hull", "auto")
 AUTO_ORDER = ("rotational", "box")  # "auto" keeps the solid of revolution while its silhouettes cover ...
 AUTO_KEEP = 0.9  # ... this share of the object's mask pixels in every view, else the hypothesis that covers most
 AUTO_PLAUSIBLE = 0.2  # a hypothesis not kept but covering within this of the kept one stays an alternative
+# ... unless the box covers the masks all but fully and this much more than the solid of revolution: a pack or a
+# flat bottle with its narrow side to the cameras, which a disc covers 0.95-0.99 of (hard dev seeds 0-5, 72
+# instances: belief F@1cm 0.709 -> 0.746; easy dev seeds 0-3, 48: 0.930 -> 0.932; a mug's handle, which only the
+# box covers, stays below the margin: `benchmarks/prior_hypotheses.py`).
+AUTO_BOX_FULL = 0.99
+AUTO_BOX_MARGIN = 0.01
 BOX_ANGLES_DEG = tuple(range(0, 90, 5))  # the box hypothesis's yaw candidates (a rectangle repeats every 90)
 FRAMED_KEEP = 0.7  # median ratio of the in-frame to the frame-tolerant largest circle for the in-frame region
 
@@ -344,8 +350,9 @@ def _choose_kind(
 ) -> tuple[str, dict[str, Sections], dict[str, float] | None]:
     """(kind, the cross-sections of every kind tried, their silhouette coverage for "auto", else None).
 
-    "auto": the simplest hypothesis whose silhouettes cover what the views show of the object; the others are
-    tried only when the solid of revolution leaves the masks uncovered.
+    "auto": the solid of revolution while its silhouettes cover what the views show of the object (AUTO_KEEP),
+    unless the box covers it fully and clearly more (AUTO_BOX_FULL, AUTO_BOX_MARGIN); else the hypothesis that
+    covers most.
     """
     if cfg.symmetry != "auto":
         return cfg.symmetry, {cfg.symmetry: _sections(cfg.symmetry, profile, grid, eyes_xy)}, None
@@ -353,10 +360,12 @@ def _choose_kind(
     for k in AUTO_ORDER:
         candidates[k] = _sections(k, profile, grid, eyes_xy)
         coverage[k] = _coverage(candidates[k], grid, views, instance_id)
-        if coverage[AUTO_ORDER[0]] >= AUTO_KEEP:
-            break
     kind = max(coverage, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
-    kind = AUTO_ORDER[0] if coverage[AUTO_ORDER[0]] >= AUTO_KEEP else kind
+    disc, box = coverage["rotational"], coverage["box"]
+    if disc >= AUTO_KEEP:
+        if box < AUTO_BOX_FULL or box - disc < AUTO_BOX_MARGIN:  # the disc explains the views: no alternative
+            return "rotational", {"rotational": candidates["rotational"]}, {"rotational": disc}
+        kind = "box"
     return kind, candidates, coverage
 
 
