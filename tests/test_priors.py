@@ -551,3 +551,37 @@ def test_shapes_the_views_allow_but_auto_did_not_keep_reach_the_planning_hull():
     assert (trimesh.proximity.signed_distance(hull, alt) < -0.002).mean() > 0.05  # the disc pokes out of the box
     grown = with_alternatives(hull, alt)
     assert grown.volume > hull.volume * 1.05 and with_alternatives(hull, None) is hull
+
+
+def test_auto_takes_the_box_for_a_flat_bottle_that_a_disc_nearly_covers():
+    """Hard split, 4 objects, seed 5: flat_bottle/04 stands with its 4.6 cm side to the cameras, so a disc covers
+    0.97 of its masks (over AUTO_KEEP) and the box all of them; auto takes the box (AUTO_BOX_FULL, AUTO_BOX_MARGIN),
+    whose surface is much closer to the truth (belief F@1cm 0.90 against 0.68 on this machine)."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    import dreamgrasp_env  # noqa: F401
+    from agents.perception import recon_input
+    from recon.config import load_preset
+    from recon.metrics import surface_samples, surface_scores
+    from recon.priors.beliefs import silhouette_beliefs
+
+    env = gym.make("DreamGrasp/ShelfDeclutter-v1", num_objects=4, object_split="hard")
+    try:
+        obs, info = env.reset(seed=5)
+        truth = env.unwrapped.ground_truth().meshes()
+    finally:
+        env.close()
+    source = next(i for i, name in info["instances"].items() if name == "flat_bottle/04")
+    given = recon_input(obs, info)
+    canonical = next(i for i in given.source_ids if given.source_id(i) == source)
+    ws = Workspace.from_any(given.workspace)
+    cfg = load_preset("dreamgrasp_builtin_fast")
+    views = make_views(given.views, given.labels)[0].resized(cfg.resolution)
+    auto = silhouette_beliefs(views, ws, float(ws.lower[2]), cfg.prior)[canonical]
+    disc = silhouette_beliefs(views, ws, float(ws.lower[2]), dataclasses.replace(cfg.prior, symmetry="rotational"))
+    pts = surface_samples(truth[source], seed=source)
+    assert auto.kind == "box" and auto.coverage["rotational"] >= 0.9, auto.coverage
+    f_box, f_disc = (surface_scores(b.points, pts)["f_0.01"] for b in (auto, disc[canonical]))
+    assert f_box > f_disc + 0.1, (f_box, f_disc)
