@@ -84,7 +84,7 @@ def test_only_the_hard_declutter_scenes_take_a_pose() -> None:
         with pytest.raises(ValueError, match=r"only the hard split \(object_split='hard'\) draws poses"):
             easy.reset(seed=0, options={"objects": ["box/00"], "pose": "upright"})
         names = ["cup/04", "box/00", "mug/04", "bottle/04"]
-        with pytest.raises(ValueError, match="a retrieval scene stands every object upright"):
+        with pytest.raises(ValueError, match="a retrieval scene draws its own poses"):
             hard_retrieval.reset(seed=0, options={"objects": names, "pose": "upright"})
     finally:
         easy.close()
@@ -98,3 +98,27 @@ def test_hard_objects_have_an_executable_oracle_grasp_in_the_poses_the_split_dra
     trials = check_object(name, [SEED], False, env, agent, draws, pose)
     failed = [(t.seed, t.reason, t.funnel) for t in trials if not t.ok]
     assert not failed, failed
+
+
+def test_hard_retrieval_scenes_lay_objects_down_and_turn_their_narrow_side_across() -> None:
+    """The retrieval env's own scene sampler draws the hard poses as declutter's does: objects on their side, and
+    every footprint the hand cannot span in all directions turned with its narrow side across the shelf (before,
+    its hard scenes stood every object upright at any yaw: a pack with its 5 cm side along the depth was no
+    obstacle the oracle could move, retrieval-4-hard seed 1003)."""
+    env = gym.make("DreamGrasp/TargetRetrieval-v1", image_size=32, object_split="hard")
+    names = ["cup/04", "box/01", "box/08", "flat_bottle/03"]
+    poses, turned = [], []
+    try:
+        for seed in range(3):
+            _, info = env.reset(seed=seed, options={"objects": names})
+            poses += info["hard"]["poses"]
+            for inst in env.unwrapped.ground_truth().instances.values():
+                xy = np.asarray(inst.mesh.vertices)[:, :2]
+                theta = np.deg2rad(np.arange(0.0, 180.0, 2.0))
+                widths = np.ptp(xy @ np.stack([np.cos(theta), np.sin(theta)]), axis=0)
+                if widths.max() > 0.075:  # not round: its narrowest direction runs across the shelf (world y)
+                    turned.append(abs(np.rad2deg(theta[int(np.argmin(widths))]) - 90.0))
+    finally:
+        env.close()
+    assert "lying" in poses, poses
+    assert turned and max(turned) <= 36.0, turned

@@ -660,13 +660,15 @@ class TargetRetrievalEnv(ShelfEnv):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.target_id: int | None = None
+        if self.hard:  # objects on their side take more room: a screen with finger room is rarer still (241 draws)
+            self.max_draws = 8 * MAX_DRAWS
 
     def _action_space(self) -> spaces.Dict:
         return spaces.Dict({"mode": spaces.Discrete(len(ActionMode)), "grasp": pose_space(), "place": pose_space()})
 
     def _check_options(self, options: dict | None) -> tuple[list[str] | None, PoseDraw | None]:
         if options and "pose" in options:  # refused before the base class builds or checks anything
-            raise ValueError("reset options['pose']: a retrieval scene stands every object upright")
+            raise ValueError("reset options['pose']: a retrieval scene draws its own poses (the option is declutter's)")
         return super()._check_options(options)
 
     def _parse_action(self, action: Any) -> tuple[np.ndarray, np.ndarray | None]:
@@ -695,6 +697,9 @@ class TargetRetrievalEnv(ShelfEnv):
             others = [nm for nm in self.object_pool if nm != target.spec.name]
             obstacles = choose_instances(rng, self.library, others, n - 1)
         assets = [target, *obstacles]
+        style = self.hard_style = HardStyle() if self.hard else None
+        if style is not None:  # as declutter's hard scenes: objects on their side, then turned (below)
+            assets = lay_down(rng, self.library, assets, style)
         # Target at the back; the first obstacles in a screen in front of it, the rest anywhere in front.
         x_ranges = [(0.65, 0.9)] + [(0.0, 0.4)] * (n - 1)  # back, but within the arm's reach
         placements = sample_placements(rng, assets[:1], self.shelf, x_ranges[:1])
@@ -716,7 +721,8 @@ class TargetRetrievalEnv(ShelfEnv):
             for j in range(i + 1, n):
                 if np.linalg.norm(rest[i].xy - rest[j].xy) < radii[i] + radii[j] + self.FINGER_ROOM:
                     return None  # the screen left no finger's room between two footprints
-        self.hard_style = None
+        if style is not None:  # narrow sides across the shelf, mugs' handles to a camera
+            turn_handles(rng, assets, rest, self.cameras, style)
         objects = build_scene(self.sim.client, self.shelf, assets, rest, rng, self._textures(rng, n))
         gt = {o.instance_id: o for o in objects}
         c = self.sim.client
