@@ -122,3 +122,22 @@ def test_hard_retrieval_scenes_lay_objects_down_and_turn_their_narrow_side_acros
         env.close()
     assert "lying" in poses, poses
     assert turned and max(turned) <= 36.0, turned
+
+
+def test_hard_retrieval_scenes_leave_the_hand_room_by_the_side_walls() -> None:
+    """Every object of a hard retrieval scene stands as far from the side walls as the scene sampler keeps
+    (`SIDE_MARGIN`, room for the 0.21 m hand): the screen pulled a pack to 3.4 cm of the wall, where no grasp fits."""
+    from dreamgrasp_env.envs.scene import SIDE_MARGIN
+
+    env = gym.make("DreamGrasp/TargetRetrieval-v1", image_size=32, object_split="hard")
+    gaps = []
+    try:
+        for seed in (1012, 1016):
+            _, info = env.reset(seed=seed)
+            lo, hi = np.asarray(info["shelf"]["interior_bounds"])
+            for o in env.unwrapped.objects.values():
+                r, y = o.asset.footprint_radius, float(env.unwrapped.ground_truth().instances[o.instance_id].pose[1, 3])
+                gaps.append(min(y - r - lo[1], hi[1] - y - r))
+    finally:
+        env.close()
+    assert min(gaps) >= SIDE_MARGIN - 0.01, gaps  # settling moves an object by millimetres

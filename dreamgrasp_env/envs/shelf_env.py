@@ -22,6 +22,7 @@ from dreamgrasp_env.envs.hard import HardStyle, PoseDraw, draw_textures, lay_dow
 from dreamgrasp_env.envs.scene import (
     FINGER_ROOM,
     GAP,
+    SIDE_MARGIN,
     PlacedObject,
     SceneRejected,
     build_scene,
@@ -710,11 +711,15 @@ class TargetRetrievalEnv(ShelfEnv):
         rest = sample_placements(rng, assets, self.shelf, x_ranges)
         if rest is None:
             return None
-        # Screen: pull the obstacles' y towards the target so they stand between it and the opening.
+        # Screen: pull the obstacles' y towards the target so they stand between it and the opening. Hard scenes
+        # keep the side walls as far as every scene sampler does (SIDE_MARGIN, room for the 0.21 m hand): at 1.5 cm
+        # a pack stood 3.4 cm from the wall, where no grasp fits (retrieval-4-hard seeds 1012, 1016, 1026, the
+        # oracle's largest failure row); the easy scenes keep 1.5 cm, which their published files pin.
+        side = SIDE_MARGIN if self.hard else 0.015
         for k, pl in enumerate(rest[1:], start=1):
             spread = (k - (n - 1) / 2 - 0.5) * 0.09
             r = assets[k].footprint_radius
-            pl.xy[1] = float(np.clip(ty + spread + rng.uniform(-0.02, 0.02), lo[1] + r + 0.015, hi[1] - r - 0.015))
+            pl.xy[1] = float(np.clip(ty + spread + rng.uniform(-0.02, 0.02), lo[1] + r + side, hi[1] - r - side))
         rest[0] = placements[0]
         radii = [a.footprint_radius for a in assets]
         for i in range(n):
