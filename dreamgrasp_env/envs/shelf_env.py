@@ -643,7 +643,10 @@ class TargetRetrievalEnv(ShelfEnv):
       with `obs_mode="rgb"` no simulator id, label map or instance name is in `info`; `object_split` defaults
       to "test", as every CLI command does. The scenes (and the published `retrieval-*` protocols) are v0's.
       Later, without a new version: the bin under the hand at home (`dreamgrasp_env.sim.bin`), where the
-      object now lands instead of on the floor; the observations and the oracle's rows are unchanged.
+      object now lands instead of on the floor; the observations and the oracle's rows are unchanged. And, on
+      `object_split="hard"` only (easy scenes draw as before): objects on their side and narrow footprints
+      turned across the shelf, as the declutter env's hard scenes, and the screen 6 cm from the side walls
+      (`scene.SIDE_MARGIN`); the retrieval-4-hard scene files were written again.
     * v0: the target named by its simulator id (`info["target"] = {"id", "label"}`) in both obs modes;
       `object_split` defaulted to "train". `DreamGrasp/TargetRetrieval-v0` now makes v1's env with that
       default (so runs that name it still resume), and `gym.make` warns that it is out of date.
