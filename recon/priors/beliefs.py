@@ -360,6 +360,8 @@ def _choose_kind(
     for k in AUTO_ORDER:
         candidates[k] = _sections(k, profile, grid, eyes_xy)
         coverage[k] = _coverage(candidates[k], grid, views, instance_id)
+        if k == "rotational" and coverage[k] > 1.0 - AUTO_BOX_MARGIN:  # no box can cover AUTO_BOX_MARGIN more
+            return k, dict(candidates), dict(coverage)
     kind = max(coverage, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
     disc, box = coverage["rotational"], coverage["box"]
     if disc >= AUTO_KEEP:
