@@ -135,8 +135,9 @@ def test_hard_retrieval_scenes_leave_the_hand_room_by_the_side_walls() -> None:
         for seed in (1012, 1016):
             _, info = env.reset(seed=seed)
             lo, hi = np.asarray(info["shelf"]["interior_bounds"])
+            truth = env.unwrapped.ground_truth().instances
             for o in env.unwrapped.objects.values():
-                r, y = o.asset.footprint_radius, float(env.unwrapped.ground_truth().instances[o.instance_id].pose[1, 3])
+                r, y = o.asset.footprint_radius, float(truth[o.instance_id].pose[1, 3])
                 gaps.append(min(y - r - lo[1], hi[1] - y - r))
     finally:
         env.close()

@@ -5,12 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import trimesh
 
 from agents.agent import Lost
 from agents.collision import Body, CollisionWorld, GripperBody, TrajectoryCheck, check_grasp_trajectory
 from agents.grasps import FingerClearance, Grasp, GraspConfig, sample_antipodal
 from agents.gripper import MAX_OPENING
-from agents.perception import SceneEstimate
+from agents.perception import InstanceEstimate, SceneEstimate
 from dreamgrasp_env.sim.panda import HOME_Q
 from dreamgrasp_env.sim.shelf import ShelfGeometry
 
@@ -59,11 +60,11 @@ def candidate_grasps(
 
 def _kept_grasps(
     instance_id: int,
-    inst,
+    inst: InstanceEstimate,
     rng: np.random.Generator,
     cfg: GraspConfig,
     shelf_only: CollisionWorld | None,
-    hull,
+    hull: trimesh.Trimesh | None,
 ) -> list[Grasp]:
     """One instance's kept grasps, best first (`candidate_grasps`)."""
     clear = FingerClearance(inst.collision_mesh if inst.collision_mesh is not None else inst.mesh)

@@ -361,7 +361,7 @@ def _choose_kind(
         candidates[k] = _sections(k, profile, grid, eyes_xy)
         coverage[k] = _coverage(candidates[k], grid, views, instance_id)
         if k == "rotational" and coverage[k] > 1.0 - AUTO_BOX_MARGIN:  # no box can cover AUTO_BOX_MARGIN more
-            return k, dict(candidates), dict(coverage)
+            return k, candidates, coverage
     kind = max(coverage, key=lambda k: (coverage[k], -AUTO_ORDER.index(k)))
     disc, box = coverage["rotational"], coverage["box"]
     if disc >= AUTO_KEEP:
